@@ -1,0 +1,1 @@
+"""Configuration: the PRT shader-header language and scene files."""
