@@ -1,0 +1,217 @@
+"""``prt_transfer``: sushi-prt's SH transfer integrator for Mitsuba 3 (Python, Dr.Jit kernels).
+
+.. list-table:: Plugin parameters
+   :header-rows: 1
+
+   * - Parameter
+     - Type
+     - Default
+     - Description
+   * - ``sh_order``
+     - int
+     - 3
+     - SH order n (n² coefficients), 1..30.
+   * - ``rays``
+     - int
+     - 1024
+     - Cosine-weighted rays per surface point, >= 1.
+   * - ``seed``
+     - int
+     - 0
+     - Seed of the per-point sequence rotation; same seed, same bits.
+   * - ``launch_budget_mb``
+     - int
+     - 256
+     - Bound on the accumulator memory of one kernel launch; points are chunked to fit.
+
+The simulation entry point is :meth:`PrtTransferIntegrator.occluded_projection`: for points
+``x_p`` with normals ``n_p`` it returns the Monte Carlo estimate of
+
+    o_pi = (1/π) ∫ Y_i(s) (1 − V_p(s)) max(n_p·s, 0) ds        (P, sh_order**2)
+
+i.e. the occluded part of the unoccluded transfer. The caller subtracts it from the analytic
+unoccluded transfer (a control variate, see :mod:`sushi_prt.transfer`): points whose rays all
+escape get the exact analytic result, and the error shrinks with the occluded fraction.
+
+Kernel layout: 16 lanes per point (one Embree packet holds rays of one point), each lane loops
+over rays k = 16·i + lane in a symbolic loop and accumulates Y(s_k) of its occluded rays in
+registers; the accumulators are evaluated together once and reduced with ``dr.block_sum``.
+Directions: a rank-1 lattice ((k + ½)/N, k·φ⁻¹ mod 1) with a per-point Cranley–Patterson shift
+hashed from (seed, stream, point id), mapped to the cosine-weighted hemisphere. Every value that
+changes between launches (ray count, seed, offsets) enters the kernel as an opaque variable, so
+a kernel compiles once per SH order and scene.
+
+The integrator's ``sample()`` displays a baked per-vertex radiance attribute (``prt_radiance``,
+3 floats) at the primary hit: the preview and per-vertex images of the same camera.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+__all__ = ["PrtTransferIntegrator", "register", "RADIANCE_ATTRIBUTE"]
+
+PLUGIN_NAME = "prt_transfer"
+RADIANCE_ATTRIBUTE = "vertex_prt_radiance"
+LANES_PER_POINT = 16  # one Embree packet per point
+# Ray origins move off the surface along the normal by this fraction of (|x|_inf + scene extent):
+# ~250 float32 ulps of the coordinates, scale invariant, far below any feature of the scene.
+ORIGIN_OFFSET = 2.0**-15
+_GOLDEN_U32 = 2654435769  # 2^32 / golden ratio
+
+
+class PrtTransferIntegrator(mi.SamplingIntegrator):
+    """SH transfer simulation and baked-radiance display (see the module docstring)."""
+
+    def __init__(self, props: mi.Properties):
+        super().__init__(props)
+        self.sh_order = _int_property(props, "sh_order", 3, lo=1, hi=30)
+        self.rays = _int_property(props, "rays", 1024, lo=1)
+        self.seed = _int_property(props, "seed", 0, lo=0, hi=2**32 - 1)
+        self.launch_budget_mb = _int_property(props, "launch_budget_mb", 256, lo=1)
+        self.rays_traced = 0  # statistics: rays traced by occluded_projection so far
+
+    # ---- simulation ----------------------------------------------------------------------
+    def points_per_launch(self) -> int:
+        """Largest point count whose accumulators fit the launch budget (at least 64)."""
+        per_point = LANES_PER_POINT * self.sh_order**2 * 4
+        return max(64, (self.launch_budget_mb << 20) // per_point)
+
+    def occluded_projection(
+        self,
+        scene: mi.Scene,
+        positions: np.ndarray,
+        normals: np.ndarray,
+        point_ids: np.ndarray,
+        stream: int = 0,
+    ) -> np.ndarray:
+        """Occluded part of the transfer, ``(P, sh_order**2) float32`` (module docstring).
+
+        ``positions, normals (P, 3)`` world space, unit normals; ``point_ids (P,)`` stable ids
+        that, with ``stream`` and the seed, fix each point's directions (independent of chunking).
+        """
+        count = len(positions)
+        n2 = self.sh_order**2
+        out = np.empty((count, n2), dtype=np.float32)
+        if count == 0:
+            return out
+        bbox = scene.bbox()
+        extent = float(dr.max(bbox.max - bbox.min)) if bbox.valid() else 1.0
+        key = _stream_key(self.seed, stream)
+        step = self.points_per_launch()
+        for start in range(0, count, step):
+            stop = min(count, start + step)
+            sums = self._launch(
+                scene,
+                _device_vector(mi.Point3f, positions[start:stop]),
+                _device_vector(mi.Vector3f, normals[start:stop]),
+                _device_array(mi.UInt32, point_ids[start:stop].astype(np.uint32)),
+                dr.opaque(mi.UInt32, self.rays),
+                dr.opaque(mi.UInt32, key),
+                dr.opaque(mi.Float, ORIGIN_OFFSET * extent),
+            )
+            out[start:stop] = np.stack([np.asarray(s) for s in sums], axis=1) / self.rays
+            self.rays_traced += (stop - start) * self.rays
+        return out
+
+    @dr.syntax
+    def _launch(self, scene, position, normal, point_id, n_rays, key, offset_base):
+        n2 = self.sh_order**2
+        # ---- per-lane set-up: 16 lanes per point -------------------------------------------
+        lane = dr.arange(mi.UInt32, dr.width(point_id) * LANES_PER_POINT)
+        point = lane // LANES_PER_POINT
+        sub = lane % LANES_PER_POINT
+        x = dr.gather(mi.Point3f, position, point)
+        frame = mi.Frame3f(dr.gather(mi.Vector3f, normal, point))
+        pid = dr.gather(mi.UInt32, point_id, point)
+        shift_u = mi.sample_tea_float32(pid, key, 6)
+        shift_v = mi.sample_tea_32(pid, key ^ 0x9E3779B9, 6)[0]
+        offset = offset_base + ORIGIN_OFFSET * dr.max(dr.abs(x))
+        origin = x + frame.n * offset
+        inv_n = dr.rcp(mi.Float(n_rays))
+        n_iter = (n_rays + (LANES_PER_POINT - 1)) // LANES_PER_POINT
+
+        # ---- loop state ---------------------------------------------------------------------
+        i = mi.UInt32(0)  # iteration; this lane traces ray k = 16 i + sub
+        acc = [mi.Float(0.0) for _ in range(n2)]  # Σ Y(s_k) over occluded rays
+
+        while dr.hint(i < n_iter, label="prt_transfer"):
+            k = i * LANES_PER_POINT + sub
+            active = k < n_rays
+            # rank-1 lattice point, shifted per point, to the cosine-weighted hemisphere
+            u = dr.fma(mi.Float(k) + 0.5, inv_n, shift_u)
+            u = u - dr.floor(u)
+            v = mi.Float((k * _GOLDEN_U32 + shift_v) >> 8) * (1.0 / 16777216.0)
+            sin_theta = dr.sqrt(u)
+            cos_theta = dr.safe_sqrt(1.0 - u)
+            sin_phi, cos_phi = dr.sincos(dr.two_pi * v)
+            d = frame.to_world(mi.Vector3f(cos_phi * sin_theta, sin_phi * sin_theta, cos_theta))
+
+            occluded = scene.ray_test(mi.Ray3f(origin, d), active)
+            weight = dr.select(occluded, 1.0, 0.0)
+            basis = _sh_basis(d, self.sh_order)
+            for j in range(n2):
+                acc[j] = dr.fma(basis[j], weight, acc[j])
+            i += 1
+
+        dr.eval(acc)  # evaluate every output of the loop at once (reading one re-runs the loop)
+        sums = [dr.block_sum(a, LANES_PER_POINT) for a in acc]
+        dr.eval(sums)
+        return sums
+
+    # ---- display of baked per-vertex radiance ---------------------------------------------
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        si = scene.ray_intersect(mi.Ray3f(ray), active)
+        active_hit = mi.Bool(active) & si.is_valid()
+        radiance = mi.Color3f(0.0)
+        shapes = scene.shapes()
+        if any(s.has_attribute(RADIANCE_ATTRIBUTE) for s in shapes):
+            radiance = si.shape.eval_attribute_3(RADIANCE_ATTRIBUTE, si, active_hit)
+        radiance = dr.select(active_hit, radiance, 0.0)
+        return mi.Spectrum(radiance), active_hit, []
+
+    def to_string(self):
+        return f"PrtTransferIntegrator[sh_order={self.sh_order}, rays={self.rays}, seed={self.seed}]"
+
+
+def _sh_basis(d, order: int) -> list:
+    from sushi_prt.sh import eval_basis_drjit
+
+    return eval_basis_drjit(d, order)
+
+
+def _stream_key(seed: int, stream: int) -> int:
+    """32-bit key of a (seed, stream) pair: decorrelates simulations that share point ids."""
+    digest = hashlib.sha256(f"sushi-prt/{seed}/{stream}".encode()).digest()
+    return int.from_bytes(digest[:4], "little")
+
+
+def _int_property(props: mi.Properties, name: str, default: int, lo: int, hi: int | None = None):
+    value = props.get(name, default)
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    if not isinstance(value, int) or value < lo or (hi is not None and value > hi):
+        bound = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+        raise ValueError(f"{PLUGIN_NAME}: parameter {name!r} must be an integer {bound}, got {value!r}")
+    return value
+
+
+def _device_array(cls, values: np.ndarray):
+    """Copy numpy data into a fresh Dr.Jit array (a wrapped numpy buffer's alignment would enter
+    the kernel key and defeat the kernel cache)."""
+    array = cls(np.ascontiguousarray(values))
+    array = array + dr.opaque(cls, 0)
+    dr.eval(array)
+    return array
+
+
+def _device_vector(cls, values: np.ndarray):
+    return cls(*[_device_array(mi.Float, values[:, k].astype(np.float32)) for k in range(3)])
+
+
+def register() -> None:
+    mi.register_integrator(PLUGIN_NAME, lambda props: PrtTransferIntegrator(props))

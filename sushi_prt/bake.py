@@ -1,0 +1,199 @@
+"""First pass of the preprocessor: simulate every PRT material of a scene and save the results.
+
+As in the talk::
+
+    for index in scene.prt_indices():
+        receivers, blockers = scene.members(index)
+        results = simulate(receivers, blockers)
+        save(results)
+
+:func:`bake` checks that every option used is implemented (failing loudly otherwise), plans each
+simulation (:mod:`sushi_prt.simulate`), runs its units, turns the occluded estimates into
+transfer (:mod:`sushi_prt.transfer`), multiplies in the diffuse reflectance and returns a
+:class:`BakeResult`, saved with :mod:`sushi_prt.store` when ``out`` is given.
+
+Public names: :class:`BakeResult`, :func:`bake`, :func:`check_scene`, :func:`albedo_of`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from . import store
+from .config.header import PrtMaterial, check_supported, ignored_options
+from .config.scene import Scene, SceneObject
+from .errors import InputError, SushiPrtError
+from .simulate import plan_simulation, run_unit
+from .transfer import apply_albedo, shadowed_transfer
+
+__all__ = ["BakeResult", "albedo_of", "bake", "check_scene"]
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[int, int], None]  # (points done, points total)
+
+
+class BakeResult:
+    """Transfer sets of a bake, by (object name, PRT material index)."""
+
+    def __init__(self, sets: list[store.TransferSet], meta: dict):
+        self.sets = {(ts.object, ts.prt_index): ts for ts in sets}
+        self.meta = meta
+
+    def transfer(self, name: str, index: int = 0) -> np.ndarray:
+        """``(V, C, order**2) float32`` transfer of object ``name`` for PRT material ``index``."""
+        try:
+            return self.sets[(name, index)].transfer
+        except KeyError:
+            have = sorted(self.sets)
+            raise KeyError(f"no transfer for object {name!r}, PRT index {index}; have {have}") from None
+
+    def stats(self, name: str, index: int = 0) -> dict:
+        return self.sets[(name, index)].meta["stats"]
+
+    def save(self, out: str | os.PathLike) -> Path:
+        return store.save_sets(out, self.sets.values(), self.meta)
+
+    @classmethod
+    def load(cls, out: str | os.PathLike) -> BakeResult:
+        sets, manifest = store.load_sets(out)
+        meta = {k: v for k, v in manifest.items() if k != "sets"}
+        return cls(sets, meta)
+
+
+def check_scene(scene: Scene) -> None:
+    """Raise :class:`~sushi_prt.errors.NotSupportedYetError` for any unimplemented option, and
+    log a warning for options that have no effect."""
+    for obj in scene.objects.values():
+        for material in obj.shader:
+            check_supported(material)
+            for note in ignored_options(material):
+                log.warning("%s (object %r): %s", material.file, obj.name, note)
+
+
+def albedo_of(obj: SceneObject, material: PrtMaterial) -> np.ndarray:
+    """Per-vertex linear diffuse reflectance ``(V, 3)`` from the material's DiffuseCoef."""
+    source = material.diffuse_coef
+    count = len(obj.mesh.vertices)
+    if source.kind == "literal":
+        rgb = source.value
+    elif source.kind == "variable":
+        rgb = obj.variables.get(source.name, source.value)
+        rgb = tuple(rgb) * 3 if len(rgb) == 1 else tuple(rgb)
+    elif source.kind == "vertex_color":
+        if obj.mesh.colors is None:
+            raise InputError(
+                f"object {obj.name!r} uses DiffuseCoef(VertexColor) but its mesh has no vertex "
+                "colours",
+                file=material.file,
+                line=material.line,
+                field="DiffuseCoef",
+            )
+        return np.asarray(obj.mesh.colors, dtype=np.float64)
+    else:  # texture: refused by check_scene until implemented
+        raise SushiPrtError(f"DiffuseCoef source {source.kind!r} is not implemented")
+    rgb = np.asarray(rgb, dtype=np.float64)
+    if rgb.shape != (3,) or np.any(rgb < 0) or not np.all(np.isfinite(rgb)):
+        raise InputError(f"DiffuseCoef of {obj.name!r} must be 3 finite values >= 0, got {rgb}",
+                         file=material.file, line=material.line, field="DiffuseCoef")
+    return np.broadcast_to(rgb, (count, 3))
+
+
+def bake(
+    scene: Scene,
+    out: str | os.PathLike | None = None,
+    seed: int = 0,
+    progress: Progress | None = None,
+) -> BakeResult:
+    """Simulate every PRT material index of ``scene``; save into ``out`` when given."""
+    check_scene(scene)
+    if not isinstance(seed, int) or not 0 <= seed < 2**32:
+        raise ValueError(f"seed must be an integer in [0, 2^32), got {seed!r}")
+    plans = [plan_simulation(scene, index, seed=seed) for index in scene.prt_indices()]
+    total = sum(int(r.traced.sum()) for p in plans for r in p.receivers)
+    done = 0
+    sets = []
+    for plan in plans:
+        for receiver in plan.receivers:
+            obj = receiver.obj
+            material = obj.shader.receiver(plan.prt_index)
+            start = time.perf_counter()
+            occluded = np.zeros((len(receiver.positions), material.sh_order**2))
+            rays = 0
+            for unit in receiver.units:
+                result = run_unit(unit)
+                occluded[unit.point_ids] = result.occluded
+                rays += result.rays_traced
+                done += len(unit.point_ids)
+                if progress is not None:
+                    progress(done, total)
+            visibility = shadowed_transfer(receiver.normals, occluded, material.sh_order)
+            transfer = apply_albedo(visibility, albedo_of(obj, material), material.spectral)
+            transfer = transfer.astype(np.float32)
+            _check_finite(transfer, obj, material)
+            stats = {
+                "points": len(receiver.positions),
+                "traced_points": int(receiver.traced.sum()),
+                "analytic_points": int((~receiver.traced).sum()),
+                "rays_traced": rays,
+                "seconds": time.perf_counter() - start,
+            }
+            meta = {
+                "schema_version": store.SCHEMA_VERSION,
+                "versions": store.versions(),
+                "seed": seed,
+                "object": obj.name,
+                "prt_index": plan.prt_index,
+                "header": material.header_text(),
+                "settings": _settings(material),
+                "blockers": [b.name for b in plan.blockers],
+                "receivers": [r.obj.name for r in plan.receivers],
+                "input_hash": _input_hash(plan.digest(), obj, material, seed),
+                "stats": stats,
+            }
+            log.info("%s / PRT %d: %s", obj.name, plan.prt_index, stats)
+            sets.append(store.TransferSet(obj.name, plan.prt_index, transfer, meta))
+    result = BakeResult(sets, {"seed": seed, "scene": scene.name, "versions": store.versions()})
+    if out is not None:
+        result.save(out)
+    return result
+
+
+def _settings(material: PrtMaterial) -> dict:
+    return {
+        "sh_order": material.sh_order,
+        "rays": material.rays,
+        "bounces": material.bounces,
+        "spectral": material.spectral,
+        "diffuse_coef": material.diffuse_coef.header_text(),
+        "channels": 3 if material.spectral else 1,
+    }
+
+
+def _input_hash(simulation_digest: str, obj: SceneObject, material: PrtMaterial, seed: int) -> str:
+    """Content hash of everything that affects one transfer set."""
+    h = hashlib.sha256()
+    h.update(json.dumps([store.SCHEMA_VERSION, seed, material.header_text(),
+                         sorted(obj.variables.items())]).encode())
+    h.update(simulation_digest.encode())
+    h.update(obj.mesh.digest().encode())
+    h.update(np.ascontiguousarray(obj.world_from_object).tobytes())
+    return h.hexdigest()
+
+
+def _check_finite(transfer: np.ndarray, obj: SceneObject, material: PrtMaterial) -> None:
+    bad = ~np.isfinite(transfer).all(axis=(1, 2))
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        raise SushiPrtError(
+            f"non-finite transfer at {int(bad.sum())} vertices of {obj.name!r} "
+            f"(PRT {material.index}), first vertex {first}"
+        )

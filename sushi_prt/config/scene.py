@@ -1,0 +1,421 @@
+"""Scenes: objects (mesh, transform, shader), light groups and a camera; from TOML or Python.
+
+Scene file format (TOML; paths are relative to the scene file)::
+
+    [scene]
+    name = "hall"
+
+    [[object]]
+    name = "floor"                       # unique
+    mesh = "meshes/floor.ply"            # PLY or OBJ
+    shader = "shaders/floor.fx"          # a shader with a /*PRT ... */ header
+    transform = { translate = [0, 0, 0], rotate_deg = [0, 90, 0], scale = 1.0 }
+    # or: transform = { matrix = [[...4 rows of 4...]] } (world_from_object)
+    variables = { cFloor = [0.8, 0.7, 0.6] }   # artist-variable overrides (float3 or float)
+
+    [[light_group]]
+    name = "outdoor"
+    prt_indices = [0, 1]                 # the PRT material indices this group lights
+    [[light_group.light]]
+    type = "directional"                 # directional | sphere | cone | hemisphere | environment
+    direction = [0.3, 1.0, 0.2]
+    colour = [1.0, 0.95, 0.9]
+
+    [camera]
+    origin = [0, 2, 8]
+    target = [0, 1, 0]
+    up = [0, 1, 0]
+    fov = 40.0                           # degrees, horizontal
+    resolution = [640, 400]
+
+The world is Y-up. ``rotate_deg`` is applied as X, then Y, then Z rotation (degrees), after
+``scale`` and before ``translate``. Errors are :class:`~sushi_prt.errors.SceneError` naming the
+file, the line of the offending key and the field.
+
+Public names: :class:`Scene`, :class:`SceneObject`, :class:`LightGroup`, :class:`Camera`,
+:func:`transform_matrix`.
+"""
+
+from __future__ import annotations
+
+import difflib
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, SceneError
+from ..mesh import MeshData, load_mesh
+from .header import ShaderHeader, parse_shader_file, parse_shader_text
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+__all__ = ["Camera", "LightGroup", "Scene", "SceneObject", "transform_matrix"]
+
+_OBJECT_KEYS = ("name", "mesh", "shader", "transform", "variables")
+_TRANSFORM_KEYS = ("translate", "rotate_deg", "scale", "matrix")
+_GROUP_KEYS = ("name", "prt_indices", "light")
+_CAMERA_KEYS = ("origin", "target", "up", "fov", "resolution")
+_TOP_KEYS = ("scene", "object", "light_group", "camera")
+
+
+@dataclass(frozen=True, eq=False)
+class SceneObject:
+    """One object: its mesh in object space, ``world_from_object (4, 4)`` and its shader."""
+
+    name: str
+    mesh: MeshData
+    shader: ShaderHeader
+    world_from_object: np.ndarray
+    variables: dict[str, tuple[float, ...]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class LightGroup:
+    """Lights summed into one SH signal, applied to the transfer of ``prt_indices``.
+
+    ``lights`` are scene-file tables (see :func:`sushi_prt.sh.lights.light_from_dict`).
+    """
+
+    name: str
+    prt_indices: tuple[int, ...]
+    lights: tuple[dict, ...]
+    base_dir: str = "."
+
+
+@dataclass(frozen=True)
+class Camera:
+    origin: tuple[float, float, float] = (0.0, 2.0, 8.0)
+    target: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    fov: float = 40.0
+    resolution: tuple[int, int] = (640, 400)
+
+
+class Scene:
+    """A PRT scene. Build it from Python with :meth:`add_object` or load a file with :meth:`load`."""
+
+    def __init__(self, name: str = "scene"):
+        self.name = name
+        self.objects: dict[str, SceneObject] = {}
+        self.light_groups: list[LightGroup] = []
+        self.camera: Camera | None = None
+        self.file: str | None = None
+
+    # ---- building -------------------------------------------------------------------------
+    def add_object(
+        self,
+        name: str,
+        mesh: str | os.PathLike | tuple | MeshData,
+        shader: str | os.PathLike | ShaderHeader,
+        transform: np.ndarray | dict | None = None,
+        variables: dict | None = None,
+    ) -> SceneObject:
+        """Add an object. ``mesh``: a PLY/OBJ path, ``(vertices, faces)`` or :class:`MeshData`;
+        ``shader``: a shader path, header text (``"PrtReceiver0 SHOrder(3)"``) or a parsed
+        header; ``transform``: a 4x4 world_from_object matrix or a dict as in scene files."""
+        if not isinstance(name, str) or not name:
+            raise SceneError(f"object name must be a non-empty string, got {name!r}", field="name")
+        if name in self.objects:
+            raise SceneError(f"duplicate object name {name!r}", field="name")
+        obj = SceneObject(
+            name=name,
+            mesh=_as_mesh(mesh),
+            shader=_as_shader(shader),
+            world_from_object=transform_matrix(transform),
+            variables={k: _as_floats(v, f"variables.{k}") for k, v in (variables or {}).items()},
+        )
+        for var in obj.variables:
+            if var not in obj.shader.variables:
+                raise SceneError(
+                    f"object {name!r} overrides {var!r}, which its shader does not declare",
+                    field=f"variables.{var}",
+                    suggestion=_nearest(var, obj.shader.variables),
+                )
+        self.objects[name] = obj
+        return obj
+
+    def add_light_group(self, name: str, prt_indices, lights, base_dir: str = ".") -> LightGroup:
+        """Add a light group lighting the transfer of ``prt_indices`` (list of light tables)."""
+        group = LightGroup(name, tuple(int(i) for i in prt_indices), tuple(lights), base_dir)
+        self.light_groups.append(group)
+        return group
+
+    # ---- queries --------------------------------------------------------------------------
+    def prt_indices(self) -> tuple[int, ...]:
+        """Every PRT material index used by some object, ascending."""
+        return tuple(sorted({i for o in self.objects.values() for i in o.shader.indices()}))
+
+    def members(self, index: int) -> tuple[list[SceneObject], list[SceneObject]]:
+        """(receivers, blockers) of PRT material ``index``, in scene order."""
+        receivers, blockers = [], []
+        for obj in self.objects.values():
+            for material in obj.shader:
+                if material.index == index:
+                    (receivers if material.is_receiver else blockers).append(obj)
+        return receivers, blockers
+
+    # ---- loading --------------------------------------------------------------------------
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> Scene:
+        """Load a TOML scene file (format in the module docstring)."""
+        path = Path(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise SceneError(f"cannot read the scene file: {exc.strerror}", file=str(path)) from exc
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            line = getattr(exc, "lineno", None) or _line_from_message(str(exc))
+            raise SceneError(f"invalid TOML: {exc}", file=str(path), line=line) from exc
+        return _SceneLoader(path, text).build(data)
+
+
+class _SceneLoader:
+    """Turns parsed TOML into a Scene, adding file and line to every error."""
+
+    def __init__(self, path: Path, text: str):
+        self.path = path
+        self.base = path.parent
+        self.lines = text.splitlines()
+
+    def error(self, message, key=None, section=None, occurrence=0, **extra) -> SceneError:
+        line = self._locate(key, section, occurrence) if key else None
+        return SceneError(message, file=str(self.path), line=line, field=key, **extra)
+
+    def _locate(self, key: str, section: str | None, occurrence: int) -> int | None:
+        """Line (from 1) of ``key = ...`` inside the ``occurrence``-th ``[[section]]`` table."""
+        leaf = key.split(".")[-1].split("[")[0]
+        seen, inside = -1, section is None
+        for number, raw in enumerate(self.lines, 1):
+            stripped = raw.strip()
+            header = re.match(r"^\[\[?\s*([A-Za-z0-9_.]+)\s*\]\]?", stripped)
+            if header:
+                if header.group(1) == section:
+                    seen += 1
+                inside = section is None or (header.group(1) == section and seen == occurrence)
+                continue
+            if inside and re.match(rf"^(\"?){re.escape(leaf)}\1\s*=", stripped):
+                return number
+            if inside and re.search(rf"\b{re.escape(leaf)}\s*=", stripped):
+                return number
+        return None
+
+    def check_keys(self, table: dict, allowed, where: str, section, occurrence) -> None:
+        for key in table:
+            if key not in allowed:
+                raise self.error(
+                    f"unknown key in {where}",
+                    key=key,
+                    section=section,
+                    occurrence=occurrence,
+                    expected=", ".join(allowed),
+                    suggestion=_nearest(key, allowed),
+                )
+
+    def build(self, data: dict) -> Scene:
+        self.check_keys(data, _TOP_KEYS, "the scene file", None, 0)
+        meta = data.get("scene", {})
+        scene = Scene(name=str(meta.get("name", self.path.stem)))
+        scene.file = str(self.path)
+        objects = data.get("object", [])
+        if not isinstance(objects, list) or not objects:
+            raise self.error("a scene needs at least one [[object]] table", key="object")
+        for i, table in enumerate(objects):
+            self._add_object(scene, table, i)
+        for i, table in enumerate(data.get("light_group", [])):
+            self._add_group(scene, table, i)
+        if "camera" in data:
+            scene.camera = self._camera(data["camera"])
+        return scene
+
+    def _add_object(self, scene: Scene, table: dict, i: int) -> None:
+        where = f"[[object]] #{i + 1}"
+        self.check_keys(table, _OBJECT_KEYS, where, "object", i)
+        for key in ("name", "mesh", "shader"):
+            if key not in table:
+                raise self.error(f"{where} has no {key!r}", key="object", section=None)
+        try:
+            scene.add_object(
+                table["name"],
+                mesh=self._path(table["mesh"], "mesh", i),
+                shader=self._path(table["shader"], "shader", i),
+                transform=table.get("transform"),
+                variables=table.get("variables"),
+            )
+        except SceneError as exc:
+            if exc.file is not None:
+                raise
+            raise self.error(
+                exc.message,
+                key=exc.field,
+                section="object",
+                occurrence=i,
+                expected=exc.expected,
+                suggestion=exc.suggestion,
+            ) from exc
+
+    def _path(self, value, key: str, i: int) -> Path:
+        if not isinstance(value, str):
+            raise self.error("must be a path string", key=key, section="object", occurrence=i)
+        path = self.base / value
+        if not path.is_file():
+            raise self.error(f"file not found: {path}", key=key, section="object", occurrence=i)
+        return path
+
+    def _add_group(self, scene: Scene, table: dict, i: int) -> None:
+        where = f"[[light_group]] #{i + 1}"
+        self.check_keys(table, _GROUP_KEYS, where, "light_group", i)
+        name = table.get("name", f"group{i}")
+        indices = table.get("prt_indices")
+        if not isinstance(indices, list) or not all(isinstance(v, int) and v >= 0 for v in indices):
+            raise self.error(
+                "must be a list of PRT material indices (integers >= 0)",
+                key="prt_indices",
+                section="light_group",
+                occurrence=i,
+            )
+        lights = table.get("light", [])
+        if not isinstance(lights, list):
+            raise self.error("must be an array of tables", key="light", section="light_group")
+        from ..sh.lights import light_from_dict
+
+        for light in lights:  # validate now, so errors carry file and line
+            try:
+                light_from_dict(light, order=1, base_dir=str(self.base))
+            except SceneError as exc:
+                raise self.error(
+                    f"{where}: {exc.message}",
+                    key=exc.field or "type",
+                    section="light_group.light",
+                    occurrence=sum(len(g.lights) for g in scene.light_groups)
+                    + lights.index(light),
+                    expected=exc.expected,
+                    suggestion=exc.suggestion,
+                ) from exc
+        scene.add_light_group(name, indices, lights, base_dir=str(self.base))
+
+    def _camera(self, table: dict) -> Camera:
+        self.check_keys(table, _CAMERA_KEYS, "[camera]", "camera", 0)
+        try:
+            kwargs = {}
+            for key in ("origin", "target", "up"):
+                if key in table:
+                    kwargs[key] = _as_floats(table[key], key, 3)
+            if "fov" in table:
+                kwargs["fov"] = float(table["fov"])
+                if not 0 < kwargs["fov"] < 180:
+                    raise SceneError("must lie in (0, 180) degrees", field="fov")
+            if "resolution" in table:
+                res = table["resolution"]
+                if not (isinstance(res, list) and len(res) == 2 and all(
+                    isinstance(v, int) and v > 0 for v in res
+                )):
+                    raise SceneError("must be [width, height] positive integers", field="resolution")
+                kwargs["resolution"] = tuple(res)
+        except (SceneError, TypeError, ValueError) as exc:
+            field_name = getattr(exc, "field", None)
+            raise self.error(str(getattr(exc, "message", exc)), key=field_name or "camera",
+                             section="camera") from exc
+        return Camera(**kwargs)
+
+
+def transform_matrix(transform: np.ndarray | dict | None) -> np.ndarray:
+    """A 4x4 world_from_object matrix from None (identity), a matrix or a scene-file table."""
+    if transform is None:
+        return np.eye(4)
+    if isinstance(transform, dict):
+        for key in transform:
+            if key not in _TRANSFORM_KEYS:
+                raise SceneError(
+                    "unknown transform key",
+                    field=f"transform.{key}",
+                    expected=", ".join(_TRANSFORM_KEYS),
+                    suggestion=_nearest(key, _TRANSFORM_KEYS),
+                )
+        if "matrix" in transform:
+            if len(transform) > 1:
+                raise SceneError("give either matrix or translate/rotate_deg/scale", field="transform")
+            return transform_matrix(np.asarray(transform["matrix"], dtype=np.float64))
+        scale = transform.get("scale", 1.0)
+        s = np.diag(np.append(np.broadcast_to(_as_floats(scale, "transform.scale", None), 3), 1.0))
+        rx, ry, rz = np.radians(_as_floats(transform.get("rotate_deg", [0, 0, 0]), "rotate_deg", 3))
+        r = np.eye(4)
+        r[:3, :3] = _rot(2, rz) @ _rot(1, ry) @ _rot(0, rx)
+        t = np.eye(4)
+        t[:3, 3] = _as_floats(transform.get("translate", [0, 0, 0]), "transform.translate", 3)
+        matrix = t @ r @ s
+    else:
+        matrix = np.array(transform, dtype=np.float64)
+    if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
+        raise SceneError(f"transform must be a finite 4x4 matrix, got shape {matrix.shape}",
+                         field="transform")
+    if not np.allclose(matrix[3], [0, 0, 0, 1]):
+        raise SceneError("transform must be affine (last row 0 0 0 1)", field="transform")
+    if abs(np.linalg.det(matrix[:3, :3])) < 1e-12:
+        raise SceneError("transform is singular", field="transform")
+    return matrix
+
+
+def _rot(axis: int, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    m = np.eye(3)
+    m[i, i], m[i, j], m[j, i], m[j, j] = c, -s, s, c
+    return m
+
+
+def _as_floats(value, name: str, count: int | None = None) -> tuple[float, ...]:
+    values = np.atleast_1d(np.asarray(value, dtype=np.float64)) if _is_numeric(value) else None
+    if values is None or values.ndim != 1 or (count is not None and len(values) != count):
+        expected = "a number or list of numbers" if count is None else f"{count} numbers"
+        raise SceneError(f"expected {expected}, got {value!r}", field=name)
+    if not np.all(np.isfinite(values)):
+        raise SceneError(f"values must be finite, got {value!r}", field=name)
+    return tuple(float(v) for v in values)
+
+
+def _is_numeric(value) -> bool:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return True
+    return isinstance(value, (list, tuple)) and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+    )
+
+
+def _as_mesh(mesh) -> MeshData:
+    if isinstance(mesh, MeshData):
+        return mesh
+    if isinstance(mesh, (str, os.PathLike)):
+        return load_mesh(mesh)
+    if isinstance(mesh, tuple) and len(mesh) == 2:
+        return MeshData.from_arrays(*mesh)
+    raise InputError(f"mesh must be a path, (vertices, faces) or MeshData, got {type(mesh)}")
+
+
+def _as_shader(shader) -> ShaderHeader:
+    if isinstance(shader, ShaderHeader):
+        return shader
+    if isinstance(shader, os.PathLike) or (
+        isinstance(shader, str) and "\n" not in shader and shader.endswith((".fx", ".hlsl", ".txt"))
+    ):
+        return parse_shader_file(shader)
+    if isinstance(shader, str):
+        return parse_shader_text(shader)
+    raise InputError(f"shader must be a path, header text or ShaderHeader, got {type(shader)}")
+
+
+def _nearest(word: str, options) -> str | None:
+    matches = difflib.get_close_matches(word, list(options), n=1)
+    return matches[0] if matches else None
+
+
+def _line_from_message(message: str) -> int | None:
+    match = re.search(r"line (\d+)", message)
+    return int(match.group(1)) if match else None

@@ -1,0 +1,227 @@
+"""Triangle meshes: loading, vertex normals, transforms and the occlusion tests used to skip work.
+
+A :class:`MeshData` holds one mesh in its own (object) space, vertices in the file's order:
+``vertices (V, 3) float64``, ``faces (F, 3) int64``, optional ``normals (V, 3)``, optional
+``colors (V, 3)`` linear RGB. PLY and OBJ files are read with trimesh without merging or
+reordering vertices (``process=False``), so per-vertex results line up with the file.
+
+8-bit vertex colours are taken as sRGB-encoded and decoded to linear with colour-science; float
+colours are taken as linear.
+
+Public names: :class:`MeshData`, :func:`load_mesh`, :func:`vertex_normals`,
+:func:`transform_points`, :func:`transform_normals`, :func:`is_self_occlusion_free`,
+:func:`can_occlude`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = [
+    "MeshData",
+    "can_occlude",
+    "is_self_occlusion_free",
+    "load_mesh",
+    "transform_normals",
+    "transform_points",
+    "vertex_normals",
+]
+
+# Face-plane convexity test cost bound (faces x hull vertices); above it the mesh is treated as
+# possibly self-occluding, which only costs rays, never accuracy.
+_CONVEXITY_WORK_LIMIT = 2e8
+
+
+@dataclass(frozen=True, eq=False)
+class MeshData:
+    """One triangle mesh in object space; arrays are read-only."""
+
+    vertices: np.ndarray  # (V, 3) float64
+    faces: np.ndarray  # (F, 3) int64, counter-clockwise = front
+    normals: np.ndarray | None = None  # (V, 3) float64, from the file
+    colors: np.ndarray | None = None  # (V, 3) float64, linear RGB
+    source: str = "<array>"
+    _digest: list = field(default_factory=list, repr=False)
+
+    def __post_init__(self):
+        for name in ("vertices", "faces", "normals", "colors"):
+            value = getattr(self, name)
+            if value is not None:
+                value.setflags(write=False)
+
+    @classmethod
+    def from_arrays(cls, vertices, faces, normals=None, colors=None, source="<array>"):
+        """Validate and wrap arrays: shapes, finiteness, face indices in range."""
+        v = np.array(vertices, dtype=np.float64)
+        f = np.array(faces, dtype=np.int64)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
+            raise InputError(f"vertices must have shape (V, 3), got {v.shape}", file=source)
+        if f.ndim != 2 or f.shape[1] != 3:
+            raise InputError(f"faces must be triangles of shape (F, 3), got {f.shape}", file=source)
+        if not np.all(np.isfinite(v)):
+            bad = int(np.flatnonzero(~np.isfinite(v).all(axis=1))[0])
+            raise InputError(f"vertex {bad} has a non-finite position {v[bad]}", file=source)
+        if len(f) and (f.min() < 0 or f.max() >= len(v)):
+            raise InputError(
+                f"face indices must lie in [0, {len(v)}), got [{f.min()}, {f.max()}]", file=source
+            )
+        n = None if normals is None else np.array(normals, dtype=np.float64).reshape(len(v), 3)
+        c = None if colors is None else np.array(colors, dtype=np.float64).reshape(len(v), 3)
+        return cls(v, f, n, c, source)
+
+    def digest(self) -> str:
+        """SHA-256 of the geometry and attributes (cached)."""
+        if not self._digest:
+            h = hashlib.sha256()
+            for arr in (self.vertices, self.faces, self.normals, self.colors):
+                h.update(b"-" if arr is None else np.ascontiguousarray(arr).tobytes())
+            self._digest.append(h.hexdigest())
+        return self._digest[0]
+
+
+def load_mesh(path: str | Path) -> MeshData:
+    """Read a PLY or OBJ file, keeping the file's vertex order."""
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("mesh file not found", file=str(path))
+    try:
+        loaded = trimesh.load(path, process=False, force="mesh")
+    except Exception as exc:  # trimesh raises many types on malformed files
+        raise InputError(f"cannot read mesh: {exc}", file=str(path)) from exc
+    colors = None
+    visual = getattr(loaded, "visual", None)
+    if visual is not None and getattr(visual, "kind", None) == "vertex":
+        colors = _linear_vertex_colors(np.asarray(visual.vertex_colors))
+    normals = None
+    cache = getattr(loaded, "_cache", None)
+    if cache is not None and "vertex_normals" in cache:
+        normals = np.asarray(cache["vertex_normals"])  # only when the file provided them
+    return MeshData.from_arrays(
+        loaded.vertices, loaded.faces, normals=normals, colors=colors, source=str(path)
+    )
+
+
+def _linear_vertex_colors(rgba: np.ndarray) -> np.ndarray:
+    import colour
+
+    rgb = rgba[:, :3]
+    if np.issubdtype(rgb.dtype, np.integer):
+        return np.asarray(colour.cctf_decoding(rgb / 255.0, function="sRGB"), dtype=np.float64)
+    return rgb.astype(np.float64)
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted (unnormalised) face normals ``(F, 3)``: cross product of two edges."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    return np.cross(b - a, c - a)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Angle-weighted vertex normals ``(V, 3)``, unit length; zero for unreferenced vertices.
+
+    Angle weighting keeps each normal inside the cone of its faces' normals, so a convex mesh
+    never shadows itself along directions above its vertex normals.
+    """
+    fn = face_normals(vertices, faces)
+    length = np.linalg.norm(fn, axis=1, keepdims=True)
+    fn = np.divide(fn, length, out=np.zeros_like(fn), where=length > 0)
+    normals = np.zeros_like(vertices)
+    for k in range(3):
+        e1 = vertices[faces[:, (k + 1) % 3]] - vertices[faces[:, k]]
+        e2 = vertices[faces[:, (k + 2) % 3]] - vertices[faces[:, k]]
+        cos = np.einsum("ij,ij->i", e1, e2) / np.maximum(
+            np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300
+        )
+        angle = np.arccos(np.clip(cos, -1.0, 1.0))
+        np.add.at(normals, faces[:, k], fn * angle[:, None])
+    return _normalised(normals)
+
+
+def _normalised(v: np.ndarray) -> np.ndarray:
+    length = np.linalg.norm(v, axis=1, keepdims=True)
+    return np.divide(v, length, out=np.zeros_like(v), where=length > 1e-300)
+
+
+def transform_points(world_from_object: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 affine transform to points ``(N, 3)``."""
+    return points @ world_from_object[:3, :3].T + world_from_object[:3, 3]
+
+
+def transform_normals(world_from_object: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Transform normals ``(N, 3)`` by the inverse transpose, renormalised (zero stays zero)."""
+    normal_from = np.linalg.inv(world_from_object[:3, :3]).T
+    return _normalised(normals @ normal_from.T)
+
+
+def is_self_occlusion_free(vertices: np.ndarray, faces: np.ndarray) -> bool:
+    """True when no ray leaving the front of the mesh can hit the mesh again.
+
+    Holds exactly when every vertex lies on or behind the plane of every front face (a convex
+    solid with outward faces, or a planar patch). Checked against the convex hull's vertices;
+    a mesh too large for the bound is reported as possibly self-occluding (rays are traced).
+    """
+    if len(faces) == 0:
+        return True
+    fn = face_normals(vertices, faces)
+    length = np.linalg.norm(fn, axis=1)
+    keep = length > 0
+    fn, origin = fn[keep] / length[keep, None], vertices[faces[keep, 0]]
+    extent = float(np.ptp(vertices, axis=0).max()) or 1.0
+    tolerance = 1e-6 * extent
+    candidates = _hull_vertices(vertices)
+    if len(fn) * len(candidates) > _CONVEXITY_WORK_LIMIT:
+        return False
+    offsets = np.einsum("ij,ij->i", fn, origin)
+    step = max(1, int(4e6 // max(len(candidates), 1)))
+    for start in range(0, len(fn), step):
+        heights = candidates @ fn[start : start + step].T - offsets[start : start + step]
+        if heights.max() > tolerance:
+            return False
+    return True
+
+
+def _hull_vertices(vertices: np.ndarray) -> np.ndarray:
+    """Vertices of the convex hull (all vertices when the hull is degenerate, e.g. planar)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    unique = np.unique(vertices, axis=0)
+    if len(unique) < 4:
+        return unique
+    try:
+        return unique[ConvexHull(unique).vertices]
+    except QhullError:
+        return unique
+
+
+def can_occlude(points: np.ndarray, normals: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Whether any of ``boxes`` reaches above each point's tangent plane.
+
+    ``points, normals (P, 3)``; ``boxes (K, 2, 3)`` axis-aligned (min, max) corners.
+    Returns ``(P,) bool``: False means no part of any box lies in the open upper half-space of
+    the point, so nothing in those boxes can block a ray leaving the point's hemisphere.
+    """
+    if len(boxes) == 0:
+        return np.zeros(len(points), dtype=bool)
+    corners = np.stack(
+        [
+            np.stack([boxes[:, (i >> 0) & 1, 0], boxes[:, (i >> 1) & 1, 1], boxes[:, (i >> 2) & 1, 2]], -1)
+            for i in range(8)
+        ],
+        axis=1,
+    ).reshape(-1, 3)  # (K*8, 3)
+    reach = np.full(len(points), -np.inf)
+    step = max(1, int(4e6 // len(corners)))
+    extent = float(np.ptp(corners, axis=0).max()) or 1.0
+    for s in range(0, len(points), step):
+        p, n = points[s : s + step], normals[s : s + step]
+        heights = corners @ n.T - np.einsum("ij,ij->i", n, p)  # (K*8, chunk)
+        reach[s : s + step] = heights.max(axis=0)
+    return reach > 1e-7 * extent

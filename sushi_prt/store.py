@@ -1,0 +1,134 @@
+"""The results store: transfer sets saved per (object, PRT material index), written atomically.
+
+Layout of a bake folder::
+
+    manifest.json                     schema version, versions, seed, one entry per set
+    transfer/<object>.prt<index>.npz  'transfer' (V, C, n²) float32, 'meta' (JSON string)
+
+``transfer[v, c, i]`` is coefficient i = l² + l + m of channel c (C = 3 with Spectral(1), else 1)
+at vertex v of the object's mesh, in the mesh's own vertex order, world space; normalisation in
+:mod:`sushi_prt.transfer`. ``meta`` holds the schema version, sushi-prt/Mitsuba/Dr.Jit versions,
+the seed, the material's header settings, the content hash of every input that affects the set
+and bake statistics. Each file is written to a temporary name and renamed into place; the
+manifest is written last, so a reader that goes through it never sees a half-written bake.
+
+Public names: :data:`SCHEMA_VERSION`, :class:`TransferSet`, :func:`save_sets`, :func:`load_sets`,
+:func:`atomic_write`, :func:`versions`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["SCHEMA_VERSION", "TransferSet", "atomic_write", "load_sets", "save_sets", "versions"]
+
+SCHEMA_VERSION = 1
+MANIFEST = "manifest.json"
+
+
+@dataclass(frozen=True, eq=False)
+class TransferSet:
+    """The transfer of one object for one PRT material index."""
+
+    object: str
+    prt_index: int
+    transfer: np.ndarray  # (V, C, n²) float32
+    meta: dict
+
+    @property
+    def file_name(self) -> str:
+        return f"transfer/{self.object}.prt{self.prt_index}.npz"
+
+
+def versions() -> dict[str, str]:
+    """Versions of sushi-prt and the libraries that affect results."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for package in ("sushi-prt", "mitsuba", "drjit", "numpy"):
+        try:
+            out[package] = version(package)
+        except PackageNotFoundError:
+            out[package] = "unknown"
+    return out
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> None:
+    """Call ``write(tmp_path)``, then rename the temporary file onto ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_sets(out: str | os.PathLike, sets: Iterable[TransferSet], bake_meta: dict) -> Path:
+    """Write ``sets`` and the manifest into folder ``out``; returns the manifest path."""
+    out = Path(out)
+    entries = []
+    for ts in sets:
+        if not np.all(np.isfinite(ts.transfer)):
+            raise ValueError(f"refusing to save non-finite transfer of {ts.object}/{ts.prt_index}")
+        meta_text = json.dumps(ts.meta, sort_keys=True)
+
+        def write(tmp, ts=ts, meta_text=meta_text):
+            with open(tmp, "wb") as stream:
+                np.savez(stream, transfer=ts.transfer, meta=np.array(meta_text))
+
+        atomic_write(out / ts.file_name, write)
+        entries.append(
+            {
+                "object": ts.object,
+                "prt_index": ts.prt_index,
+                "file": ts.file_name,
+                "shape": list(ts.transfer.shape),
+                "input_hash": ts.meta.get("input_hash"),
+            }
+        )
+    manifest = dict(bake_meta, schema_version=SCHEMA_VERSION, sets=entries)
+    text = json.dumps(manifest, indent=2, sort_keys=True)
+    atomic_write(out / MANIFEST, lambda tmp: Path(tmp).write_text(text))
+    return out / MANIFEST
+
+
+def load_sets(out: str | os.PathLike) -> tuple[list[TransferSet], dict]:
+    """Read a bake folder written by :func:`save_sets`: (sets, manifest)."""
+    out = Path(out)
+    path = out / MANIFEST
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(f"not a sushi-prt bake folder: {exc}", file=str(path)) from exc
+    if manifest.get("schema_version") != SCHEMA_VERSION:
+        raise InputError(
+            f"schema version {manifest.get('schema_version')} is not {SCHEMA_VERSION}",
+            file=str(path),
+            field="schema_version",
+        )
+    sets = []
+    for entry in manifest["sets"]:
+        with np.load(out / entry["file"], allow_pickle=False) as data:
+            sets.append(
+                TransferSet(
+                    entry["object"],
+                    int(entry["prt_index"]),
+                    data["transfer"],
+                    json.loads(str(data["meta"])),
+                )
+            )
+    return sets, manifest

@@ -1,0 +1,87 @@
+"""The transfer normalisation: the one place that defines what a transfer vector means.
+
+For a surface point with unit normal n, visibility V and diffuse reflectance ρ,
+
+    t_i = (ρ/π) ∫ Y_i(s) V(s) max(n·s, 0) ds        (index i = l² + l + m)
+
+so the exit radiance under distant lighting L(s) = Σ_i L_i Y_i(s) is Σ_i L_i t_i, and an
+unoccluded point with ρ = 1 under L ≡ 1 gives exactly 1 (D3DX: "the simulator divides the
+transfer coefficients by π").
+
+Shadowed transfer is the analytic unoccluded transfer minus the estimated occluded part (a
+control variate, estimated by :mod:`mitsuba_plugins.prt_transfer`):
+
+    t_i = ρ [ u_i(n) − o_i ],   u_i(n) = Â_l Y_i(n) / π,   o_i = (1/π) ∫ Y_i (1 − V) max(n·s, 0) ds
+
+Shapes: visibility transfer ``(P, n²)``; transfer with albedo ``(P, C, n²)`` with C = 3 for
+Spectral(1) and C = 1 otherwise (ρ reduced to luminance with D3DX's weights).
+
+Public names: :data:`LUMINANCE_WEIGHTS`, :func:`unoccluded_transfer`,
+:func:`shadowed_transfer`, :func:`apply_albedo`, :func:`exit_radiance`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import sh
+
+__all__ = [
+    "LUMINANCE_WEIGHTS",
+    "apply_albedo",
+    "exit_radiance",
+    "shadowed_transfer",
+    "unoccluded_transfer",
+]
+
+LUMINANCE_WEIGHTS = np.array([0.2125, 0.7154, 0.0721])  # D3DX's RGB -> luminance
+
+
+def unoccluded_transfer(normals: np.ndarray, order: int) -> np.ndarray:
+    """Exact transfer of unoccluded points with ρ = 1: ``(P, order**2) float64``.
+
+    Zero-length normals (vertices no face references) give zero transfer.
+    """
+    normals = np.asarray(normals, dtype=np.float64)
+    valid = np.linalg.norm(normals, axis=1) > 0.5
+    out = np.zeros((len(normals), order * order))
+    if valid.any():
+        out[valid] = sh.clamped_cosine_projection(normals[valid], order) / np.pi
+    return out
+
+
+def shadowed_transfer(
+    normals: np.ndarray, occluded: np.ndarray | None, order: int
+) -> np.ndarray:
+    """Visibility transfer (ρ = 1) ``(P, n²) float64``: unoccluded minus the occluded estimate.
+
+    ``occluded (P, n²)`` or None for points with no possible occluder.
+    """
+    transfer = unoccluded_transfer(normals, order)
+    if occluded is not None:
+        transfer -= np.asarray(occluded, dtype=np.float64)
+    return transfer
+
+
+def apply_albedo(visibility: np.ndarray, albedo: np.ndarray, spectral: bool) -> np.ndarray:
+    """Multiply ρ in: ``visibility (P, n²)``, ``albedo (P, 3)`` linear RGB -> ``(P, C, n²)``."""
+    albedo = np.asarray(albedo, dtype=np.float64)
+    if not spectral:
+        albedo = (albedo @ LUMINANCE_WEIGHTS)[:, None]
+    return albedo[:, :, None] * visibility[:, None, :]
+
+
+def exit_radiance(transfer: np.ndarray, lighting: np.ndarray) -> np.ndarray:
+    """Σ_i L_i t_i: ``transfer (P, C, n²)`` with ``lighting (3, m²)``, m >= n -> ``(P, 3)``.
+
+    Lighting of a higher order is truncated to the transfer's order (orthonormal basis).
+    Mono transfer (C = 1) is applied to each colour channel.
+    """
+    n2 = transfer.shape[-1]
+    if lighting.shape[-1] < n2:
+        raise ValueError(
+            f"lighting has {lighting.shape[-1]} SH coefficients, transfer needs {n2}"
+        )
+    return np.einsum("pcn,kn->pk", transfer, lighting[:, :n2]) if transfer.shape[1] == 1 else (
+        np.einsum("pcn,cn->pc", transfer, lighting[:, :n2])
+    )
