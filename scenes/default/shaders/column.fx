@@ -1,0 +1,10 @@
+// Columns: exported with no blocker (the talk's "column exported with no blocker": the floor
+// does not shadow them, PRT material 1), and blockers of the floor's simulation (material 0).
+/*PRT
+PrtReceiver1 SHOrder(4) Rays(512) DiffuseCoef(cStone)
+PrtBlocker0
+*/
+
+float3 cStone <string UIWidget = "Color";> = {0.82, 0.8, 0.76};
+
+float4 main(float4 prt : COLOR0) : COLOR { return prt; }

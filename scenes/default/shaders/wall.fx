@@ -1,0 +1,8 @@
+// Back wall: shares PRT material 0 with the floor, so floor and wall shadow each other.
+/*PRT
+PrtReceiver0 SHOrder(4) Rays(512) Spectral(1) DiffuseCoef(cPlaster)
+*/
+
+float3 cPlaster <string UIWidget = "Color";> = {0.75, 0.7, 0.62};
+
+float4 main(float4 prt : COLOR0) : COLOR { return prt; }
