@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# Set up sushi-prt on Debian/Ubuntu: a libLLVM Dr.Jit can use, a virtual environment at .venv
+# with the project installed editable (with its test dependencies). Idempotent; run as root on a
+# fresh machine (apt-get is used only for what is missing).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+say() { printf 'setup: %s\n' "$*"; }
+fail() { printf 'setup: error: %s\n' "$*" >&2; exit 1; }
+
+have_llvm() {
+  # Dr.Jit 1.5's llvm backend needs libLLVM >= 16 (14/15 abort with "Cannot select ... fminimum").
+  local f v
+  for f in /usr/lib/*-linux-gnu/libLLVM*.so* /usr/lib64/libLLVM*.so* /usr/lib/llvm-*/lib/libLLVM*.so* \
+           /usr/lib/libLLVM*.so* /usr/local/lib/libLLVM*.so*; do
+    [ -e "$f" ] || continue
+    v=$(basename "$f" | sed -nE 's/^libLLVM[-.]?(so\.)?([0-9]+).*/\2/p')
+    [ -n "$v" ] && [ "$v" -ge 16 ] && return 0
+  done
+  return 1
+}
+
+apt_install() {
+  if [ "$(id -u)" != 0 ] || ! command -v apt-get >/dev/null; then
+    fail "need the Debian packages: $* — install them (as root: apt-get install $*) and re-run"
+  fi
+  say "apt-get install $*"
+  if [ -z "${SUSHI_PRT_APT_UPDATED:-}" ]; then
+    DEBIAN_FRONTEND=noninteractive apt-get update -qq || fail "apt-get update failed"
+    export SUSHI_PRT_APT_UPDATED=1
+  fi
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "$@" >/dev/null \
+    || fail "apt-get install $* failed"
+}
+
+if ! have_llvm; then
+  apt_install libllvm19
+  have_llvm || fail "no libLLVM >= 16 after installing libllvm19; set DRJIT_LIBLLVM_PATH to one"
+fi
+
+PYTHON=${PYTHON:-python3}
+command -v "$PYTHON" >/dev/null || apt_install python3
+if [ ! -x .venv/bin/python ]; then
+  if ! "$PYTHON" -m venv .venv 2>/dev/null; then
+    rm -rf .venv
+    apt_install python3-venv
+    "$PYTHON" -m venv .venv || fail "cannot create a virtual environment with $PYTHON"
+  fi
+fi
+
+stamp=.venv/.sushi-prt-installed
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+  say "installing sushi-prt and its dependencies into .venv"
+  .venv/bin/python -m pip install --quiet --upgrade pip
+  .venv/bin/python -m pip install --quiet -e '.[test]'
+  touch "$stamp"
+fi
+.venv/bin/python -c "import sushi_prt.backend as b; b.mitsuba()" \
+  || fail "sushi-prt is installed but Mitsuba/Dr.Jit cannot start (see the message above)"
+say "ready (.venv)"

@@ -1,0 +1,116 @@
+"""``sushi-prt``: the command-line front end over the library.
+
+Subcommands::
+
+    sushi-prt bake SCENE.toml --out DIR [--seed N]      first pass: simulate and save transfer
+    sushi-prt relight SCENE.toml DIR [--out DIR2]       light the bake, write PLYs and preview.png
+    sushi-prt demo [--out DIR]                          bake and relight the bundled default scene
+
+Errors of the input (header, scene, mesh) print one located message and exit with status 2;
+options that are parsed but not implemented yet exit with status 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+from . import BakeResult, Scene, bake
+from .errors import InputError, NotSupportedYetError, SushiPrtError
+
+DEFAULT_SCENE = Path(__file__).resolve().parents[1] / "scenes" / "default" / "hall.toml"
+
+log = logging.getLogger("sushi_prt")
+
+
+def _progress_bar(enabled: bool):
+    if not enabled:
+        return None, lambda: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=0, unit="pt", desc="simulating", leave=False, dynamic_ncols=True)
+
+    def update(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    return update, bar.close
+
+
+def _bake(scene_path: Path, out: Path, seed: int, progress: bool) -> BakeResult:
+    scene = Scene.load(scene_path)
+    update, close = _progress_bar(progress)
+    start = time.perf_counter()
+    try:
+        result = bake(scene, out=out, seed=seed, progress=update)
+    finally:
+        close()
+    seconds = time.perf_counter() - start
+    rays = sum(ts.meta["stats"]["rays_traced"] for ts in result.sets.values())
+    print(f"baked {len(result.sets)} transfer sets of {scene.name!r} in {seconds:.2f} s "
+          f"({rays / 1e6:.1f} M rays) -> {out}")
+    for (name, index), ts in sorted(result.sets.items(), key=lambda kv: (kv[0][1], kv[0][0])):
+        stats = ts.meta["stats"]
+        print(f"  PRT {index}  {name:<20} {ts.meta['header']:<60} "
+              f"{stats['points']:>6} pts  {stats['analytic_points']:>6} analytic")
+    return result
+
+
+def _relight(scene_path: Path, bake_dir: Path, out: Path) -> None:
+    from .relight import relight, write_outputs
+
+    scene = Scene.load(scene_path)
+    result = BakeResult.load(bake_dir)
+    written = write_outputs(scene, relight(scene, result), out)
+    print(f"relit {len(written) - 1} objects -> {out} (preview: {out / 'preview.png'})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="sushi-prt", description=__doc__.split("\n")[0])
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p_bake = sub.add_parser("bake", help="simulate transfer and save it")
+    p_bake.add_argument("scene", type=Path)
+    p_bake.add_argument("--out", type=Path, required=True, help="bake folder to write")
+    p_bake.add_argument("--seed", type=int, default=0)
+    p_bake.add_argument("--no-progress", action="store_true")
+
+    p_relight = sub.add_parser("relight", help="light a bake with the scene's light groups")
+    p_relight.add_argument("scene", type=Path)
+    p_relight.add_argument("bake_dir", type=Path)
+    p_relight.add_argument("--out", type=Path, default=None, help="default: BAKE_DIR/relit")
+
+    p_demo = sub.add_parser("demo", help="bake and relight the bundled default scene")
+    p_demo.add_argument("--out", type=Path, default=Path("build/hall"))
+    p_demo.add_argument("--seed", type=int, default=0)
+
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        if args.command == "bake":
+            _bake(args.scene, args.out, args.seed, progress=not args.no_progress)
+        elif args.command == "relight":
+            _relight(args.scene, args.bake_dir, args.out or args.bake_dir / "relit")
+        else:
+            _bake(DEFAULT_SCENE, args.out, args.seed, progress=sys.stderr.isatty())
+            _relight(DEFAULT_SCENE, args.out, args.out / "relit")
+    except InputError as exc:
+        print(f"sushi-prt: error: {exc}", file=sys.stderr)
+        return 2
+    except NotSupportedYetError as exc:
+        print(f"sushi-prt: not supported yet: {exc}", file=sys.stderr)
+        return 3
+    except SushiPrtError as exc:
+        print(f"sushi-prt: error: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
