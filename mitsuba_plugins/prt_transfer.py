@@ -58,8 +58,9 @@ __all__ = ["PrtTransferIntegrator", "register", "RADIANCE_ATTRIBUTE"]
 PLUGIN_NAME = "prt_transfer"
 RADIANCE_ATTRIBUTE = "vertex_prt_radiance"
 LANES_PER_POINT = 16  # one Embree packet per point
-# Ray origins move off the surface along the normal by this fraction of (|x|_inf + scene extent):
-# ~250 float32 ulps of the coordinates, scale invariant, far below any feature of the scene.
+# Ray origins move off the surface along the normal by the caller's per-point offset (a fraction
+# of the local feature size) plus this fraction of |x|_inf: ~250 float32 ulps of the coordinates,
+# which covers the rounding of ray-triangle tests at any scale.
 ORIGIN_OFFSET = 2.0**-15
 _GOLDEN_U32 = 2654435769  # 2^32 / golden ratio
 
@@ -87,20 +88,23 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         positions: np.ndarray,
         normals: np.ndarray,
         point_ids: np.ndarray,
+        offsets: np.ndarray | None = None,
         stream: int = 0,
     ) -> np.ndarray:
         """Occluded part of the transfer, ``(P, sh_order**2) float32`` (module docstring).
 
         ``positions, normals (P, 3)`` world space, unit normals; ``point_ids (P,)`` stable ids
-        that, with ``stream`` and the seed, fix each point's directions (independent of chunking).
+        that, with ``stream`` and the seed, fix each point's directions (independent of
+        chunking); ``offsets (P,)`` how far to lift each ray origin along the normal, on top of
+        the float-precision term (default 0).
         """
         count = len(positions)
         n2 = self.sh_order**2
         out = np.empty((count, n2), dtype=np.float32)
         if count == 0:
             return out
-        bbox = scene.bbox()
-        extent = float(dr.max(bbox.max - bbox.min)) if bbox.valid() else 1.0
+        if offsets is None:
+            offsets = np.zeros(count)
         key = _stream_key(self.seed, stream)
         step = self.points_per_launch()
         for start in range(0, count, step):
@@ -110,16 +114,16 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
                 _device_vector(mi.Point3f, positions[start:stop]),
                 _device_vector(mi.Vector3f, normals[start:stop]),
                 _device_array(mi.UInt32, point_ids[start:stop].astype(np.uint32)),
+                _device_array(mi.Float, offsets[start:stop].astype(np.float32)),
                 dr.opaque(mi.UInt32, self.rays),
                 dr.opaque(mi.UInt32, key),
-                dr.opaque(mi.Float, ORIGIN_OFFSET * extent),
             )
             out[start:stop] = np.stack([np.asarray(s) for s in sums], axis=1) / self.rays
             self.rays_traced += (stop - start) * self.rays
         return out
 
     @dr.syntax
-    def _launch(self, scene, position, normal, point_id, n_rays, key, offset_base):
+    def _launch(self, scene, position, normal, point_id, lift, n_rays, key):
         n2 = self.sh_order**2
         # ---- per-lane set-up: 16 lanes per point -------------------------------------------
         lane = dr.arange(mi.UInt32, dr.width(point_id) * LANES_PER_POINT)
@@ -130,7 +134,7 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         pid = dr.gather(mi.UInt32, point_id, point)
         shift_u = mi.sample_tea_float32(pid, key, 6)
         shift_v = mi.sample_tea_32(pid, key ^ 0x9E3779B9, 6)[0]
-        offset = offset_base + ORIGIN_OFFSET * dr.max(dr.abs(x))
+        offset = dr.gather(mi.Float, lift, point) + ORIGIN_OFFSET * dr.max(dr.abs(x))
         origin = x + frame.n * offset
         inv_n = dr.rcp(mi.Float(n_rays))
         n_iter = (n_rays + (LANES_PER_POINT - 1)) // LANES_PER_POINT

@@ -28,6 +28,7 @@ __all__ = [
     "can_occlude",
     "is_self_occlusion_free",
     "load_mesh",
+    "mean_edge_length",
     "transform_normals",
     "transform_points",
     "vertex_normals",
@@ -143,6 +144,20 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
         angle = np.arccos(np.clip(cos, -1.0, 1.0))
         np.add.at(normals, faces[:, k], fn * angle[:, None])
     return _normalised(normals)
+
+
+def mean_edge_length(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Mean length of the edges at each vertex ``(V,)`` (each face edge counted per face; 0 for
+    unreferenced vertices): the local feature size of the mesh."""
+    total = np.zeros(len(vertices))
+    count = np.zeros(len(vertices))
+    for k in range(3):
+        a, b = faces[:, k], faces[:, (k + 1) % 3]
+        length = np.linalg.norm(vertices[b] - vertices[a], axis=1)
+        for end in (a, b):
+            np.add.at(total, end, length)
+            np.add.at(count, end, 1.0)
+    return np.divide(total, count, out=np.zeros_like(total), where=count > 0)
 
 
 def _normalised(v: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bake import BakeResult
+from .preprocess import BakeResult
 from .config.scene import Camera, LightGroup, Scene
 from .errors import SceneError
 from .mesh import transform_points

@@ -30,6 +30,7 @@ from .config.scene import Scene, SceneObject
 from .mesh import (
     can_occlude,
     is_self_occlusion_free,
+    mean_edge_length,
     transform_normals,
     transform_points,
     vertex_normals,
@@ -46,6 +47,10 @@ __all__ = [
 ]
 
 DEFAULT_CHUNK_POINTS = 32768
+# Ray origins are lifted along the normal by this fraction of the mean length of the vertex's
+# edges (plus a float-precision term in the integrator): far below the mesh's features, so the
+# sky seen through an opening does not grow, yet above the facets of a curved surface.
+ORIGIN_EDGE_FRACTION = 1e-4
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,6 +81,7 @@ class SimulationUnit:
     shapes: tuple[Shape, ...]  # everything that can occlude in this simulation
     positions: np.ndarray  # (P, 3) world space
     normals: np.ndarray  # (P, 3) unit
+    offsets: np.ndarray  # (P,) ray-origin lift along the normal
     point_ids: np.ndarray  # (P,) vertex indices in the receiver's mesh (seed the sequences)
     sh_order: int
     rays: int
@@ -96,6 +102,7 @@ class SimulationUnit:
             "receiver": np.array(self.receiver),
             "positions": self.positions,
             "normals": self.normals,
+            "offsets": self.offsets,
             "point_ids": self.point_ids,
         }
         for k, shape in enumerate(self.shapes):
@@ -113,7 +120,7 @@ class SimulationUnit:
             for k in range(n_shapes)
         )
         return cls(prt_index, str(arrays["receiver"]), shapes, arrays["positions"],
-                   arrays["normals"], arrays["point_ids"], sh_order, rays, seed)
+                   arrays["normals"], arrays["offsets"], arrays["point_ids"], sh_order, rays, seed)
 
 
 @dataclass(frozen=True, eq=False)
@@ -184,6 +191,7 @@ def plan_simulation(scene: Scene, prt_index: int, seed: int = 0,
             traced = np.ones(len(shape.vertices), dtype=bool)
         traced &= np.linalg.norm(normals, axis=1) > 0.5  # undefined normals get zero transfer
         plan = ReceiverPlan(obj, shape.vertices, normals, traced)
+        offsets = ORIGIN_EDGE_FRACTION * mean_edge_length(shape.vertices, shape.faces)
         ids = np.flatnonzero(traced)
         for start in range(0, len(ids), chunk_points):
             chunk = ids[start : start + chunk_points]
@@ -194,6 +202,7 @@ def plan_simulation(scene: Scene, prt_index: int, seed: int = 0,
                     shapes=shapes,
                     positions=shape.vertices[chunk],
                     normals=normals[chunk],
+                    offsets=offsets[chunk],
                     point_ids=chunk.astype(np.uint32),
                     sh_order=material.sh_order,
                     rays=material.rays,
@@ -248,6 +257,6 @@ def run_unit(unit: SimulationUnit) -> UnitResult:
     integrator = make_integrator(unit.sh_order, unit.rays, unit.seed)
     scene = _mitsuba_scene(unit.shapes)
     occluded = integrator.occluded_projection(
-        scene, unit.positions, unit.normals, unit.point_ids, stream=unit.stream
+        scene, unit.positions, unit.normals, unit.point_ids, unit.offsets, stream=unit.stream
     )
     return UnitResult(occluded, integrator.rays_traced)

@@ -31,7 +31,7 @@ from . import store
 from .config.header import PrtMaterial, check_supported, ignored_options
 from .config.scene import Scene, SceneObject
 from .errors import InputError, SushiPrtError
-from .simulate import plan_simulation, run_unit
+from .simulate import DEFAULT_CHUNK_POINTS, plan_simulation, run_unit
 from .transfer import apply_albedo, shadowed_transfer
 
 __all__ = ["BakeResult", "albedo_of", "bake", "check_scene"]
@@ -47,6 +47,7 @@ class BakeResult:
     def __init__(self, sets: list[store.TransferSet], meta: dict):
         self.sets = {(ts.object, ts.prt_index): ts for ts in sets}
         self.meta = meta
+        self.seconds: dict[tuple[str, int], float] = {}  # wall-clock time per set (not saved)
 
     def transfer(self, name: str, index: int = 0) -> np.ndarray:
         """``(V, C, order**2) float32`` transfer of object ``name`` for PRT material ``index``."""
@@ -112,15 +113,26 @@ def bake(
     out: str | os.PathLike | None = None,
     seed: int = 0,
     progress: Progress | None = None,
+    chunk_points: int = DEFAULT_CHUNK_POINTS,
 ) -> BakeResult:
-    """Simulate every PRT material index of ``scene``; save into ``out`` when given."""
+    """Simulate every PRT material index of ``scene``; save into ``out`` when given.
+
+    ``seed`` fixes every ray: the same inputs and seed give identical bytes, whatever
+    ``chunk_points`` (points per simulation unit) is. ``progress(done, total)`` is called after
+    each unit with counts of traced points. Wall-clock seconds per set are in
+    ``result.seconds`` (kept out of the saved metadata so that bakes are reproducible).
+    """
     check_scene(scene)
     if not isinstance(seed, int) or not 0 <= seed < 2**32:
         raise ValueError(f"seed must be an integer in [0, 2^32), got {seed!r}")
-    plans = [plan_simulation(scene, index, seed=seed) for index in scene.prt_indices()]
+    plans = [
+        plan_simulation(scene, index, seed=seed, chunk_points=chunk_points)
+        for index in scene.prt_indices()
+    ]
     total = sum(int(r.traced.sum()) for p in plans for r in p.receivers)
     done = 0
     sets = []
+    seconds = {}
     for plan in plans:
         for receiver in plan.receivers:
             obj = receiver.obj
@@ -144,8 +156,8 @@ def bake(
                 "traced_points": int(receiver.traced.sum()),
                 "analytic_points": int((~receiver.traced).sum()),
                 "rays_traced": rays,
-                "seconds": time.perf_counter() - start,
             }
+            seconds[(obj.name, plan.prt_index)] = time.perf_counter() - start
             meta = {
                 "schema_version": store.SCHEMA_VERSION,
                 "versions": store.versions(),
@@ -162,6 +174,7 @@ def bake(
             log.info("%s / PRT %d: %s", obj.name, plan.prt_index, stats)
             sets.append(store.TransferSet(obj.name, plan.prt_index, transfer, meta))
     result = BakeResult(sets, {"seed": seed, "scene": scene.name, "versions": store.versions()})
+    result.seconds = seconds
     if out is not None:
         result.save(out)
     return result

@@ -1,0 +1,50 @@
+"""Shared test helpers: small meshes built in numpy, and Mitsuba set up once."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope="session")
+def mi():
+    """Mitsuba with sushi-prt's variant and plugins."""
+    from sushi_prt.backend import mitsuba
+
+    return mitsuba()
+
+
+def grid_plane(size: float = 2.0, n: int = 8, y: float = 0.0):
+    """A subdivided square in the plane y = const, front face +y: (vertices, faces)."""
+    xs = np.linspace(-size / 2, size / 2, n + 1)
+    x, z = np.meshgrid(xs, xs, indexing="ij")
+    vertices = np.stack([x.ravel(), np.full(x.size, y), z.ravel()], axis=1)
+    idx = np.arange(len(vertices)).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    faces = np.concatenate([np.stack([a, d, c], 1), np.stack([a, c, b], 1)])
+    return vertices, faces
+
+
+def icosphere(subdivisions: int = 3, radius: float = 1.0, centre=(0.0, 0.0, 0.0)):
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    return np.asarray(sphere.vertices) + np.asarray(centre), np.asarray(sphere.faces)
+
+
+def annulus(inner: float, outer: float, height: float, segments: int = 256):
+    """A flat ring at y = height: (vertices, faces). Radii grow geometrically from ``inner`` to
+    ``outer`` so that no triangle is needle-thin (long slivers leak rays through shared edges)."""
+    angle = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    ring = np.stack([np.cos(angle), np.zeros_like(angle), np.sin(angle)], axis=1)
+    step = 1.0 + 2 * np.pi / segments  # radial step ~ tangential step: near-square quads
+    radii = inner * step ** np.arange(int(np.ceil(np.log(outer / inner) / np.log(step))) + 1)
+    radii[-1] = max(radii[-1], outer)
+    vertices = np.concatenate([ring * r for r in radii]) + [0.0, height, 0.0]
+    i = np.arange(segments)
+    j = (i + 1) % segments
+    faces = []
+    for k in range(len(radii) - 1):
+        a, b = k * segments, (k + 1) * segments
+        faces += [np.stack([a + i, a + j, b + j], 1), np.stack([a + i, b + j, b + i], 1)]
+    return vertices, np.concatenate(faces)

@@ -1,0 +1,218 @@
+"""The transfer simulation against closed forms and an independent brute-force estimate.
+
+Closed forms: the unoccluded clamped-cosine transfer (quadrature of the definition), a point that
+sees the sky only through a circular opening (zonal integrals of scipy's Legendre polynomials),
+a point enclosed by a blocker (zero). Brute force: uniform random sphere directions with 64x the
+rays, float64 accumulation, through Mitsuba's ray_test only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import annulus, grid_plane, icosphere
+
+import sushi_prt
+from sushi_prt import sh
+from sushi_prt.transfer import unoccluded_transfer
+
+special = pytest.importorskip("scipy.special")
+integrate = pytest.importorskip("scipy.integrate")
+
+TOL = {
+    "analytic": 1e-6,  # float32 storage of exactly computed values
+    "enclosed_dc": 1e-6,  # DC of a fully occluded point: exact by construction
+    "enclosed": 2e-3,  # higher bands of a fully occluded point: QMC error at 1024 rays
+    "cone": 1e-3,  # point under an opening, 4096 rays, vs the closed form (measured 3e-4)
+    "brute_sigma": 5.0,  # brute force vs ours, in brute-force standard errors ...
+    "brute_floor": 2e-3,  # ... plus our own error at 1024 rays
+}
+
+UP_TO_Z = {"rotate_deg": [90, 0, 0]}  # maps the +y plane of grid_plane onto +z
+
+
+def quadrature_unoccluded(normal: np.ndarray, order: int) -> np.ndarray:
+    """(1/π) ∫ Y_i(s) max(n·s, 0) ds by Gauss–Legendre (cos θ) × uniform φ, float64."""
+    x, w = np.polynomial.legendre.leggauss(200)
+    phi = (np.arange(400) + 0.5) * 2 * np.pi / 400
+    ct, ph = np.meshgrid(x, phi, indexing="ij")
+    st = np.sqrt(1 - ct**2)
+    dirs = np.stack([st * np.cos(ph), st * np.sin(ph), ct], -1).reshape(-1, 3)
+    weights = (w[:, None] * np.full(400, 2 * np.pi / 400)).ravel()
+    integrand = np.maximum(dirs @ normal, 0.0) * weights
+    return sh.eval_basis(dirs, order).T @ integrand / np.pi
+
+
+def test_unoccluded_plane_is_the_clamped_cosine_exactly():
+    scene = sushi_prt.Scene()
+    v, f = grid_plane(2.0, 6)
+    scene.add_object("plane", mesh=(v, f), shader="PrtReceiver0 SHOrder(6) Rays(64)",
+                     transform={"rotate_deg": [30, 0, 20]})
+    result = sushi_prt.bake(scene)
+    t = result.transfer("plane", 0)
+    assert t.shape == (len(v), 1, 36) and t.dtype == np.float32
+    normal = scene.objects["plane"].world_from_object[:3, :3] @ [0.0, 1.0, 0.0]
+    expected = quadrature_unoccluded(normal, 6)
+    err = np.abs(t[:, 0, :] - expected).max()
+    assert err < 5e-5, f"plane transfer vs quadrature: max error {err:.2e}"
+    # and to float32 rounding against the closed form Â_l Y_lm(n) / π
+    closed = sh.convolution_weights(6)[sh.degrees(6)] * sh.eval_basis(normal, 6) / np.pi
+    assert np.abs(t[:, 0, :] - closed).max() < TOL["analytic"]
+    # L ≡ 1 (L_00 = √(4π)) gives exit radiance 1
+    assert abs(float(t[0, 0, 0]) * np.sqrt(4 * np.pi) - 1.0) < TOL["analytic"]
+    assert result.stats("plane", 0)["rays_traced"] == 0
+
+
+def test_convex_object_alone_traces_no_rays(monkeypatch):
+    import sushi_prt.preprocess as bake_module
+
+    def no_rays(unit):
+        raise AssertionError(f"{unit.receiver}: a convex receiver alone must trace no rays")
+
+    monkeypatch.setattr(bake_module, "run_unit", no_rays)
+    scene = sushi_prt.Scene()
+    v, f = icosphere(3)
+    scene.add_object("ball", mesh=(v, f), shader="PrtReceiver0 SHOrder(4)")
+    result = sushi_prt.bake(scene)
+    stats = result.stats("ball", 0)
+    assert stats["rays_traced"] == 0 and stats["analytic_points"] == len(v)
+    from sushi_prt.mesh import vertex_normals
+
+    normals = vertex_normals(v, f)
+    assert np.abs(normals - v / np.linalg.norm(v, axis=1, keepdims=True)).max() < 0.01
+    expected = unoccluded_transfer(normals, 4)
+    assert np.abs(result.transfer("ball", 0)[:, 0] - expected).max() < TOL["analytic"]
+
+
+def test_point_enclosed_by_a_blocker_has_zero_transfer():
+    scene = sushi_prt.Scene()
+    v, f = grid_plane(0.2, 2)
+    scene.add_object("patch", mesh=(v, f), shader="PrtReceiver0 SHOrder(4) Rays(1024)")
+    bv, bf = icosphere(3, radius=3.0)
+    scene.add_object("shell", mesh=(bv, bf), shader="PrtBlocker0")
+    result = sushi_prt.bake(scene)
+    t = result.transfer("patch", 0)[:, 0, :]
+    assert np.abs(t[:, 0]).max() < TOL["enclosed_dc"], f"DC {np.abs(t[:, 0]).max():.2e}"
+    assert np.abs(t).max() < TOL["enclosed"], f"max |t| {np.abs(t).max():.2e}"
+    stats = result.stats("patch", 0)
+    assert stats["rays_traced"] == len(v) * 1024
+    with pytest.raises(KeyError):
+        result.transfer("shell", 0)  # blockers never reach the output
+
+
+def cone_transfer(half_angle: float, order: int) -> np.ndarray:
+    """Transfer of a point with normal +z that sees only the cone of ``half_angle`` about +z."""
+    out = np.zeros(order * order)
+    for l in range(order):  # noqa: E741 - SH degree
+        integral, _ = integrate.quad(
+            lambda t, l=l: special.eval_legendre(l, t) * t, np.cos(half_angle), 1.0
+        )
+        out[l * l + l] = 2.0 * np.sqrt((2 * l + 1) / (4 * np.pi)) * integral
+    return out
+
+
+def test_point_under_an_opening_matches_the_closed_form():
+    height, half_angle = 1.0, np.radians(40.0)
+    scene = sushi_prt.Scene()
+    v, f = grid_plane(0.02, 2)  # its centre vertex (index 4) sits on the axis
+    scene.add_object("patch", mesh=(v, f), shader="PrtReceiver0 SHOrder(6) Rays(4096)",
+                     transform=UP_TO_Z)
+    av, af = annulus(height * np.tan(half_angle), 200.0 * height, height, segments=512)
+    av = av[:, [0, 2, 1]]  # ring in the plane z = height
+    scene.add_object("ceiling", mesh=(av, af), shader="PrtBlocker0")
+    t = sushi_prt.bake(scene).transfer("patch", 0)[4, 0, :]
+    expected = cone_transfer(half_angle, 6)
+    err = np.abs(t - expected)
+    assert err.max() < TOL["cone"], (
+        f"max error {err.max():.2e} at coefficient {err.argmax()}: "
+        f"ours {t[err.argmax()]:.5f} vs closed form {expected[err.argmax()]:.5f}"
+    )
+
+
+def brute_force_transfer(mi, shapes, points, normals, order, rays, seed=1):
+    """Uniform sphere directions, V(s) from Mitsuba's ray_test, float64: (P, n²) and sigma."""
+    from sushi_prt.simulate import _mitsuba_scene
+
+    scene = _mitsuba_scene(shapes)
+    rng = np.random.default_rng(seed)
+    extent = float(np.ptp(np.concatenate([s.vertices for s in shapes]), axis=0).max())
+    means, sigmas = [], []
+    for x, n in zip(points, normals):
+        d = rng.normal(size=(rays, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        cos = d @ n
+        origin = np.broadcast_to(x + n * 1e-4 * extent, d.shape)
+        ray = mi.Ray3f(mi.Point3f(np.ascontiguousarray(origin.T, np.float32)),
+                       mi.Vector3f(np.ascontiguousarray(d.T, np.float32)))
+        visible = ~np.asarray(scene.ray_test(ray), dtype=bool)
+        samples = sh.eval_basis(d, order) * (4.0 * np.maximum(cos, 0.0) * visible)[:, None]
+        means.append(samples.mean(axis=0))
+        sigmas.append(samples.std(axis=0) / np.sqrt(rays))
+    return np.array(means), np.array(sigmas)
+
+
+def test_occluded_scene_matches_brute_force(mi):
+    import trimesh
+
+    scene = sushi_prt.Scene()
+    torus = trimesh.creation.torus(0.8, 0.3, major_sections=48, minor_sections=24)
+    scene.add_object("torus", mesh=(torus.vertices, torus.faces),
+                     shader="PrtReceiver0 SHOrder(4) Rays(1024)", transform={"rotate_deg": [90, 0, 0]})
+    v, f = grid_plane(4.0, 8, y=-0.31)
+    scene.add_object("floor", mesh=(v, f), shader="PrtReceiver0 SHOrder(3) Rays(1024)")
+    result = sushi_prt.bake(scene)
+    from sushi_prt.simulate import plan_simulation
+
+    plan = plan_simulation(scene, 0)
+    rng = np.random.default_rng(3)
+    for receiver in plan.receivers:
+        name = receiver.obj.name
+        order = receiver.obj.shader.receiver(0).sh_order
+        pick = rng.choice(len(receiver.positions), size=24, replace=False)
+        ref, sigma = brute_force_transfer(mi, plan.shapes, receiver.positions[pick],
+                                          receiver.normals[pick], order, rays=65536)
+        ours = result.transfer(name, 0)[pick, 0, :]
+        bound = TOL["brute_sigma"] * sigma + TOL["brute_floor"]
+        worst = np.unravel_index(np.argmax(np.abs(ours - ref) - bound), ours.shape)
+        assert np.all(np.abs(ours - ref) <= bound), (
+            f"{name}: vertex {pick[worst[0]]} coefficient {worst[1]}: ours {ours[worst]:.5f} "
+            f"vs brute force {ref[worst]:.5f} ± {sigma[worst]:.5f}"
+        )
+        assert result.stats(name, 0)["rays_traced"] > 0
+
+
+def test_same_seed_gives_identical_bytes_and_chunking_does_not_matter(tmp_path):
+    import trimesh
+
+    def scene():
+        s = sushi_prt.Scene()
+        torus = trimesh.creation.torus(0.8, 0.3, major_sections=32, minor_sections=16)
+        s.add_object("torus", mesh=(torus.vertices, torus.faces),
+                     shader="PrtReceiver0 SHOrder(3) Rays(100) Spectral(1) DiffuseCoef(0.5, 0.6, 0.7)")
+        return s
+
+    sushi_prt.bake(scene(), out=tmp_path / "a", seed=7)
+    sushi_prt.bake(scene(), out=tmp_path / "b", seed=7, chunk_points=37)
+    sushi_prt.bake(scene(), out=tmp_path / "c", seed=8)
+    name = "transfer/torus.prt0.npz"
+    a, b, c = ((tmp_path / k / name).read_bytes() for k in "abc")
+    assert a == b, "same seed must give identical bytes whatever the chunking"
+    assert a != c, "a different seed must change the rays"
+
+
+def test_ray_origins_do_not_self_shadow(mi):
+    """Flat and finely tessellated convex surfaces, at tiny and huge scales: no ray hits."""
+    from sushi_prt.mesh import vertex_normals
+    from sushi_prt.simulate import Shape, _mitsuba_scene, make_integrator
+
+    integrator = make_integrator(sh_order=2, rays=256, seed=0)
+    for scale in (1e-4, 1.0, 1e4):
+        for name, (v, f) in {"plane": grid_plane(2.0, 200), "sphere": icosphere(6)}.items():
+            v = v * scale
+            scene = _mitsuba_scene((Shape(name, v, f),))
+            normals = vertex_normals(v, f)
+            occluded = integrator.occluded_projection(
+                scene, v, normals, np.arange(len(v), dtype=np.uint32)
+            )
+            hits = int(np.count_nonzero(np.abs(occluded).sum(axis=1)))
+            assert hits == 0, f"{name} at scale {scale:g}: {hits} of {len(v)} points self-shadowed"
