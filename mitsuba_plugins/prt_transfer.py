@@ -179,7 +179,9 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         return mi.Spectrum(radiance), active_hit, []
 
     def to_string(self):
-        return f"PrtTransferIntegrator[sh_order={self.sh_order}, rays={self.rays}, seed={self.seed}]"
+        return (
+            f"PrtTransferIntegrator[sh_order={self.sh_order}, rays={self.rays}, seed={self.seed}]"
+        )
 
 
 def _sh_basis(d, order: int) -> list:
@@ -200,7 +202,9 @@ def _int_property(props: mi.Properties, name: str, default: int, lo: int, hi: in
         value = int(value)
     if not isinstance(value, int) or value < lo or (hi is not None and value > hi):
         bound = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
-        raise ValueError(f"{PLUGIN_NAME}: parameter {name!r} must be an integer {bound}, got {value!r}")
+        raise ValueError(
+            f"{PLUGIN_NAME}: parameter {name!r} must be an integer {bound}, got {value!r}"
+        )
     return value
 
 

@@ -73,8 +73,11 @@ def column() -> trimesh.Trimesh:
 
 
 def pedestal() -> trimesh.Trimesh:
-    return boxes(((1.6, 0.15, 1.6), (0, 0.075, 0)), ((1.2, 0.9, 1.2), (0, 0.6, 0)),
-                 ((1.4, 0.12, 1.4), (0, 1.11, 0)))
+    return boxes(
+        ((1.6, 0.15, 1.6), (0, 0.075, 0)),
+        ((1.2, 0.9, 1.2), (0, 0.6, 0)),
+        ((1.4, 0.12, 1.4), (0, 1.11, 0)),
+    )
 
 
 def statue() -> trimesh.Trimesh:
@@ -89,7 +92,10 @@ def statue() -> trimesh.Trimesh:
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
     binormal = np.cross(tangent, normal)
     angles = np.linspace(0, 2 * np.pi, 25)[:-1]
-    ring = np.cos(angles)[None, :, None] * normal[:, None] + np.sin(angles)[None, :, None] * binormal[:, None]
+    ring = (
+        np.cos(angles)[None, :, None] * normal[:, None]
+        + np.sin(angles)[None, :, None] * binormal[:, None]
+    )
     vertices = (curve[:, None] + r_tube * ring).reshape(-1, 3)
     n_t, n_a = len(t), len(angles)
     i, j = np.meshgrid(np.arange(n_t), np.arange(n_a), indexing="ij")
@@ -111,8 +117,10 @@ def sky(width: int = 128, height: int = 64) -> np.ndarray:
     v = (np.arange(height) + 0.5) / height
     theta = np.pi * v
     up = np.cos(theta)[:, None, None]
-    zenith, horizon, ground = np.array([0.25, 0.45, 0.9]), np.array([0.9, 0.9, 0.85]), np.array(
-        [0.12, 0.1, 0.08]
+    zenith, horizon, ground = (
+        np.array([0.25, 0.45, 0.9]),
+        np.array([0.9, 0.9, 0.85]),
+        np.array([0.12, 0.1, 0.08]),
     )
     above = horizon + (zenith - horizon) * np.clip(up, 0, 1) ** 0.6
     image = np.where(up > 0, above, ground + 0 * up)
@@ -122,8 +130,13 @@ def sky(width: int = 128, height: int = 64) -> np.ndarray:
 def main() -> None:
     meshes = ROOT / "meshes"
     meshes.mkdir(parents=True, exist_ok=True)
-    for name, mesh in [("floor", floor()), ("back_wall", back_wall()), ("column", column()),
-                       ("pedestal", pedestal()), ("statue", statue())]:
+    for name, mesh in [
+        ("floor", floor()),
+        ("back_wall", back_wall()),
+        ("column", column()),
+        ("pedestal", pedestal()),
+        ("statue", statue()),
+    ]:
         mesh.export(meshes / f"{name}.ply", encoding="binary")
         print(f"{name}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces")
     from sushi_prt.imageio import write_exr

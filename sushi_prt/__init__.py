@@ -27,8 +27,8 @@ from .errors import (
 
 _configure_llvm()
 
-from .preprocess import BakeResult, bake  # noqa: E402
 from .config.scene import Scene  # noqa: E402
+from .preprocess import BakeResult, bake  # noqa: E402
 
 __version__ = "0.1.0"
 

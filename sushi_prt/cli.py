@@ -51,12 +51,16 @@ def _bake(scene_path: Path, out: Path, seed: int, progress: bool) -> BakeResult:
         close()
     seconds = time.perf_counter() - start
     rays = sum(ts.meta["stats"]["rays_traced"] for ts in result.sets.values())
-    print(f"baked {len(result.sets)} transfer sets of {scene.name!r} in {seconds:.2f} s "
-          f"({rays / 1e6:.1f} M rays) -> {out}")
+    print(
+        f"baked {len(result.sets)} transfer sets of {scene.name!r} in {seconds:.2f} s "
+        f"({rays / 1e6:.1f} M rays) -> {out}"
+    )
     for (name, index), ts in sorted(result.sets.items(), key=lambda kv: (kv[0][1], kv[0][0])):
         stats = ts.meta["stats"]
-        print(f"  PRT {index}  {name:<20} {ts.meta['header']:<60} "
-              f"{stats['points']:>6} pts  {stats['analytic_points']:>6} analytic")
+        print(
+            f"  PRT {index}  {name:<20} {ts.meta['header']:<60} "
+            f"{stats['points']:>6} pts  {stats['analytic_points']:>6} analytic"
+        )
     return result
 
 
@@ -90,8 +94,10 @@ def main(argv: list[str] | None = None) -> int:
     p_demo.add_argument("--seed", type=int, default=0)
 
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
     try:
         if args.command == "bake":
             _bake(args.scene, args.out, args.seed, progress=not args.no_progress)

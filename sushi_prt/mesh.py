@@ -227,7 +227,10 @@ def can_occlude(points: np.ndarray, normals: np.ndarray, boxes: np.ndarray) -> n
         return np.zeros(len(points), dtype=bool)
     corners = np.stack(
         [
-            np.stack([boxes[:, (i >> 0) & 1, 0], boxes[:, (i >> 1) & 1, 1], boxes[:, (i >> 2) & 1, 2]], -1)
+            np.stack(
+                [boxes[:, (i >> 0) & 1, 0], boxes[:, (i >> 1) & 1, 1], boxes[:, (i >> 2) & 1, 2]],
+                -1,
+            )
             for i in range(8)
         ],
         axis=1,

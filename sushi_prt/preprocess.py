@@ -55,7 +55,9 @@ class BakeResult:
             return self.sets[(name, index)].transfer
         except KeyError:
             have = sorted(self.sets)
-            raise KeyError(f"no transfer for object {name!r}, PRT index {index}; have {have}") from None
+            raise KeyError(
+                f"no transfer for object {name!r}, PRT index {index}; have {have}"
+            ) from None
 
     def stats(self, name: str, index: int = 0) -> dict:
         return self.sets[(name, index)].meta["stats"]
@@ -103,8 +105,12 @@ def albedo_of(obj: SceneObject, material: PrtMaterial) -> np.ndarray:
         raise SushiPrtError(f"DiffuseCoef source {source.kind!r} is not implemented")
     rgb = np.asarray(rgb, dtype=np.float64)
     if rgb.shape != (3,) or np.any(rgb < 0) or not np.all(np.isfinite(rgb)):
-        raise InputError(f"DiffuseCoef of {obj.name!r} must be 3 finite values >= 0, got {rgb}",
-                         file=material.file, line=material.line, field="DiffuseCoef")
+        raise InputError(
+            f"DiffuseCoef of {obj.name!r} must be 3 finite values >= 0, got {rgb}",
+            file=material.file,
+            line=material.line,
+            field="DiffuseCoef",
+        )
     return np.broadcast_to(rgb, (count, 3))
 
 
@@ -194,8 +200,11 @@ def _settings(material: PrtMaterial) -> dict:
 def _input_hash(simulation_digest: str, obj: SceneObject, material: PrtMaterial, seed: int) -> str:
     """Content hash of everything that affects one transfer set."""
     h = hashlib.sha256()
-    h.update(json.dumps([store.SCHEMA_VERSION, seed, material.header_text(),
-                         sorted(obj.variables.items())]).encode())
+    h.update(
+        json.dumps(
+            [store.SCHEMA_VERSION, seed, material.header_text(), sorted(obj.variables.items())]
+        ).encode()
+    )
     h.update(simulation_digest.encode())
     h.update(obj.mesh.digest().encode())
     h.update(np.ascontiguousarray(obj.world_from_object).tobytes())

@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .preprocess import BakeResult
 from .config.scene import Camera, LightGroup, Scene
 from .errors import SceneError
 from .mesh import transform_points
+from .preprocess import BakeResult
 from .sh import lights as sh_lights
 from .store import atomic_write
 from .transfer import exit_radiance
@@ -35,7 +35,10 @@ log = logging.getLogger(__name__)
 def light_group_signals(group: LightGroup, order: int) -> np.ndarray:
     """One SH signal ``(3, order**2)``: the sum of the group's lights."""
     return sh_lights.sum_lights(
-        [sh_lights.light_from_dict(light, order, base_dir=group.base_dir) for light in group.lights],
+        [
+            sh_lights.light_from_dict(light, order, base_dir=group.base_dir)
+            for light in group.lights
+        ],
         order=order,
     )
 
@@ -64,7 +67,9 @@ def relight(scene: Scene, result: BakeResult) -> dict[str, np.ndarray]:
         for material in receivers:
             group = group_of.get(material.index)
             if group is None:
-                log.warning("no light group lights PRT index %d (object %r)", material.index, obj.name)
+                log.warning(
+                    "no light group lights PRT index %d (object %r)", material.index, obj.name
+                )
                 continue
             key = (group.name, material.sh_order)
             if key not in cache:
@@ -76,8 +81,9 @@ def relight(scene: Scene, result: BakeResult) -> dict[str, np.ndarray]:
     return radiance
 
 
-def write_outputs(scene: Scene, radiance: dict[str, np.ndarray], out: str | os.PathLike,
-                  preview: bool = True) -> list[Path]:
+def write_outputs(
+    scene: Scene, radiance: dict[str, np.ndarray], out: str | os.PathLike, preview: bool = True
+) -> list[Path]:
     """Write ``<out>/<object>.ply`` (world space, vertex colours) and ``<out>/preview.png``."""
     import colour
     import trimesh
@@ -107,8 +113,13 @@ def write_outputs(scene: Scene, radiance: dict[str, np.ndarray], out: str | os.P
     return written
 
 
-def render_preview(scene: Scene, radiance: dict[str, np.ndarray], path: str | os.PathLike,
-                   camera: Camera | None = None, spp: int = 4) -> np.ndarray:
+def render_preview(
+    scene: Scene,
+    radiance: dict[str, np.ndarray],
+    path: str | os.PathLike,
+    camera: Camera | None = None,
+    spp: int = 4,
+) -> np.ndarray:
     """Render the relit objects through the scene's camera; writes a PNG, returns linear RGB."""
     from .backend import mitsuba
     from .imageio import write_png
@@ -116,6 +127,7 @@ def render_preview(scene: Scene, radiance: dict[str, np.ndarray], path: str | os
 
     mi = mitsuba()
     from mitsuba_plugins.prt_transfer import RADIANCE_ATTRIBUTE
+
     camera = camera or scene.camera or Camera()
     desc = {"type": "scene", "integrator": {"type": "prt_transfer"}}
     width, height = camera.resolution
@@ -131,8 +143,9 @@ def render_preview(scene: Scene, radiance: dict[str, np.ndarray], path: str | os
     }
     for k, (name, rgb) in enumerate(radiance.items()):
         obj = scene.objects[name]
-        mesh = mitsuba_mesh(mi, name, transform_points(obj.world_from_object, obj.mesh.vertices),
-                            obj.mesh.faces)
+        mesh = mitsuba_mesh(
+            mi, name, transform_points(obj.world_from_object, obj.mesh.vertices), obj.mesh.faces
+        )
         mesh.add_attribute(RADIANCE_ATTRIBUTE, 3, mi.Float(rgb.astype(np.float32).ravel()))
         desc[f"object{k}"] = mesh
     image = np.asarray(mi.render(mi.load_dict(desc)))[..., :3]

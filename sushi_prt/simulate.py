@@ -115,12 +115,25 @@ class SimulationUnit:
     def from_arrays(cls, arrays) -> SimulationUnit:
         prt_index, sh_order, rays, seed, n_shapes = (int(v) for v in arrays["meta"])
         shapes = tuple(
-            Shape(str(arrays[f"shape{k}_name"]), arrays[f"shape{k}_vertices"],
-                  arrays[f"shape{k}_faces"])
+            Shape(
+                str(arrays[f"shape{k}_name"]),
+                arrays[f"shape{k}_vertices"],
+                arrays[f"shape{k}_faces"],
+            )
             for k in range(n_shapes)
         )
-        return cls(prt_index, str(arrays["receiver"]), shapes, arrays["positions"],
-                   arrays["normals"], arrays["offsets"], arrays["point_ids"], sh_order, rays, seed)
+        return cls(
+            prt_index,
+            str(arrays["receiver"]),
+            shapes,
+            arrays["positions"],
+            arrays["normals"],
+            arrays["offsets"],
+            arrays["point_ids"],
+            sh_order,
+            rays,
+            seed,
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -159,8 +172,9 @@ class SimulationPlan:
 
 
 def world_shape(obj: SceneObject) -> Shape:
-    return Shape(obj.name, transform_points(obj.world_from_object, obj.mesh.vertices),
-                 obj.mesh.faces)
+    return Shape(
+        obj.name, transform_points(obj.world_from_object, obj.mesh.vertices), obj.mesh.faces
+    )
 
 
 def world_normals(obj: SceneObject) -> np.ndarray:
@@ -172,8 +186,9 @@ def world_normals(obj: SceneObject) -> np.ndarray:
     return transform_normals(obj.world_from_object, normals)
 
 
-def plan_simulation(scene: Scene, prt_index: int, seed: int = 0,
-                    chunk_points: int = DEFAULT_CHUNK_POINTS) -> SimulationPlan:
+def plan_simulation(
+    scene: Scene, prt_index: int, seed: int = 0, chunk_points: int = DEFAULT_CHUNK_POINTS
+) -> SimulationPlan:
     """Group the members of ``prt_index``, find the points that need rays, cut them in units."""
     receivers, blockers = scene.members(prt_index)
     members = receivers + blockers

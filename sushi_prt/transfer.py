@@ -50,9 +50,7 @@ def unoccluded_transfer(normals: np.ndarray, order: int) -> np.ndarray:
     return out
 
 
-def shadowed_transfer(
-    normals: np.ndarray, occluded: np.ndarray | None, order: int
-) -> np.ndarray:
+def shadowed_transfer(normals: np.ndarray, occluded: np.ndarray | None, order: int) -> np.ndarray:
     """Visibility transfer (ρ = 1) ``(P, n²) float64``: unoccluded minus the occluded estimate.
 
     ``occluded (P, n²)`` or None for points with no possible occluder.
@@ -79,9 +77,9 @@ def exit_radiance(transfer: np.ndarray, lighting: np.ndarray) -> np.ndarray:
     """
     n2 = transfer.shape[-1]
     if lighting.shape[-1] < n2:
-        raise ValueError(
-            f"lighting has {lighting.shape[-1]} SH coefficients, transfer needs {n2}"
-        )
-    return np.einsum("pcn,kn->pk", transfer, lighting[:, :n2]) if transfer.shape[1] == 1 else (
-        np.einsum("pcn,cn->pc", transfer, lighting[:, :n2])
+        raise ValueError(f"lighting has {lighting.shape[-1]} SH coefficients, transfer needs {n2}")
+    return (
+        np.einsum("pcn,kn->pk", transfer, lighting[:, :n2])
+        if transfer.shape[1] == 1
+        else (np.einsum("pcn,cn->pc", transfer, lighting[:, :n2]))
     )

@@ -20,7 +20,12 @@ def grid_plane(size: float = 2.0, n: int = 8, y: float = 0.0):
     x, z = np.meshgrid(xs, xs, indexing="ij")
     vertices = np.stack([x.ravel(), np.full(x.size, y), z.ravel()], axis=1)
     idx = np.arange(len(vertices)).reshape(n + 1, n + 1)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    a, b, c, d = (
+        idx[:-1, :-1].ravel(),
+        idx[1:, :-1].ravel(),
+        idx[1:, 1:].ravel(),
+        idx[:-1, 1:].ravel(),
+    )
     faces = np.concatenate([np.stack([a, d, c], 1), np.stack([a, c, b], 1)])
     return vertices, faces
 

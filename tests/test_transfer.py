@@ -46,8 +46,12 @@ def quadrature_unoccluded(normal: np.ndarray, order: int) -> np.ndarray:
 def test_unoccluded_plane_is_the_clamped_cosine_exactly():
     scene = sushi_prt.Scene()
     v, f = grid_plane(2.0, 6)
-    scene.add_object("plane", mesh=(v, f), shader="PrtReceiver0 SHOrder(6) Rays(64)",
-                     transform={"rotate_deg": [30, 0, 20]})
+    scene.add_object(
+        "plane",
+        mesh=(v, f),
+        shader="PrtReceiver0 SHOrder(6) Rays(64)",
+        transform={"rotate_deg": [30, 0, 20]},
+    )
     result = sushi_prt.bake(scene)
     t = result.transfer("plane", 0)
     assert t.shape == (len(v), 1, 36) and t.dtype == np.float32
@@ -103,7 +107,7 @@ def test_point_enclosed_by_a_blocker_has_zero_transfer():
 def cone_transfer(half_angle: float, order: int) -> np.ndarray:
     """Transfer of a point with normal +z that sees only the cone of ``half_angle`` about +z."""
     out = np.zeros(order * order)
-    for l in range(order):  # noqa: E741 - SH degree
+    for l in range(order):
         integral, _ = integrate.quad(
             lambda t, l=l: special.eval_legendre(l, t) * t, np.cos(half_angle), 1.0
         )
@@ -115,8 +119,9 @@ def test_point_under_an_opening_matches_the_closed_form():
     height, half_angle = 1.0, np.radians(40.0)
     scene = sushi_prt.Scene()
     v, f = grid_plane(0.02, 2)  # its centre vertex (index 4) sits on the axis
-    scene.add_object("patch", mesh=(v, f), shader="PrtReceiver0 SHOrder(6) Rays(4096)",
-                     transform=UP_TO_Z)
+    scene.add_object(
+        "patch", mesh=(v, f), shader="PrtReceiver0 SHOrder(6) Rays(4096)", transform=UP_TO_Z
+    )
     av, af = annulus(height * np.tan(half_angle), 200.0 * height, height, segments=512)
     av = av[:, [0, 2, 1]]  # ring in the plane z = height
     scene.add_object("ceiling", mesh=(av, af), shader="PrtBlocker0")
@@ -137,13 +142,15 @@ def brute_force_transfer(mi, shapes, points, normals, order, rays, seed=1):
     rng = np.random.default_rng(seed)
     extent = float(np.ptp(np.concatenate([s.vertices for s in shapes]), axis=0).max())
     means, sigmas = [], []
-    for x, n in zip(points, normals):
+    for x, n in zip(points, normals, strict=True):
         d = rng.normal(size=(rays, 3))
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         cos = d @ n
         origin = np.broadcast_to(x + n * 1e-4 * extent, d.shape)
-        ray = mi.Ray3f(mi.Point3f(np.ascontiguousarray(origin.T, np.float32)),
-                       mi.Vector3f(np.ascontiguousarray(d.T, np.float32)))
+        ray = mi.Ray3f(
+            mi.Point3f(np.ascontiguousarray(origin.T, np.float32)),
+            mi.Vector3f(np.ascontiguousarray(d.T, np.float32)),
+        )
         visible = ~np.asarray(scene.ray_test(ray), dtype=bool)
         samples = sh.eval_basis(d, order) * (4.0 * np.maximum(cos, 0.0) * visible)[:, None]
         means.append(samples.mean(axis=0))
@@ -156,8 +163,12 @@ def test_occluded_scene_matches_brute_force(mi):
 
     scene = sushi_prt.Scene()
     torus = trimesh.creation.torus(0.8, 0.3, major_sections=48, minor_sections=24)
-    scene.add_object("torus", mesh=(torus.vertices, torus.faces),
-                     shader="PrtReceiver0 SHOrder(4) Rays(1024)", transform={"rotate_deg": [90, 0, 0]})
+    scene.add_object(
+        "torus",
+        mesh=(torus.vertices, torus.faces),
+        shader="PrtReceiver0 SHOrder(4) Rays(1024)",
+        transform={"rotate_deg": [90, 0, 0]},
+    )
     v, f = grid_plane(4.0, 8, y=-0.31)
     scene.add_object("floor", mesh=(v, f), shader="PrtReceiver0 SHOrder(3) Rays(1024)")
     result = sushi_prt.bake(scene)
@@ -169,8 +180,9 @@ def test_occluded_scene_matches_brute_force(mi):
         name = receiver.obj.name
         order = receiver.obj.shader.receiver(0).sh_order
         pick = rng.choice(len(receiver.positions), size=24, replace=False)
-        ref, sigma = brute_force_transfer(mi, plan.shapes, receiver.positions[pick],
-                                          receiver.normals[pick], order, rays=65536)
+        ref, sigma = brute_force_transfer(
+            mi, plan.shapes, receiver.positions[pick], receiver.normals[pick], order, rays=65536
+        )
         ours = result.transfer(name, 0)[pick, 0, :]
         bound = TOL["brute_sigma"] * sigma + TOL["brute_floor"]
         worst = np.unravel_index(np.argmax(np.abs(ours - ref) - bound), ours.shape)
@@ -187,8 +199,11 @@ def test_same_seed_gives_identical_bytes_and_chunking_does_not_matter(tmp_path):
     def scene():
         s = sushi_prt.Scene()
         torus = trimesh.creation.torus(0.8, 0.3, major_sections=32, minor_sections=16)
-        s.add_object("torus", mesh=(torus.vertices, torus.faces),
-                     shader="PrtReceiver0 SHOrder(3) Rays(100) Spectral(1) DiffuseCoef(0.5, 0.6, 0.7)")
+        s.add_object(
+            "torus",
+            mesh=(torus.vertices, torus.faces),
+            shader="PrtReceiver0 SHOrder(3) Rays(100) Spectral(1) DiffuseCoef(0.5, 0.6, 0.7)",
+        )
         return s
 
     sushi_prt.bake(scene(), out=tmp_path / "a", seed=7)

@@ -98,7 +98,7 @@ class Camera:
 
 
 class Scene:
-    """A PRT scene. Build it from Python with :meth:`add_object` or load a file with :meth:`load`."""
+    """A PRT scene: build it with :meth:`add_object` or load a file with :meth:`load`."""
 
     def __init__(self, name: str = "scene"):
         self.name = name
@@ -294,8 +294,7 @@ class _SceneLoader:
                     f"{where}: {exc.message}",
                     key=exc.field or "type",
                     section="light_group.light",
-                    occurrence=sum(len(g.lights) for g in scene.light_groups)
-                    + lights.index(light),
+                    occurrence=sum(len(g.lights) for g in scene.light_groups) + lights.index(light),
                     expected=exc.expected,
                     suggestion=exc.suggestion,
                 ) from exc
@@ -314,15 +313,20 @@ class _SceneLoader:
                     raise SceneError("must lie in (0, 180) degrees", field="fov")
             if "resolution" in table:
                 res = table["resolution"]
-                if not (isinstance(res, list) and len(res) == 2 and all(
-                    isinstance(v, int) and v > 0 for v in res
-                )):
-                    raise SceneError("must be [width, height] positive integers", field="resolution")
+                if not (
+                    isinstance(res, list)
+                    and len(res) == 2
+                    and all(isinstance(v, int) and v > 0 for v in res)
+                ):
+                    raise SceneError(
+                        "must be [width, height] positive integers", field="resolution"
+                    )
                 kwargs["resolution"] = tuple(res)
         except (SceneError, TypeError, ValueError) as exc:
             field_name = getattr(exc, "field", None)
-            raise self.error(str(getattr(exc, "message", exc)), key=field_name or "camera",
-                             section="camera") from exc
+            raise self.error(
+                str(getattr(exc, "message", exc)), key=field_name or "camera", section="camera"
+            ) from exc
         return Camera(**kwargs)
 
 
@@ -341,7 +345,9 @@ def transform_matrix(transform: np.ndarray | dict | None) -> np.ndarray:
                 )
         if "matrix" in transform:
             if len(transform) > 1:
-                raise SceneError("give either matrix or translate/rotate_deg/scale", field="transform")
+                raise SceneError(
+                    "give either matrix or translate/rotate_deg/scale", field="transform"
+                )
             return transform_matrix(np.asarray(transform["matrix"], dtype=np.float64))
         scale = transform.get("scale", 1.0)
         s = np.diag(np.append(np.broadcast_to(_as_floats(scale, "transform.scale", None), 3), 1.0))
@@ -354,8 +360,9 @@ def transform_matrix(transform: np.ndarray | dict | None) -> np.ndarray:
     else:
         matrix = np.array(transform, dtype=np.float64)
     if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
-        raise SceneError(f"transform must be a finite 4x4 matrix, got shape {matrix.shape}",
-                         field="transform")
+        raise SceneError(
+            f"transform must be a finite 4x4 matrix, got shape {matrix.shape}", field="transform"
+        )
     if not np.allclose(matrix[3], [0, 0, 0, 1]):
         raise SceneError("transform must be affine (last row 0 0 0 1)", field="transform")
     if abs(np.linalg.det(matrix[:3, :3])) < 1e-12:
