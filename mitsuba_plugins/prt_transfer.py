@@ -126,17 +126,7 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
     def _launch(self, scene, position, normal, point_id, lift, n_rays, key):
         n2 = self.sh_order**2
         # ---- per-lane set-up: 16 lanes per point -------------------------------------------
-        lane = dr.arange(mi.UInt32, dr.width(point_id) * LANES_PER_POINT)
-        point = lane // LANES_PER_POINT
-        sub = lane % LANES_PER_POINT
-        x = dr.gather(mi.Point3f, position, point)
-        frame = mi.Frame3f(dr.gather(mi.Vector3f, normal, point))
-        pid = dr.gather(mi.UInt32, point_id, point)
-        shift_u = mi.sample_tea_float32(pid, key, 6)
-        shift_v = mi.sample_tea_32(pid, key ^ 0x9E3779B9, 6)[0]
-        offset = dr.gather(mi.Float, lift, point) + ORIGIN_OFFSET * dr.max(dr.abs(x))
-        origin = x + frame.n * offset
-        inv_n = dr.rcp(mi.Float(n_rays))
+        lanes = _Lanes(position, normal, point_id, lift, n_rays, key)
         n_iter = (n_rays + (LANES_PER_POINT - 1)) // LANES_PER_POINT
 
         # ---- loop state ---------------------------------------------------------------------
@@ -144,20 +134,10 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         acc = [mi.Float(0.0) for _ in range(n2)]  # Σ Y(s_k) over occluded rays
 
         while dr.hint(i < n_iter, label="prt_transfer"):
-            k = i * LANES_PER_POINT + sub
-            active = k < n_rays
-            # rank-1 lattice point, shifted per point, to the cosine-weighted hemisphere
-            u = dr.fma(mi.Float(k) + 0.5, inv_n, shift_u)
-            u = u - dr.floor(u)
-            v = mi.Float((k * _GOLDEN_U32 + shift_v) >> 8) * (1.0 / 16777216.0)
-            sin_theta = dr.sqrt(u)
-            cos_theta = dr.safe_sqrt(1.0 - u)
-            sin_phi, cos_phi = dr.sincos(dr.two_pi * v)
-            d = frame.to_world(mi.Vector3f(cos_phi * sin_theta, sin_phi * sin_theta, cos_theta))
-
-            occluded = scene.ray_test(mi.Ray3f(origin, d), active)
+            ray, active = lanes.ray(i)
+            occluded = scene.ray_test(ray, active)
             weight = dr.select(occluded, 1.0, 0.0)
-            basis = _sh_basis(d, self.sh_order)
+            basis = _sh_basis(ray.d, self.sh_order)
             for j in range(n2):
                 acc[j] = dr.fma(basis[j], weight, acc[j])
             i += 1
@@ -166,6 +146,26 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         sums = [dr.block_sum(a, LANES_PER_POINT) for a in acc]
         dr.eval(sums)
         return sums
+
+    def packet_rays(self, positions, normals, point_ids, offsets=None, stream: int = 0):
+        """The rays :meth:`occluded_projection` traces, materialised per loop iteration:
+        a list of ``(mi.Ray3f, active)`` over 16 lanes per point (for benchmarks and tests)."""
+        count = len(positions)
+        offsets = np.zeros(count) if offsets is None else offsets
+        lanes = _Lanes(
+            _device_vector(mi.Point3f, positions),
+            _device_vector(mi.Vector3f, normals),
+            _device_array(mi.UInt32, np.asarray(point_ids, dtype=np.uint32)),
+            _device_array(mi.Float, np.asarray(offsets, dtype=np.float32)),
+            dr.opaque(mi.UInt32, self.rays),
+            dr.opaque(mi.UInt32, _stream_key(self.seed, stream)),
+        )
+        out = []
+        for i in range((self.rays + LANES_PER_POINT - 1) // LANES_PER_POINT):
+            ray, active = lanes.ray(mi.UInt32(i))
+            dr.eval(ray, active)
+            out.append((ray, active))
+        return out
 
     # ---- display of baked per-vertex radiance ---------------------------------------------
     def sample(self, scene, sampler, ray, medium=None, active=True):
@@ -182,6 +182,38 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         return (
             f"PrtTransferIntegrator[sh_order={self.sh_order}, rays={self.rays}, seed={self.seed}]"
         )
+
+
+class _Lanes:
+    """Per-lane state of a launch (16 lanes per point) and the ray of each loop iteration."""
+
+    def __init__(self, position, normal, point_id, lift, n_rays, key):
+        lane = dr.arange(mi.UInt32, dr.width(point_id) * LANES_PER_POINT)
+        point = lane // LANES_PER_POINT
+        self.sub = lane % LANES_PER_POINT
+        x = dr.gather(mi.Point3f, position, point)
+        self.frame = mi.Frame3f(dr.gather(mi.Vector3f, normal, point))
+        pid = dr.gather(mi.UInt32, point_id, point)
+        self.shift_u = mi.sample_tea_float32(pid, key, 6)
+        self.shift_v = mi.sample_tea_32(pid, key ^ 0x9E3779B9, 6)[0]
+        offset = dr.gather(mi.Float, lift, point) + ORIGIN_OFFSET * dr.max(dr.abs(x))
+        self.origin = x + self.frame.n * offset
+        self.n_rays = n_rays
+        self.inv_n = dr.rcp(mi.Float(n_rays))
+
+    def ray(self, i):
+        """Ray k = 16 i + lane of each lane's point, and whether k < rays."""
+        k = i * LANES_PER_POINT + self.sub
+        active = k < self.n_rays
+        # rank-1 lattice point, shifted per point, mapped to the cosine-weighted hemisphere
+        u = dr.fma(mi.Float(k) + 0.5, self.inv_n, self.shift_u)
+        u = u - dr.floor(u)
+        v = mi.Float((k * _GOLDEN_U32 + self.shift_v) >> 8) * (1.0 / 16777216.0)
+        sin_theta = dr.sqrt(u)
+        cos_theta = dr.safe_sqrt(1.0 - u)
+        sin_phi, cos_phi = dr.sincos(dr.two_pi * v)
+        local = mi.Vector3f(cos_phi * sin_theta, sin_phi * sin_theta, cos_theta)
+        return mi.Ray3f(self.origin, self.frame.to_world(local)), active
 
 
 def _sh_basis(d, order: int) -> list:

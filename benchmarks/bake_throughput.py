@@ -1,0 +1,160 @@
+"""Bake throughput: rays/s of the transfer kernel against raw ``scene.ray_test`` on the same rays.
+
+Run::
+
+    .venv/bin/python benchmarks/bake_throughput.py [--points 8192] [--rays 1024] [--repeats 5]
+
+Scene: a torus knot "statue" (~46 k triangles) over a refined floor and pedestal (~100 k
+triangles in all); the points are the statue's vertices, all of which need rays. For each SH order
+(3, 6, 10) and Spectral(0/1) it measures, alternating in one run and reporting medians:
+
+- ``raw``: Mrays/s of ``scene.ray_test`` alone on the very rays the bake traces (materialised
+  beforehand, 16 rays of one point per packet, as in the kernel);
+- ``kernel``: Mrays/s of ``occluded_projection`` (ray generation, tracing, SH accumulation and
+  reduction), and its ratio to ``raw`` (target >= 0.8);
+- ``bake``: Mrays/s of the whole ``sushi_prt.bake`` call (planning, kernel, albedo, checks).
+
+Machines are shared and noisy: compare the ratios, not the absolute rates. Writes
+``benchmarks/results/bake_throughput.json`` and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+import sushi_prt
+from sushi_prt.backend import mitsuba
+from sushi_prt.simulate import _mitsuba_scene, make_integrator, plan_simulation
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def knot(points_wanted: int) -> trimesh.Trimesh:
+    """A (2, 3) torus-knot tube with about ``points_wanted`` vertices."""
+    rings = 24
+    steps = max(16, points_wanted // rings)
+    t = np.linspace(0, 2 * np.pi, steps, endpoint=False)
+    radius = 0.45 + 0.2 * np.cos(3 * t)
+    curve = np.stack([radius * np.cos(2 * t), 0.2 * np.sin(3 * t), radius * np.sin(2 * t)], 1)
+    tangent = np.gradient(curve, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    normal = np.cross(tangent, [0.0, 1.0, 0.0])
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    binormal = np.cross(tangent, normal)
+    a = np.linspace(0, 2 * np.pi, rings, endpoint=False)
+    ring = np.cos(a)[None, :, None] * normal[:, None] + np.sin(a)[None, :, None] * binormal[:, None]
+    vertices = (curve[:, None] + 0.13 * ring).reshape(-1, 3) + [0, 1.0, 0]
+    i, j = np.meshgrid(np.arange(steps), np.arange(rings), indexing="ij")
+    p00 = (i * rings + j).ravel()
+    p10 = (((i + 1) % steps) * rings + j).ravel()
+    p11 = (((i + 1) % steps) * rings + (j + 1) % rings).ravel()
+    p01 = (i * rings + (j + 1) % rings).ravel()
+    faces = np.concatenate([np.stack([p00, p10, p11], 1), np.stack([p00, p11, p01], 1)])
+    return trimesh.Trimesh(vertices, faces, process=False)
+
+
+def build_scene(points: int, order: int, rays: int, spectral: bool) -> sushi_prt.Scene:
+    scene = sushi_prt.Scene("throughput")
+    statue = knot(points)
+    header = f"PrtReceiver0 SHOrder({order}) Rays({rays}) Spectral({int(spectral)})"
+    scene.add_object("statue", mesh=(statue.vertices, statue.faces), shader=header)
+    floor = trimesh.creation.box((8, 0.1, 8))
+    floor = trimesh.Trimesh(*trimesh.remesh.subdivide_to_size(floor.vertices, floor.faces, 0.08))
+    floor.apply_translation([0, 0.3, 0])
+    scene.add_object("floor", mesh=(floor.vertices, floor.faces), shader="PrtBlocker0")
+    return scene
+
+
+def median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def measure(points: int, order: int, rays: int, spectral: bool, repeats: int) -> dict:
+    mi = mitsuba()
+    import drjit as dr
+
+    scene = build_scene(points, order, rays, spectral)
+    plan = plan_simulation(scene, 0)
+    (receiver,) = plan.receivers
+    unit = receiver.units[0]
+    mscene = _mitsuba_scene(plan.shapes)
+    integrator = make_integrator(order, rays, 0)
+    args = (unit.positions, unit.normals, unit.point_ids, unit.offsets)
+    packets = integrator.packet_rays(*args, stream=unit.stream)
+    total_rays = len(unit.positions) * rays
+    triangles = sum(len(s.faces) for s in plan.shapes)
+
+    def raw():
+        for ray, active in packets:
+            moved = mi.Ray3f(ray.o + dr.opaque(mi.Point3f, 0.0), ray.d)  # defeat CSE of repeats
+            dr.eval(mscene.ray_test(moved, active))
+        dr.sync_thread()  # the llvm backend runs kernels asynchronously: wait for them
+
+    def kernel():
+        integrator.occluded_projection(mscene, *args, stream=unit.stream)
+
+    def whole_bake():
+        sushi_prt.bake(scene)
+
+    kernel()  # compile once (cached afterwards)
+    whole_bake()
+    raw()
+    samples = {"raw": [], "kernel": [], "bake": []}
+    for _ in range(repeats):  # alternate, so that machine noise hits all three alike
+        samples["raw"].append(median_time(raw, 1))
+        samples["kernel"].append(median_time(kernel, 1))
+        samples["bake"].append(median_time(whole_bake, 1))
+    seconds = {k: statistics.median(v) for k, v in samples.items()}
+    rate = {k: total_rays / s / 1e6 for k, s in seconds.items()}
+    return {
+        "sh_order": order,
+        "spectral": spectral,
+        "points": len(unit.positions),
+        "rays_per_point": rays,
+        "triangles": triangles,
+        "median_seconds": seconds,
+        "mrays_per_s": rate,
+        "kernel_over_raw": rate["kernel"] / rate["raw"],
+        "bake_over_raw": rate["bake"] / rate["raw"],
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--points", type=int, default=8192)
+    parser.add_argument("--rays", type=int, default=1024)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--orders", type=int, nargs="+", default=[3, 6, 10])
+    args = parser.parse_args()
+    rows = [
+        measure(args.points, order, args.rays, spectral, args.repeats)
+        for order in args.orders
+        for spectral in (False, True)
+    ]
+    RESULTS.mkdir(exist_ok=True)
+    out = RESULTS / "bake_throughput.json"
+    out.write_text(json.dumps({"benchmark": "bake_throughput", "rows": rows}, indent=2))
+    print(f"{'order':>5} {'spectral':>8} {'points':>7} {'rays':>5} {'raw Mr/s':>9} "
+          f"{'kernel Mr/s':>11} {'bake Mr/s':>9} {'kernel/raw':>10} {'bake/raw':>8}")
+    for r in rows:
+        m = r["mrays_per_s"]
+        print(f"{r['sh_order']:>5} {int(r['spectral']):>8} {r['points']:>7} {r['rays_per_point']:>5} "
+              f"{m['raw']:>9.2f} {m['kernel']:>11.2f} {m['bake']:>9.2f} "
+              f"{r['kernel_over_raw']:>10.2f} {r['bake_over_raw']:>8.2f}")
+    print(f"({rows[0]['triangles']} triangles; medians of {args.repeats}; JSON: {out})")
+
+
+if __name__ == "__main__":
+    main()
