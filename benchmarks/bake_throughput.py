@@ -146,13 +146,17 @@ def main() -> None:
     RESULTS.mkdir(exist_ok=True)
     out = RESULTS / "bake_throughput.json"
     out.write_text(json.dumps({"benchmark": "bake_throughput", "rows": rows}, indent=2))
-    print(f"{'order':>5} {'spectral':>8} {'points':>7} {'rays':>5} {'raw Mr/s':>9} "
-          f"{'kernel Mr/s':>11} {'bake Mr/s':>9} {'kernel/raw':>10} {'bake/raw':>8}")
+    print(
+        f"{'order':>5} {'spectral':>8} {'points':>7} {'rays':>5} {'raw Mr/s':>9} "
+        f"{'kernel Mr/s':>11} {'bake Mr/s':>9} {'kernel/raw':>10} {'bake/raw':>8}"
+    )
     for r in rows:
         m = r["mrays_per_s"]
-        print(f"{r['sh_order']:>5} {int(r['spectral']):>8} {r['points']:>7} {r['rays_per_point']:>5} "
-              f"{m['raw']:>9.2f} {m['kernel']:>11.2f} {m['bake']:>9.2f} "
-              f"{r['kernel_over_raw']:>10.2f} {r['bake_over_raw']:>8.2f}")
+        print(
+            f"{r['sh_order']:>5} {int(r['spectral']):>8} {r['points']:>7} {r['rays_per_point']:>5} "
+            f"{m['raw']:>9.2f} {m['kernel']:>11.2f} {m['bake']:>9.2f} "
+            f"{r['kernel_over_raw']:>10.2f} {r['bake_over_raw']:>8.2f}"
+        )
     print(f"({rows[0]['triangles']} triangles; medians of {args.repeats}; JSON: {out})")
 
 

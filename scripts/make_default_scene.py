@@ -114,17 +114,14 @@ def statue() -> trimesh.Trimesh:
 
 def sky(width: int = 128, height: int = 64) -> np.ndarray:
     """Lat-long sky (Mitsuba envmap convention, Y up): blue zenith, bright horizon, dark ground."""
-    v = (np.arange(height) + 0.5) / height
-    theta = np.pi * v
-    up = np.cos(theta)[:, None, None]
-    zenith, horizon, ground = (
-        np.array([0.25, 0.45, 0.9]),
-        np.array([0.9, 0.9, 0.85]),
-        np.array([0.12, 0.1, 0.08]),
-    )
+    from sushi_prt.sh.projection import latlong_directions
+
+    up = latlong_directions(height, width)[..., 1:2]
+    zenith = np.array([0.25, 0.45, 0.9])
+    horizon = np.array([0.9, 0.9, 0.85])
+    ground = np.array([0.12, 0.1, 0.08])
     above = horizon + (zenith - horizon) * np.clip(up, 0, 1) ** 0.6
-    image = np.where(up > 0, above, ground + 0 * up)
-    return np.broadcast_to(image, (height, width, 3)).astype(np.float32)
+    return np.where(up > 0, above, ground).astype(np.float32)
 
 
 def main() -> None:

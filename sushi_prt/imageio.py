@@ -23,13 +23,13 @@ Every failure raises :class:`sushi_prt.errors.InputError` with ``file`` set to t
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .atomic import atomic_write
 from .errors import InputError
 
 __all__ = ["read_exr", "read_png_linear", "write_exr", "write_png"]
@@ -102,15 +102,25 @@ def write_exr(
 
     float16 input is stored as half, anything else as float32 (a float32 round trip is
     bit-exact). Raises :class:`InputError` (``file=path``) on a bad shape, a channel-name
-    mismatch, non-finite pixels (unless ``allow_nonfinite``; checked after the conversion, so
-    float64 values beyond float32's range count as Inf) or a failed write.
+    mismatch, non-finite pixels or values beyond float32's range (unless ``allow_nonfinite``), or
+    a failed write.
     """
     import OpenEXR
 
     name = os.fspath(path)
     pixels = _as_hwc(image, name)
     dtype = np.float16 if pixels.dtype == np.float16 else np.float32
-    pixels = pixels.astype(dtype, copy=False)
+    if not allow_nonfinite:
+        _check_finite(pixels, name, "write")
+        too_big = np.abs(pixels) > np.finfo(dtype).max
+        if too_big.any():
+            raise InputError(
+                f"{int(too_big.sum())} pixel value(s) exceed the {np.dtype(dtype).name} range "
+                "and would be stored as non-finite (Inf)",
+                file=name,
+            )
+    with np.errstate(over="ignore"):
+        pixels = pixels.astype(dtype, copy=False)
     n_channels = pixels.shape[-1]
     if channel_names is None:
         if n_channels not in _DEFAULT_NAMES:
@@ -125,8 +135,6 @@ def write_exr(
             file=name,
             field="channel_names",
         )
-    if not allow_nonfinite:
-        _check_finite(pixels, name, "write")
 
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     planes = {c: np.ascontiguousarray(pixels[..., k]) for k, c in enumerate(channel_names)}
@@ -218,10 +226,14 @@ def _as_hwc(image: ArrayLike, name: str) -> NDArray:
         pixels = pixels[..., None]
     if pixels.ndim != 3 or min(pixels.shape) < 1:
         raise InputError(
-            f"image must have shape (H, W) or (H, W, C), got {pixels.shape}", file=name, field="image"
+            f"image must have shape (H, W) or (H, W, C), got {pixels.shape}",
+            file=name,
+            field="image",
         )
     if not np.issubdtype(pixels.dtype, np.floating):
-        if not np.issubdtype(pixels.dtype, np.number) or np.issubdtype(pixels.dtype, np.complexfloating):
+        if not np.issubdtype(pixels.dtype, np.number) or np.issubdtype(
+            pixels.dtype, np.complexfloating
+        ):
             raise InputError(f"image must be real numbers, got {pixels.dtype}", file=name)
         pixels = pixels.astype(np.float64)
     return pixels
@@ -239,22 +251,16 @@ def _check_finite(pixels: NDArray, name: str, action: str) -> None:
 
 
 def _write_atomically(name: str, write, suffix: str) -> None:
-    """Call ``write(tmp)`` for a temporary file next to ``name``, then move it onto ``name``."""
+    """:func:`~sushi_prt.atomic.atomic_write` with failures reported as :class:`InputError`."""
     folder = os.path.dirname(os.path.abspath(name))
     if not os.path.isdir(folder):
         raise InputError(f"folder {folder!r} does not exist", file=name)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{os.path.basename(name)}.", suffix=suffix)
-    os.close(fd)
     try:
-        write(tmp)
-        os.replace(tmp, name)
+        atomic_write(name, write, suffix)
     except InputError:
         raise
     except Exception as exc:
         raise InputError(f"cannot write image: {exc}", file=name) from exc
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def _mitsuba_core():

@@ -19,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write
 from .config.scene import Camera, LightGroup, Scene
 from .errors import SceneError
 from .mesh import transform_points
 from .preprocess import BakeResult
 from .sh import lights as sh_lights
-from .store import atomic_write
 from .transfer import exit_radiance
 
 __all__ = ["light_group_signals", "relight", "render_preview", "write_outputs"]

@@ -13,23 +13,23 @@ and bake statistics. Each file is written to a temporary name and renamed into p
 manifest is written last, so a reader that goes through it never sees a half-written bake.
 
 Public names: :data:`SCHEMA_VERSION`, :class:`TransferSet`, :func:`save_sets`, :func:`load_sets`,
-:func:`atomic_write`, :func:`versions`.
+:func:`versions`.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import tempfile
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write
 from .errors import InputError
 
-__all__ = ["SCHEMA_VERSION", "TransferSet", "atomic_write", "load_sets", "save_sets", "versions"]
+__all__ = ["SCHEMA_VERSION", "TransferSet", "load_sets", "save_sets", "versions"]
 
 SCHEMA_VERSION = 1
 MANIFEST = "manifest.json"
@@ -60,28 +60,6 @@ def versions() -> dict[str, str]:
         except PackageNotFoundError:
             out[package] = "unknown"
     return out
-
-
-def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> None:
-    """Call ``write(tmp_path)``, then rename the temporary file onto ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def save_sets(out: str | os.PathLike, sets: Iterable[TransferSet], bake_meta: dict) -> Path:

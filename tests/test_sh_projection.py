@@ -47,7 +47,10 @@ TOL = {
 def _close(actual, expected, tol, what):
     actual, expected = np.asarray(actual), np.asarray(expected)
     err = float(np.max(np.abs(actual - expected))) if actual.size else 0.0
-    assert err <= tol, f"{what}: max |actual - expected| = {err:.3e} > {tol:.1e}\nactual={actual}\nexpected={expected}"
+    assert err <= tol, (
+        f"{what}: max |actual - expected| = {err:.3e} > {tol:.1e}\n"
+        f"actual={actual}\nexpected={expected}"
+    )
 
 
 def _random_signal(order, channels=3, seed=0):
@@ -206,7 +209,12 @@ def test_hann_window():
 def test_sinc_window():
     w = sinc_window(6, 4.0)
     x = math.pi * 2 / 4.0
-    _close(w, [1.0, (math.sin(x / 2) / (x / 2)) ** 4, (math.sin(x) / x) ** 4, w[3], 0, 0], TOL["exact"], "sinc^4")
+    _close(
+        w,
+        [1.0, (math.sin(x / 2) / (x / 2)) ** 4, (math.sin(x) / x) ** 4, w[3], 0, 0],
+        TOL["exact"],
+        "sinc^4",
+    )
     _close(sinc_window(5, math.inf), np.ones(5), TOL["exact"], "infinite cutoff")
     coeffs = _random_signal(3)
     _close(apply_window(coeffs, np.ones(3)), coeffs, TOL["exact"], "identity window")

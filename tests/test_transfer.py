@@ -231,3 +231,47 @@ def test_ray_origins_do_not_self_shadow(mi):
             )
             hits = int(np.count_nonzero(np.abs(occluded).sum(axis=1)))
             assert hits == 0, f"{name} at scale {scale:g}: {hits} of {len(v)} points self-shadowed"
+
+
+def torus_scene(header: str):
+    import trimesh
+
+    scene = sushi_prt.Scene()
+    torus = trimesh.creation.torus(0.8, 0.3, major_sections=24, minor_sections=12)
+    scene.add_object("torus", mesh=(torus.vertices, torus.faces), shader=header)
+    return scene
+
+
+def test_kernel_compiles_once_whatever_the_chunk_rays_or_seed(mi):
+    import drjit as dr
+
+    sushi_prt.bake(torus_scene("PrtReceiver0 SHOrder(3) Rays(64)"))  # warm the kernel cache
+    # values never used before, so that a kernel with one of them baked in as a literal could
+    # not be found in the on-disk cache of an earlier run
+    rng = np.random.default_rng()
+    cases = [
+        (int(rng.integers(20, 4000)), int(rng.integers(1, 2**31)), int(rng.integers(30, 300)))
+        for _ in range(3)
+    ]
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()  # clear
+        for rays, seed, chunk in cases:
+            header = f"PrtReceiver0 SHOrder(3) Rays({rays})"
+            sushi_prt.bake(torus_scene(header), seed=seed, chunk_points=chunk)
+        launches = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    compiled = [k for k in launches if not k["cache_hit"]]
+    assert launches and not compiled, (
+        f"{len(compiled)} of {len(launches)} launches recompiled for (rays, seed, chunk) {cases}"
+    )
+
+
+def test_orders_beyond_dr_sh_eval_agree_with_lower_orders():
+    """Order 12 uses the Cartesian recurrence in the kernel, order 10 uses dr.sh_eval: the same
+    rays must give the same leading 100 coefficients."""
+    t10 = sushi_prt.bake(torus_scene("PrtReceiver0 SHOrder(10) Rays(128)")).transfer("torus", 0)
+    t12 = sushi_prt.bake(torus_scene("PrtReceiver0 SHOrder(12) Rays(128)")).transfer("torus", 0)
+    err = np.abs(t12[..., :100] - t10).max()
+    assert err < 1e-6, f"order 12 vs order 10 leading coefficients: max difference {err:.2e}"

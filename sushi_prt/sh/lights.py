@@ -91,7 +91,7 @@ def directional_light(direction: ArrayLike, colour: ArrayLike, order: int) -> ND
 def cone_light(
     direction: ArrayLike, half_angle: float, colour: ArrayLike, order: int
 ) -> NDArray[np.float64]:
-    """Uniform cone light ``(3, order**2)`` of ``half_angle`` (radians, in (0, pi]) about ``direction``.
+    """Uniform cone light ``(3, order**2)``: ``half_angle`` (radians, (0, pi]) about ``direction``.
 
     Radiance ``colour / sin^2(min(half_angle, pi/2))`` inside the cap (``XMSHEvalConeLight``),
     so the exact exit radiance of a diffuse albedo-1 point facing the cone is ``colour``.
@@ -159,9 +159,10 @@ def hemisphere_light(
     uniform = np.zeros(order)
     uniform[0] = 2.0 * math.sqrt(math.pi)  # zonal coefficients of the constant 1
     cap = cap_zonal(0.5 * math.pi, order)
-    return bottom[:, None] * zonal_rotate(uniform, d)[None, :] + (top - bottom)[:, None] * zonal_rotate(
-        cap, d
-    )[None, :]
+    return (
+        bottom[:, None] * zonal_rotate(uniform, d)[None, :]
+        + (top - bottom)[:, None] * zonal_rotate(cap, d)[None, :]
+    )
 
 
 def environment_light(
@@ -192,7 +193,9 @@ def environment_light(
 def sum_lights(lights: Iterable[ArrayLike], order: int | None = None) -> NDArray[np.float64]:
     """Sum of SH lighting signals ``(3, n*n)`` (or :class:`Light` objects): a light group's one
     signal. ``order`` is needed only to sum an empty group (giving zeros)."""
-    signals = [np.asarray(x.coeffs if isinstance(x, Light) else x, dtype=np.float64) for x in lights]
+    signals = [
+        np.asarray(x.coeffs if isinstance(x, Light) else x, dtype=np.float64) for x in lights
+    ]
     if not signals:
         if order is None:
             raise ValueError("sum_lights of no lights needs order= to know the shape")
@@ -277,7 +280,9 @@ def light_from_dict(
     if not isinstance(table, Mapping):
         raise SceneError(f"a light must be a table, got {type(table).__name__}")
     if "type" not in table:
-        raise SceneError("light has no 'type'", field="type", expected=f"one of {sorted(LIGHT_SCHEMAS)}")
+        raise SceneError(
+            "light has no 'type'", field="type", expected=f"one of {sorted(LIGHT_SCHEMAS)}"
+        )
     kind = table["type"]
     if not isinstance(kind, str) or kind not in LIGHT_SCHEMAS:
         raise SceneError(
@@ -333,7 +338,9 @@ def light_from_dict(
         elif kind == "hemisphere":
             flag = params["d3dx_compatible"]
             if not isinstance(flag, bool):
-                raise SceneError(f"d3dx_compatible must be true or false, got {flag!r}", field="d3dx_compatible")
+                raise SceneError(
+                    f"d3dx_compatible must be true or false, got {flag!r}", field="d3dx_compatible"
+                )
             coeffs = hemisphere_light(
                 _vector(params, "direction"),
                 _colour(params, "top") * intensity,

@@ -109,7 +109,7 @@ def sample_sphere_quadrature(
 def project_function(
     f: Callable[[NDArray[np.float64]], ArrayLike], order: int, n_theta: int | None = None
 ) -> NDArray[np.float64]:
-    """SH projection ``(C, order**2)`` of ``f``: unit directions ``(N, 3)`` -> ``(N,)`` or ``(N, C)``.
+    """SH projection ``(C, order**2)`` of ``f``: directions ``(N, 3)`` -> ``(N,)`` or ``(N, C)``.
 
     Uses :func:`sample_sphere_quadrature` with ``n_theta`` (default ``2 * order + 2``) nodes,
     exact for ``f`` band-limited to degree ``<= n_theta + 1`` (default: ``2 order + 3``). An
@@ -388,9 +388,7 @@ def min_reconstruction(coeffs: ArrayLike, n_theta: int | None = None) -> NDArray
     return _MinFinder(order_of(c), n_theta).minimum(c)
 
 
-def dering(
-    coeffs: ArrayLike, n_theta: int | None = None
-) -> tuple[NDArray[np.float64], float]:
+def dering(coeffs: ArrayLike, n_theta: int | None = None) -> tuple[NDArray[np.float64], float]:
     """Window ``coeffs (C, n*n)`` with the weakest sinc window that makes them non-negative.
 
     Returns ``(windowed (C, n*n), cutoff)``. If the reconstruction is already >= 0 everywhere
@@ -457,19 +455,17 @@ class _MinFinder:
         best = eval_basis(p, self.order) @ coeffs
         while np.any(step > _POLISH_MIN_STEP):
             t1, t2 = _tangent_frame(p)
-            cand = (
-                p[:, None, :]
-                + step[:, None, None]
-                * (self.offsets[None, :, :1] * t1[:, None, :] + self.offsets[None, :, 1:] * t2[:, None, :])
+            cand = p[:, None, :] + step[:, None, None] * (
+                self.offsets[None, :, :1] * t1[:, None, :]
+                + self.offsets[None, :, 1:] * t2[:, None, :]
             )
             cand /= np.linalg.norm(cand, axis=-1, keepdims=True)
             vals = eval_basis(cand, self.order) @ coeffs  # (K, 9)
-            vals[:, 4] = best
             pick = np.argmin(vals, axis=1)
             rows = np.arange(len(p))
-            moved = pick != 4
+            moved = vals[rows, pick] < best  # strictly better, so flat regions shrink the step
             p = np.where(moved[:, None], cand[rows, pick], p)
-            best = vals[rows, pick]
+            best = np.where(moved, vals[rows, pick], best)
             step = np.where(moved, step, 0.5 * step)
         return float(best.min())
 
