@@ -16,6 +16,8 @@ Public names: :class:`MeshData`, :func:`load_mesh`, :func:`vertex_normals`,
 from __future__ import annotations
 
 import hashlib
+import logging
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,6 +38,8 @@ __all__ = [
 
 # Face-plane convexity test cost bound (faces x hull vertices); above it the mesh is treated as
 # possibly self-occluding, which only costs rays, never accuracy.
+log = logging.getLogger(__name__)
+
 _CONVEXITY_WORK_LIMIT = 2e8
 
 
@@ -86,28 +90,70 @@ class MeshData:
         return self._digest[0]
 
 
-def load_mesh(path: str | Path) -> MeshData:
-    """Read a PLY or OBJ file, keeping the file's vertex order."""
-    import trimesh
+def load_mesh(path: str | os.PathLike) -> MeshData:
+    """Read a PLY or OBJ file.
 
+    PLY keeps the file's vertex order exactly, with its normals (``nx ny nz``) and colours;
+    quads are split into two triangles. OBJ goes through trimesh's loader with its order kept,
+    which drops unreferenced vertices and splits vertices at texture seams (a warning says when
+    the count changes); OBJ normals are recomputed. Use PLY to supply your own normals.
+    """
     path = Path(path)
     if not path.is_file():
         raise InputError("mesh file not found", file=str(path))
+    suffix = path.suffix.lower()
     try:
-        loaded = trimesh.load(path, process=False, force="mesh")
-    except Exception as exc:  # trimesh raises many types on malformed files
+        if suffix == ".ply":
+            return _load_ply(path)
+        if suffix == ".obj":
+            return _load_obj(path)
+    except InputError:
+        raise
+    except Exception as exc:  # the parsers raise many types on malformed files
         raise InputError(f"cannot read mesh: {exc}", file=str(path)) from exc
+    raise InputError(f"unsupported mesh format {suffix!r}", file=str(path), expected=".ply or .obj")
+
+
+def _load_ply(path: Path) -> MeshData:
+    from trimesh.exchange.ply import load_ply
+    from trimesh.geometry import triangulate_quads
+
+    with open(path, "rb") as stream:
+        data = load_ply(stream)
+    faces = data.get("faces")
+    if faces is None or len(faces) == 0:
+        raise InputError("the PLY file has no faces", file=str(path))
+    faces = np.asarray(triangulate_quads(faces) if np.asarray(faces).ndim == 2 else faces)
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise InputError("only triangle and quad faces are supported", file=str(path))
+    colors = data.get("vertex_colors")
+    return MeshData.from_arrays(
+        data["vertices"],
+        faces,
+        normals=data.get("vertex_normals"),
+        colors=None if colors is None else _linear_vertex_colors(np.asarray(colors)),
+        source=str(path),
+    )
+
+
+def _load_obj(path: Path) -> MeshData:
+    import trimesh
+
+    loaded = trimesh.load(path, process=False, force="mesh", maintain_order=True)
+    in_file = sum(1 for line in path.open(errors="replace") if line.startswith("v "))
+    if in_file != len(loaded.vertices):
+        log.warning(
+            "%s: %d vertices in the file, %d after loading (unreferenced vertices dropped or "
+            "vertices split at seams); results follow the loaded order",
+            path,
+            in_file,
+            len(loaded.vertices),
+        )
     colors = None
     visual = getattr(loaded, "visual", None)
     if visual is not None and getattr(visual, "kind", None) == "vertex":
         colors = _linear_vertex_colors(np.asarray(visual.vertex_colors))
-    normals = None
-    cache = getattr(loaded, "_cache", None)
-    if cache is not None and "vertex_normals" in cache:
-        normals = np.asarray(cache["vertex_normals"])  # only when the file provided them
-    return MeshData.from_arrays(
-        loaded.vertices, loaded.faces, normals=normals, colors=colors, source=str(path)
-    )
+    return MeshData.from_arrays(loaded.vertices, loaded.faces, colors=colors, source=str(path))
 
 
 def _linear_vertex_colors(rgba: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ Public names: :class:`Shape`, :class:`SimulationUnit`, :class:`UnitResult`,
 from __future__ import annotations
 
 import hashlib
+import logging
 import zlib
 from dataclasses import dataclass, field
 
@@ -45,6 +46,8 @@ __all__ = [
     "plan_simulation",
     "run_unit",
 ]
+
+log = logging.getLogger(__name__)
 
 DEFAULT_CHUNK_POINTS = 32768
 # Ray origins are lifted along the normal by this fraction of the mean length of the vertex's
@@ -178,11 +181,20 @@ def world_shape(obj: SceneObject) -> Shape:
 
 
 def world_normals(obj: SceneObject) -> np.ndarray:
-    """Unit world-space vertex normals: the file's if it has them, else angle-weighted ones."""
+    """Unit world-space vertex normals: the file's where it has usable ones, else angle-weighted
+    normals of the faces (a documented repair for zero or non-finite normals, with a warning)."""
     mesh = obj.mesh
-    normals = mesh.normals
-    if normals is None:
-        normals = vertex_normals(mesh.vertices, mesh.faces)
+    normals = vertex_normals(mesh.vertices, mesh.faces)
+    if mesh.normals is not None:
+        given = mesh.normals
+        bad = ~np.isfinite(given).all(axis=1) | (np.linalg.norm(given, axis=1) < 1e-12)
+        if bad.any():
+            log.warning(
+                "%s: %d vertex normals are zero or not finite; using face normals there",
+                mesh.source,
+                int(bad.sum()),
+            )
+        normals = np.where(bad[:, None], normals, np.nan_to_num(given))
     return transform_normals(obj.world_from_object, normals)
 
 

@@ -407,13 +407,17 @@ def _as_mesh(mesh) -> MeshData:
 
 
 def _as_shader(shader) -> ShaderHeader:
+    """A parsed header from a ShaderHeader, a shader path, or header text."""
     if isinstance(shader, ShaderHeader):
         return shader
-    if isinstance(shader, os.PathLike) or (
-        isinstance(shader, str) and "\n" not in shader and shader.endswith((".fx", ".hlsl", ".txt"))
-    ):
+    if isinstance(shader, os.PathLike):
         return parse_shader_file(shader)
     if isinstance(shader, str):
+        looks_like_path = "\n" not in shader and not shader.lstrip().lower().startswith(
+            ("prt", "/*")
+        )
+        if looks_like_path or Path(shader).is_file():
+            return parse_shader_file(shader)  # a missing file is a HeaderError naming it
         return parse_shader_text(shader)
     raise InputError(f"shader must be a path, header text or ShaderHeader, got {type(shader)}")
 
