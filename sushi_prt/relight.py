@@ -25,6 +25,7 @@ from .errors import SceneError
 from .mesh import transform_points
 from .preprocess import BakeResult
 from .sh import lights as sh_lights
+from .sh import projection as sh_projection
 from .transfer import exit_radiance
 
 __all__ = ["light_group_signals", "relight", "render_preview", "write_outputs"]
@@ -33,14 +34,15 @@ log = logging.getLogger(__name__)
 
 
 def light_group_signals(group: LightGroup, order: int) -> np.ndarray:
-    """One SH signal ``(3, order**2)``: the sum of the group's lights."""
-    return sh_lights.sum_lights(
-        [
-            sh_lights.light_from_dict(light, order, base_dir=group.base_dir)
-            for light in group.lights
-        ],
-        order=order,
-    )
+    """One SH signal ``(3, order**2)``: the sum of the group's lights, windowed as asked."""
+    lights = [sh_lights.light_from_dict(x, order, base_dir=group.base_dir) for x in group.lights]
+    signal = sh_lights.sum_lights(lights, order=order)
+    if group.window == "hann":
+        signal = sh_projection.apply_window(signal, sh_projection.hann_window(order))
+    elif group.window == "dering":
+        signal, cutoff = sh_projection.dering(signal)
+        log.info("light group %r, order %d: deringing cutoff %.3g", group.name, order, cutoff)
+    return signal
 
 
 def relight(scene: Scene, result: BakeResult) -> dict[str, np.ndarray]:

@@ -235,3 +235,22 @@ def test_cli_demo_style_bake_and_relight(tmp_path):
     )
     assert done.returncode == 3 and "Bounces(3)" in done.stderr
     assert not (tmp_path / "d").exists(), "a refused bake writes nothing"
+
+
+def test_light_group_windows_remove_negative_radiance():
+    from sushi_prt.relight import relight
+
+    v, f = icosphere(3)
+    sun = {"type": "directional", "direction": [0.3, 1, 0.2], "colour": [1, 1, 1]}
+    minimum = {}
+    for window in ("none", "hann", "dering"):
+        scene = sushi_prt.Scene()
+        scene.add_object("ball", mesh=(v, f), shader="PrtReceiver0 SHOrder(8)")
+        scene.add_light_group("sun", [0], [sun], window=window)
+        minimum[window] = relight(scene, sushi_prt.bake(scene))["ball"].min()
+    assert minimum["none"] < -1e-3, minimum  # ringing of a sharp light at order 8
+    assert minimum["dering"] >= -1e-6, minimum
+    assert minimum["none"] < minimum["hann"], minimum
+    with pytest.raises(SceneError) as err:
+        sushi_prt.Scene().add_light_group("sun", [0], [sun], window="han")
+    assert err.value.suggestion == "hann"

@@ -16,6 +16,7 @@ Scene file format (TOML; paths are relative to the scene file)::
     [[light_group]]
     name = "outdoor"
     prt_indices = [0, 1]                 # the PRT material indices this group lights
+    window = "dering"                    # none (default) | hann | dering: against SH ringing
     [[light_group.light]]
     type = "directional"                 # directional | sphere | cone | hemisphere | environment
     direction = [0.3, 1.0, 0.2]
@@ -59,7 +60,8 @@ __all__ = ["Camera", "LightGroup", "Scene", "SceneObject", "transform_matrix"]
 
 _OBJECT_KEYS = ("name", "mesh", "shader", "transform", "variables")
 _TRANSFORM_KEYS = ("translate", "rotate_deg", "scale", "matrix")
-_GROUP_KEYS = ("name", "prt_indices", "light")
+_GROUP_KEYS = ("name", "prt_indices", "window", "light")
+WINDOWS = ("none", "hann", "dering")  # per-band windowing of a light group's SH signal
 _CAMERA_KEYS = ("origin", "target", "up", "fov", "resolution")
 _TOP_KEYS = ("scene", "object", "light_group", "camera")
 
@@ -79,13 +81,16 @@ class SceneObject:
 class LightGroup:
     """Lights summed into one SH signal, applied to the transfer of ``prt_indices``.
 
-    ``lights`` are scene-file tables (see :func:`sushi_prt.sh.lights.light_from_dict`).
+    ``lights`` are scene-file tables (see :func:`sushi_prt.sh.lights.light_from_dict`);
+    ``window`` is applied to the summed signal: ``"hann"`` (per-band Hann weights) or
+    ``"dering"`` (the weakest sinc window that keeps the reconstruction non-negative).
     """
 
     name: str
     prt_indices: tuple[int, ...]
     lights: tuple[dict, ...]
     base_dir: str = "."
+    window: str = "none"
 
 
 @dataclass(frozen=True)
@@ -140,9 +145,20 @@ class Scene:
         self.objects[name] = obj
         return obj
 
-    def add_light_group(self, name: str, prt_indices, lights, base_dir: str = ".") -> LightGroup:
+    def add_light_group(
+        self, name: str, prt_indices, lights, base_dir: str = ".", window: str = "none"
+    ) -> LightGroup:
         """Add a light group lighting the transfer of ``prt_indices`` (list of light tables)."""
-        group = LightGroup(name, tuple(int(i) for i in prt_indices), tuple(lights), base_dir)
+        if window not in WINDOWS:
+            raise SceneError(
+                f"unknown window {window!r}",
+                field="window",
+                expected=", ".join(WINDOWS),
+                suggestion=_nearest(str(window), WINDOWS),
+            )
+        group = LightGroup(
+            name, tuple(int(i) for i in prt_indices), tuple(lights), base_dir, window
+        )
         self.light_groups.append(group)
         return group
 
@@ -298,7 +314,19 @@ class _SceneLoader:
                     expected=exc.expected,
                     suggestion=exc.suggestion,
                 ) from exc
-        scene.add_light_group(name, indices, lights, base_dir=str(self.base))
+        try:
+            scene.add_light_group(
+                name, indices, lights, base_dir=str(self.base), window=table.get("window", "none")
+            )
+        except SceneError as exc:
+            raise self.error(
+                exc.message,
+                key=exc.field,
+                section="light_group",
+                occurrence=i,
+                expected=exc.expected,
+                suggestion=exc.suggestion,
+            ) from exc
 
     def _camera(self, table: dict) -> Camera:
         self.check_keys(table, _CAMERA_KEYS, "[camera]", "camera", 0)
