@@ -2,11 +2,12 @@
 
 Run::
 
-    .venv/bin/python benchmarks/bake_throughput.py [--points 8192] [--rays 1024] [--repeats 5]
+    .venv/bin/python benchmarks/bake_throughput.py [--rays 1024] [--repeats 5] [--orders 3 6 10]
 
-Scene: a torus knot "statue" (~46 k triangles) over a refined floor and pedestal (~100 k
-triangles in all); the points are the statue's vertices, all of which need rays. For each SH order
-(3, 6, 10) and Spectral(0/1) it measures, alternating in one run and reporting medians:
+Scene: the default scene's statue (a torus knot, 5 760 vertices, 11 520 triangles) over a refined
+floor (~100 k triangles in all); the points are the statue's vertices, all of which need rays.
+For each SH order (3, 6, 10) and Spectral(0/1) it measures, alternating in one run and reporting
+medians:
 
 - ``raw``: Mrays/s of ``scene.ray_test`` alone on the very rays the bake traces (materialised
   beforehand, 16 rays of one point per packet, as in the kernel);
@@ -26,49 +27,25 @@ import statistics
 import time
 from pathlib import Path
 
-import numpy as np
 import trimesh
 
 import sushi_prt
 from sushi_prt.backend import mitsuba
 from sushi_prt.simulate import _mitsuba_scene, make_integrator, plan_simulation
 
-RESULTS = Path(__file__).resolve().parent / "results"
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+STATUE = ROOT / "scenes" / "default" / "meshes" / "statue.ply"
 
 
-def knot(points_wanted: int) -> trimesh.Trimesh:
-    """A (2, 3) torus-knot tube with about ``points_wanted`` vertices."""
-    rings = 24
-    steps = max(16, points_wanted // rings)
-    t = np.linspace(0, 2 * np.pi, steps, endpoint=False)
-    radius = 0.45 + 0.2 * np.cos(3 * t)
-    curve = np.stack([radius * np.cos(2 * t), 0.2 * np.sin(3 * t), radius * np.sin(2 * t)], 1)
-    tangent = np.gradient(curve, axis=0)
-    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-    normal = np.cross(tangent, [0.0, 1.0, 0.0])
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    binormal = np.cross(tangent, normal)
-    a = np.linspace(0, 2 * np.pi, rings, endpoint=False)
-    ring = np.cos(a)[None, :, None] * normal[:, None] + np.sin(a)[None, :, None] * binormal[:, None]
-    vertices = (curve[:, None] + 0.13 * ring).reshape(-1, 3) + [0, 1.0, 0]
-    i, j = np.meshgrid(np.arange(steps), np.arange(rings), indexing="ij")
-    p00 = (i * rings + j).ravel()
-    p10 = (((i + 1) % steps) * rings + j).ravel()
-    p11 = (((i + 1) % steps) * rings + (j + 1) % rings).ravel()
-    p01 = (i * rings + (j + 1) % rings).ravel()
-    faces = np.concatenate([np.stack([p00, p10, p11], 1), np.stack([p00, p11, p01], 1)])
-    return trimesh.Trimesh(vertices, faces, process=False)
-
-
-def build_scene(points: int, order: int, rays: int, spectral: bool) -> sushi_prt.Scene:
+def build_scene(order: int, rays: int, spectral: bool) -> sushi_prt.Scene:
+    """The default scene's statue (all of whose vertices need rays) over a refined floor."""
     scene = sushi_prt.Scene("throughput")
-    statue = knot(points)
     header = f"PrtReceiver0 SHOrder({order}) Rays({rays}) Spectral({int(spectral)})"
-    scene.add_object("statue", mesh=(statue.vertices, statue.faces), shader=header)
+    scene.add_object("statue", mesh=STATUE, shader=header)
     floor = trimesh.creation.box((8, 0.1, 8))
-    floor = trimesh.Trimesh(*trimesh.remesh.subdivide_to_size(floor.vertices, floor.faces, 0.08))
-    floor.apply_translation([0, 0.3, 0])
-    scene.add_object("floor", mesh=(floor.vertices, floor.faces), shader="PrtBlocker0")
+    vertices, faces = trimesh.remesh.subdivide_to_size(floor.vertices, floor.faces, 0.06)
+    scene.add_object("floor", mesh=(vertices + [0, 1.0, 0], faces), shader="PrtBlocker0")
     return scene
 
 
@@ -81,11 +58,11 @@ def median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def measure(points: int, order: int, rays: int, spectral: bool, repeats: int) -> dict:
+def measure(order: int, rays: int, spectral: bool, repeats: int) -> dict:
     mi = mitsuba()
     import drjit as dr
 
-    scene = build_scene(points, order, rays, spectral)
+    scene = build_scene(order, rays, spectral)
     plan = plan_simulation(scene, 0)
     (receiver,) = plan.receivers
     unit = receiver.units[0]
@@ -133,13 +110,12 @@ def measure(points: int, order: int, rays: int, spectral: bool, repeats: int) ->
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--points", type=int, default=8192)
     parser.add_argument("--rays", type=int, default=1024)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--orders", type=int, nargs="+", default=[3, 6, 10])
     args = parser.parse_args()
     rows = [
-        measure(args.points, order, args.rays, spectral, args.repeats)
+        measure(order, args.rays, spectral, args.repeats)
         for order in args.orders
         for spectral in (False, True)
     ]

@@ -109,18 +109,27 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         step = self.points_per_launch()
         for start in range(0, count, step):
             stop = min(count, start + step)
+            span = slice(start, stop)
             sums = self._launch(
                 scene,
-                _device_vector(mi.Point3f, positions[start:stop]),
-                _device_vector(mi.Vector3f, normals[start:stop]),
-                _device_array(mi.UInt32, point_ids[start:stop].astype(np.uint32)),
-                _device_array(mi.Float, offsets[start:stop].astype(np.float32)),
-                dr.opaque(mi.UInt32, self.rays),
-                dr.opaque(mi.UInt32, key),
+                *self._lane_inputs(
+                    positions[span], normals[span], point_ids[span], offsets[span], key
+                ),
             )
             out[start:stop] = np.stack([np.asarray(s) for s in sums], axis=1) / self.rays
             self.rays_traced += (stop - start) * self.rays
         return out
+
+    def _lane_inputs(self, positions, normals, point_ids, offsets, key: int) -> tuple:
+        """Fresh Dr.Jit copies of one launch's inputs, every varying scalar opaque."""
+        return (
+            _device_vector(mi.Point3f, positions),
+            _device_vector(mi.Vector3f, normals),
+            _device_array(mi.UInt32, np.asarray(point_ids, dtype=np.uint32)),
+            _device_array(mi.Float, np.asarray(offsets, dtype=np.float32)),
+            dr.opaque(mi.UInt32, self.rays),
+            dr.opaque(mi.UInt32, key),
+        )
 
     @dr.syntax
     def _launch(self, scene, position, normal, point_id, lift, n_rays, key):
@@ -150,16 +159,9 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
     def packet_rays(self, positions, normals, point_ids, offsets=None, stream: int = 0):
         """The rays :meth:`occluded_projection` traces, materialised per loop iteration:
         a list of ``(mi.Ray3f, active)`` over 16 lanes per point (for benchmarks and tests)."""
-        count = len(positions)
-        offsets = np.zeros(count) if offsets is None else offsets
-        lanes = _Lanes(
-            _device_vector(mi.Point3f, positions),
-            _device_vector(mi.Vector3f, normals),
-            _device_array(mi.UInt32, np.asarray(point_ids, dtype=np.uint32)),
-            _device_array(mi.Float, np.asarray(offsets, dtype=np.float32)),
-            dr.opaque(mi.UInt32, self.rays),
-            dr.opaque(mi.UInt32, _stream_key(self.seed, stream)),
-        )
+        offsets = np.zeros(len(positions)) if offsets is None else offsets
+        key = _stream_key(self.seed, stream)
+        lanes = _Lanes(*self._lane_inputs(positions, normals, point_ids, offsets, key))
         out = []
         for i in range((self.rays + LANES_PER_POINT - 1) // LANES_PER_POINT):
             ray, active = lanes.ray(mi.UInt32(i))

@@ -18,7 +18,8 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -52,7 +53,6 @@ class MeshData:
     normals: np.ndarray | None = None  # (V, 3) float64, from the file
     colors: np.ndarray | None = None  # (V, 3) float64, linear RGB
     source: str = "<array>"
-    _digest: list = field(default_factory=list, repr=False)
 
     def __post_init__(self):
         for name in ("vertices", "faces", "normals", "colors"):
@@ -80,14 +80,13 @@ class MeshData:
         c = None if colors is None else np.array(colors, dtype=np.float64).reshape(len(v), 3)
         return cls(v, f, n, c, source)
 
+    @cached_property
     def digest(self) -> str:
-        """SHA-256 of the geometry and attributes (cached)."""
-        if not self._digest:
-            h = hashlib.sha256()
-            for arr in (self.vertices, self.faces, self.normals, self.colors):
-                h.update(b"-" if arr is None else np.ascontiguousarray(arr).tobytes())
-            self._digest.append(h.hexdigest())
-        return self._digest[0]
+        """SHA-256 of the geometry and attributes (computed once)."""
+        h = hashlib.sha256()
+        for arr in (self.vertices, self.faces, self.normals, self.colors):
+            h.update(b"-" if arr is None else np.ascontiguousarray(arr).tobytes())
+        return h.hexdigest()
 
 
 def load_mesh(path: str | os.PathLike) -> MeshData:

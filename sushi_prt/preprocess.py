@@ -174,7 +174,7 @@ def bake(
                 "settings": _settings(material),
                 "blockers": [b.name for b in plan.blockers],
                 "receivers": [r.obj.name for r in plan.receivers],
-                "input_hash": _input_hash(plan.digest(), obj, material, seed),
+                "input_hash": _input_hash(plan.digest, obj, material, seed),
                 "stats": stats,
             }
             log.info("%s / PRT %d: %s", obj.name, plan.prt_index, stats)
@@ -206,7 +206,7 @@ def _input_hash(simulation_digest: str, obj: SceneObject, material: PrtMaterial,
         ).encode()
     )
     h.update(simulation_digest.encode())
-    h.update(obj.mesh.digest().encode())
+    h.update(obj.mesh.digest.encode())
     h.update(np.ascontiguousarray(obj.world_from_object).tobytes())
     return h.hexdigest()
 

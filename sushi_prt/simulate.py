@@ -24,6 +24,7 @@ import hashlib
 import logging
 import zlib
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -64,7 +65,9 @@ class Shape:
     vertices: np.ndarray  # (V, 3) float64, world space
     faces: np.ndarray  # (F, 3) int64
 
+    @cached_property
     def digest(self) -> str:
+        """SHA-256 of the name and world-space geometry (computed once)."""
         h = hashlib.sha256(self.name.encode())
         h.update(np.ascontiguousarray(self.vertices).tobytes())
         h.update(np.ascontiguousarray(self.faces).tobytes())
@@ -167,10 +170,12 @@ class SimulationPlan:
     receivers: list[ReceiverPlan]
     blockers: list[SceneObject]
 
+    @property
     def digest(self) -> str:
+        """SHA-256 over the digests of every shape in the simulation."""
         h = hashlib.sha256()
         for shape in self.shapes:
-            h.update(shape.digest().encode())
+            h.update(shape.digest.encode())
         return h.hexdigest()
 
 
@@ -250,7 +255,7 @@ def _mitsuba_scene(shapes: tuple[Shape, ...]):
     from .backend import mitsuba
 
     mi = mitsuba()
-    key = hashlib.sha256("".join(s.digest() for s in shapes).encode()).hexdigest()
+    key = hashlib.sha256("".join(s.digest for s in shapes).encode()).hexdigest()
     if key not in _SCENE_CACHE:
         _SCENE_CACHE.clear()  # keep one scene alive: bounded memory
         desc = {"type": "scene"}

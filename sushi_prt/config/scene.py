@@ -205,6 +205,19 @@ class _SceneLoader:
         line = self._locate(key, section, occurrence) if key else None
         return SceneError(message, file=str(self.path), line=line, field=key, **extra)
 
+    def relocate(
+        self, exc: SceneError, section: str, occurrence: int, prefix: str = ""
+    ) -> SceneError:
+        """``exc`` (raised without a file) located in the ``occurrence``-th ``[[section]]``."""
+        return self.error(
+            prefix + exc.message,
+            key=exc.field,
+            section=section,
+            occurrence=occurrence,
+            expected=exc.expected,
+            suggestion=exc.suggestion,
+        )
+
     def _locate(self, key: str, section: str | None, occurrence: int) -> int | None:
         """Line (from 1) of ``key = ...`` inside the ``occurrence``-th ``[[section]]`` table."""
         leaf = key.split(".")[-1].split("[")[0]
@@ -268,14 +281,7 @@ class _SceneLoader:
         except SceneError as exc:
             if exc.file is not None:
                 raise
-            raise self.error(
-                exc.message,
-                key=exc.field,
-                section="object",
-                occurrence=i,
-                expected=exc.expected,
-                suggestion=exc.suggestion,
-            ) from exc
+            raise self.relocate(exc, "object", i) from exc
 
     def _path(self, value, key: str, i: int) -> Path:
         if not isinstance(value, str):
@@ -306,27 +312,15 @@ class _SceneLoader:
             try:
                 light_from_dict(light, order=1, base_dir=str(self.base))
             except SceneError as exc:
-                raise self.error(
-                    f"{where}: {exc.message}",
-                    key=exc.field or "type",
-                    section="light_group.light",
-                    occurrence=sum(len(g.lights) for g in scene.light_groups) + lights.index(light),
-                    expected=exc.expected,
-                    suggestion=exc.suggestion,
-                ) from exc
+                exc.field = exc.field or "type"
+                occurrence = sum(len(g.lights) for g in scene.light_groups) + lights.index(light)
+                raise self.relocate(exc, "light_group.light", occurrence, f"{where}: ") from exc
         try:
             scene.add_light_group(
                 name, indices, lights, base_dir=str(self.base), window=table.get("window", "none")
             )
         except SceneError as exc:
-            raise self.error(
-                exc.message,
-                key=exc.field,
-                section="light_group",
-                occurrence=i,
-                expected=exc.expected,
-                suggestion=exc.suggestion,
-            ) from exc
+            raise self.relocate(exc, "light_group", i) from exc
 
     def _camera(self, table: dict) -> Camera:
         self.check_keys(table, _CAMERA_KEYS, "[camera]", "camera", 0)
