@@ -149,6 +149,13 @@ class UnitResult:
     occluded: np.ndarray
     rays_traced: int
 
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return {"occluded": self.occluded, "rays_traced": np.array(self.rays_traced, np.int64)}
+
+    @classmethod
+    def from_arrays(cls, arrays) -> UnitResult:
+        return cls(np.asarray(arrays["occluded"]), int(arrays["rays_traced"]))
+
 
 @dataclass(eq=False)
 class ReceiverPlan:

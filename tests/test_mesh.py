@@ -11,7 +11,7 @@ from conftest import grid_plane, icosphere
 import sushi_prt
 from sushi_prt.errors import InputError
 from sushi_prt.mesh import MeshData, is_self_occlusion_free, load_mesh, vertex_normals
-from sushi_prt.simulate import SimulationUnit, plan_simulation, run_unit
+from sushi_prt.simulate import SimulationUnit, UnitResult, plan_simulation, run_unit
 
 
 def write_ply(path, vertices, faces, normals=None, colors=None):
@@ -131,5 +131,8 @@ def test_simulation_units_serialise_and_give_the_same_result(tmp_path):
     with np.load(tmp_path / "unit.npz") as data:
         again = SimulationUnit.from_arrays(dict(data))
     a, b = run_unit(unit), run_unit(again)
+    np.savez(tmp_path / "result.npz", **b.to_arrays())
+    with np.load(tmp_path / "result.npz") as data:
+        b = UnitResult.from_arrays(dict(data))
     np.testing.assert_array_equal(a.occluded, b.occluded)
     assert a.rays_traced == b.rays_traced == len(torus.vertices) * 64
