@@ -44,10 +44,10 @@ Progress = Callable[[int, int], None]  # (points done, points total)
 class BakeResult:
     """Transfer sets of a bake, by (object name, PRT material index)."""
 
-    def __init__(self, sets: list[store.TransferSet], meta: dict):
+    def __init__(self, sets: list[store.TransferSet], meta: dict, seconds: dict | None = None):
         self.sets = {(ts.object, ts.prt_index): ts for ts in sets}
         self.meta = meta
-        self.seconds: dict[tuple[str, int], float] = {}  # wall-clock time per set (not saved)
+        self.seconds: dict[tuple[str, int], float] = seconds or {}  # wall-clock (not saved)
 
     def transfer(self, name: str, index: int = 0) -> np.ndarray:
         """``(V, C, order**2) float32`` transfer of object ``name`` for PRT material ``index``."""
@@ -73,13 +73,16 @@ class BakeResult:
 
 
 def check_scene(scene: Scene) -> None:
-    """Raise :class:`~sushi_prt.errors.NotSupportedYetError` for any unimplemented option, and
-    log a warning for options that have no effect."""
+    """Before any work: raise :class:`~sushi_prt.errors.NotSupportedYetError` for any
+    unimplemented option and :class:`~sushi_prt.errors.InputError` for an albedo that cannot be
+    had; log a warning for options that have no effect."""
     for obj in scene.objects.values():
         for material in obj.shader:
             check_supported(material)
             for note in ignored_options(material):
                 log.warning("%s (object %r): %s", material.file, obj.name, note)
+            if material.is_receiver:
+                albedo_of(obj, material)
 
 
 def albedo_of(obj: SceneObject, material: PrtMaterial) -> np.ndarray:
@@ -136,6 +139,7 @@ def bake(
         for index in scene.prt_indices()
     ]
     total = sum(int(r.traced.sum()) for p in plans for r in p.receivers)
+    versions = store.versions()
     done = 0
     sets = []
     seconds = {}
@@ -166,7 +170,7 @@ def bake(
             seconds[(obj.name, plan.prt_index)] = time.perf_counter() - start
             meta = {
                 "schema_version": store.SCHEMA_VERSION,
-                "versions": store.versions(),
+                "versions": versions,
                 "seed": seed,
                 "object": obj.name,
                 "prt_index": plan.prt_index,
@@ -179,8 +183,7 @@ def bake(
             }
             log.info("%s / PRT %d: %s", obj.name, plan.prt_index, stats)
             sets.append(store.TransferSet(obj.name, plan.prt_index, transfer, meta))
-    result = BakeResult(sets, {"seed": seed, "scene": scene.name, "versions": store.versions()})
-    result.seconds = seconds
+    result = BakeResult(sets, {"seed": seed, "scene": scene.name, "versions": versions}, seconds)
     if out is not None:
         result.save(out)
     return result

@@ -254,3 +254,18 @@ def test_light_group_windows_remove_negative_radiance():
     with pytest.raises(SceneError) as err:
         sushi_prt.Scene().add_light_group("sun", [0], [sun], window="han")
     assert err.value.suggestion == "hann"
+
+
+def test_vertex_colour_albedo_without_colours_fails_before_any_ray(monkeypatch):
+    import sushi_prt.preprocess as bake_module
+    from sushi_prt.errors import InputError
+
+    monkeypatch.setattr(bake_module, "run_unit", lambda unit: pytest.fail("traced before checks"))
+    scene = sushi_prt.Scene()
+    v, f = grid_plane()
+    scene.add_object("plane", mesh=(v, f), shader="PrtReceiver0 DiffuseCoef(VertexColor)")
+    bv, bf = icosphere(1, 0.2, (0, 0.5, 0))
+    scene.add_object("ball", mesh=(bv, bf), shader="PrtBlocker0")
+    with pytest.raises(InputError) as err:
+        sushi_prt.bake(scene)
+    assert err.value.field == "DiffuseCoef" and "no vertex colours" in str(err.value)
