@@ -1,6 +1,11 @@
 """Spherical harmonics for sushi-prt (D3DX / DirectXSH convention, index ``l*l + l + m``).
 
-Re-exports the public names of :mod:`sushi_prt.sh.basis`; see there for shapes and conventions.
+- :mod:`~sushi_prt.sh.basis`: evaluation (numpy and Dr.Jit kernels, orders 1..30), rotation,
+  clamped-cosine zonal harmonics;
+- :mod:`~sushi_prt.sh.projection`: projection of functions, lat-long and cube maps, windowing;
+- :mod:`~sushi_prt.sh.lights`: lights in SH with the D3DX normalisation, light groups.
+
+Shapes and conventions are stated in each module.
 """
 
 from .basis import (
@@ -18,24 +23,7 @@ from .basis import (
     zonal_clamped_cosine,
     zonal_rotate,
 )
-
-__all__ = [
-    "SH_MAX_ORDER",
-    "check_order",
-    "clamped_cosine_projection",
-    "convolution_weights",
-    "degrees",
-    "eval_basis",
-    "eval_basis_drjit",
-    "eval_basis_generic",
-    "n_coeffs",
-    "rotation_matrix",
-    "sh_index",
-    "zonal_clamped_cosine",
-    "zonal_rotate",
-]
-
-from .lights import (  # noqa: E402
+from .lights import (
     LIGHT_SCHEMAS,
     Light,
     cap_zonal,
@@ -47,7 +35,7 @@ from .lights import (  # noqa: E402
     sphere_light,
     sum_lights,
 )
-from .projection import (  # noqa: E402
+from .projection import (
     apply_window,
     cubemap_directions,
     cubemap_weights,
@@ -66,31 +54,44 @@ from .projection import (  # noqa: E402
     sinc_window,
 )
 
-__all__ += [
+__all__ = [
     "LIGHT_SCHEMAS",
     "Light",
+    "SH_MAX_ORDER",
     "apply_window",
     "cap_zonal",
+    "check_order",
+    "clamped_cosine_projection",
     "cone_light",
+    "convolution_weights",
     "cubemap_directions",
     "cubemap_weights",
+    "degrees",
     "dering",
     "directional_light",
     "environment_light",
+    "eval_basis",
+    "eval_basis_drjit",
+    "eval_basis_generic",
     "hann_window",
     "hemisphere_light",
     "latlong_directions",
     "latlong_solid_angles",
     "light_from_dict",
     "min_reconstruction",
+    "n_coeffs",
     "order_of",
     "project_cubemap",
     "project_envmap_file",
     "project_function",
     "project_latlong",
     "reconstruct",
+    "rotation_matrix",
     "sample_sphere_quadrature",
+    "sh_index",
     "sinc_window",
     "sphere_light",
     "sum_lights",
+    "zonal_clamped_cosine",
+    "zonal_rotate",
 ]
