@@ -2,8 +2,8 @@
 
 A :class:`MeshData` holds one mesh in its own (object) space, vertices in the file's order:
 ``vertices (V, 3) float64``, ``faces (F, 3) int64``, optional ``normals (V, 3)``, optional
-``colors (V, 3)`` linear RGB. PLY and OBJ files are read with trimesh without merging or
-reordering vertices (``process=False``), so per-vertex results line up with the file.
+``colors (V, 3)`` linear RGB, optional ``uvs (V, 2)`` (u right, v up). See :func:`load_mesh` for
+how PLY and OBJ files keep their vertex order.
 
 8-bit vertex colours are taken as sRGB-encoded and decoded to linear with colour-science; float
 colours are taken as linear.
@@ -52,16 +52,17 @@ class MeshData:
     faces: np.ndarray  # (F, 3) int64, counter-clockwise = front
     normals: np.ndarray | None = None  # (V, 3) float64, from the file
     colors: np.ndarray | None = None  # (V, 3) float64, linear RGB
+    uvs: np.ndarray | None = None  # (V, 2) float64, texture coordinates (u right, v up)
     source: str = "<array>"
 
     def __post_init__(self):
-        for name in ("vertices", "faces", "normals", "colors"):
+        for name in ("vertices", "faces", "normals", "colors", "uvs"):
             value = getattr(self, name)
             if value is not None:
                 value.setflags(write=False)
 
     @classmethod
-    def from_arrays(cls, vertices, faces, normals=None, colors=None, source="<array>"):
+    def from_arrays(cls, vertices, faces, normals=None, colors=None, uvs=None, source="<array>"):
         """Validate and wrap arrays: shapes, finiteness, face indices in range."""
         v = np.array(vertices, dtype=np.float64)
         f = np.array(faces, dtype=np.int64)
@@ -78,13 +79,16 @@ class MeshData:
             )
         n = None if normals is None else np.array(normals, dtype=np.float64).reshape(len(v), 3)
         c = None if colors is None else np.array(colors, dtype=np.float64).reshape(len(v), 3)
-        return cls(v, f, n, c, source)
+        t = None if uvs is None else np.array(uvs, dtype=np.float64).reshape(len(v), 2)
+        if t is not None and not np.all(np.isfinite(t)):
+            raise InputError("texture coordinates must be finite", file=source)
+        return cls(v, f, n, c, t, source)
 
     @cached_property
     def digest(self) -> str:
         """SHA-256 of the geometry and attributes (computed once)."""
         h = hashlib.sha256()
-        for arr in (self.vertices, self.faces, self.normals, self.colors):
+        for arr in (self.vertices, self.faces, self.normals, self.colors, self.uvs):
             h.update(b"-" if arr is None else np.ascontiguousarray(arr).tobytes())
         return h.hexdigest()
 
@@ -131,6 +135,7 @@ def _load_ply(path: Path) -> MeshData:
         faces,
         normals=data.get("vertex_normals"),
         colors=None if colors is None else _linear_vertex_colors(np.asarray(colors)),
+        uvs=getattr(data.get("visual"), "uv", None),
         source=str(path),
     )
 
@@ -148,11 +153,16 @@ def _load_obj(path: Path) -> MeshData:
             in_file,
             len(loaded.vertices),
         )
-    colors = None
+    colors = uvs = None
     visual = getattr(loaded, "visual", None)
-    if visual is not None and getattr(visual, "kind", None) == "vertex":
+    kind = getattr(visual, "kind", None)
+    if kind == "vertex":
         colors = _linear_vertex_colors(np.asarray(visual.vertex_colors))
-    return MeshData.from_arrays(loaded.vertices, loaded.faces, colors=colors, source=str(path))
+    elif kind == "texture" and getattr(visual, "uv", None) is not None:
+        uvs = np.asarray(visual.uv)
+    return MeshData.from_arrays(
+        loaded.vertices, loaded.faces, colors=colors, uvs=uvs, source=str(path)
+    )
 
 
 def _linear_vertex_colors(rgba: np.ndarray) -> np.ndarray:
