@@ -53,7 +53,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-__all__ = ["PrtTransferIntegrator", "register", "RADIANCE_ATTRIBUTE"]
+__all__ = ["BounceSurface", "PrtTransferIntegrator", "RADIANCE_ATTRIBUTE", "register"]
 
 PLUGIN_NAME = "prt_transfer"
 RADIANCE_ATTRIBUTE = "vertex_prt_radiance"
@@ -156,6 +156,79 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         dr.eval(sums)
         return sums
 
+    def gather_bounce(
+        self,
+        scene: mi.Scene,
+        positions: np.ndarray,
+        normals: np.ndarray,
+        point_ids: np.ndarray,
+        offsets: np.ndarray,
+        stream: int,
+        surface: BounceSurface,
+    ) -> np.ndarray:
+        """One interreflection bounce gathered at points: ``(P, K) float32``,
+
+            g_p = (1/π) ∫ T_prev(h(x_p, s)) max(n_p·s, 0) ds
+
+        estimated with the same cosine-weighted sequences as :meth:`occluded_projection` (another
+        ``stream`` per bounce): each ray that hits the front of a triangle contributes the
+        previous pass's transfer interpolated with the hit's barycentrics; escaping rays and
+        back-face hits contribute 0. The caller multiplies by ρ of the gathering point.
+        """
+        count = len(positions)
+        out = np.empty((count, surface.width), dtype=np.float32)
+        key = _stream_key(self.seed, stream)
+        step = max(64, self.points_per_launch() * self.sh_order**2 // max(surface.width, 1))
+        for start in range(0, count, step):
+            span = slice(start, min(count, start + step))
+            inputs = self._lane_inputs(
+                positions[span], normals[span], point_ids[span], offsets[span], key
+            )
+            sums = self._launch_gather(scene, *inputs, surface)
+            out[span] = np.stack([np.asarray(x) for x in sums], axis=1) / self.rays
+            self.rays_traced += (span.stop - start) * self.rays
+        return out
+
+    @dr.syntax
+    def _launch_gather(self, scene, position, normal, point_id, lift, n_rays, key, surface):
+        width = surface.width
+        lanes = _Lanes(position, normal, point_id, lift, n_rays, key)
+        n_iter = (n_rays + (LANES_PER_POINT - 1)) // LANES_PER_POINT
+
+        # ---- loop state ---------------------------------------------------------------------
+        i = mi.UInt32(0)  # iteration; this lane traces ray k = 16 i + sub
+        acc = [mi.Float(0.0) for _ in range(width)]  # Σ T_prev(hit) over front-face hits
+
+        while dr.hint(i < n_iter, label="prt_bounce"):
+            ray, active = lanes.ray(i)
+            pi = scene.ray_intersect_preliminary(ray, active=active)
+            active_hit = active & pi.is_valid()
+            # ---- the hit triangle's global vertices and its winding ----------------------
+            shape = dr.gather(mi.UInt32, surface.shape_table, pi.shape_index, active_hit)
+            face = dr.gather(mi.UInt32, surface.face_offset, shape, active_hit) + pi.prim_index
+            v0 = dr.gather(mi.UInt32, surface.faces, face * 3, active_hit)
+            v1 = dr.gather(mi.UInt32, surface.faces, face * 3 + 1, active_hit)
+            v2 = dr.gather(mi.UInt32, surface.faces, face * 3 + 2, active_hit)
+            p0 = dr.gather(mi.Point3f, surface.positions, v0, active_hit)
+            p1 = dr.gather(mi.Point3f, surface.positions, v1, active_hit)
+            p2 = dr.gather(mi.Point3f, surface.positions, v2, active_hit)
+            active_hit &= dr.dot(dr.cross(p1 - p0, p2 - p0), ray.d) < 0.0  # front faces only
+            # ---- previous pass interpolated with the hit's barycentrics -------------------
+            b1, b2 = pi.prim_uv.x, pi.prim_uv.y
+            b0 = 1.0 - b1 - b2
+            base0, base1, base2 = v0 * width, v1 * width, v2 * width
+            for j in range(width):
+                t0 = dr.gather(mi.Float, surface.previous, base0 + j, active_hit)
+                t1 = dr.gather(mi.Float, surface.previous, base1 + j, active_hit)
+                t2 = dr.gather(mi.Float, surface.previous, base2 + j, active_hit)
+                acc[j] += dr.select(active_hit, dr.fma(b0, t0, dr.fma(b1, t1, b2 * t2)), 0.0)
+            i += 1
+
+        dr.eval(acc)
+        sums = [dr.block_sum(a, LANES_PER_POINT) for a in acc]
+        dr.eval(sums)
+        return sums
+
     def packet_rays(self, positions, normals, point_ids, offsets=None, stream: int = 0):
         """The rays :meth:`occluded_projection` traces, materialised per loop iteration:
         a list of ``(mi.Ray3f, active)`` over 16 lanes per point (for benchmarks and tests)."""
@@ -184,6 +257,26 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         return (
             f"PrtTransferIntegrator[sh_order={self.sh_order}, rays={self.rays}, seed={self.seed}]"
         )
+
+
+class BounceSurface:
+    """Everything a bounce gathers from, on the device: every shape of the simulation as one
+    vertex/face buffer, and the previous pass's transfer per vertex.
+
+    ``positions (V, 3)`` world, ``faces (F, 3)`` global vertex indices, ``face_offset (S,)``
+    first face of each shape, ``previous (V, width)`` float32 (width = channels × n²);
+    ``shape_ids`` the Mitsuba ids of the shapes in that order (to map ``shape_index``).
+    """
+
+    def __init__(self, scene, shape_ids, positions, faces, face_offset, previous):
+        order = {sid: k for k, sid in enumerate(shape_ids)}
+        table = [order[s.id()] for s in scene.shapes()]
+        self.width = int(previous.shape[1])
+        self.shape_table = _device_array(mi.UInt32, np.asarray(table, dtype=np.uint32))
+        self.face_offset = _device_array(mi.UInt32, np.asarray(face_offset, dtype=np.uint32))
+        self.faces = _device_array(mi.UInt32, np.ascontiguousarray(faces, np.uint32).ravel())
+        self.positions = _device_vector(mi.Point3f, positions)
+        self.previous = _device_array(mi.Float, np.ascontiguousarray(previous, np.float32).ravel())
 
 
 class _Lanes:

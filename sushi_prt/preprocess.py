@@ -12,7 +12,7 @@ simulation (:mod:`sushi_prt.simulate`), runs its units, turns the occluded estim
 transfer (:mod:`sushi_prt.transfer`), multiplies in the diffuse reflectance and returns a
 :class:`BakeResult`, saved with :mod:`sushi_prt.store` when ``out`` is given.
 
-Public names: :class:`BakeResult`, :func:`bake`, :func:`check_scene`, :func:`albedo_of`.
+Public names: :class:`BakeResult`, :func:`bake`, :func:`check_scene`.
 """
 
 from __future__ import annotations
@@ -30,11 +30,11 @@ import numpy as np
 from . import store
 from .config.header import PrtMaterial, check_supported, ignored_options
 from .config.scene import Scene, SceneObject
-from .errors import InputError, SushiPrtError
-from .simulate import DEFAULT_CHUNK_POINTS, plan_simulation, run_unit
-from .transfer import apply_albedo, shadowed_transfer
+from .errors import SushiPrtError
+from .simulate import DEFAULT_CHUNK_POINTS, SimulationPlan, albedo_of, plan_simulation, simulate
+from .transfer import to_channels
 
-__all__ = ["BakeResult", "albedo_of", "bake", "check_scene"]
+__all__ = ["BakeResult", "bake", "check_scene"]
 
 log = logging.getLogger(__name__)
 
@@ -81,40 +81,7 @@ def check_scene(scene: Scene) -> None:
             check_supported(material)
             for note in ignored_options(material):
                 log.warning("%s (object %r): %s", material.file, obj.name, note)
-            if material.is_receiver:
-                albedo_of(obj, material)
-
-
-def albedo_of(obj: SceneObject, material: PrtMaterial) -> np.ndarray:
-    """Per-vertex linear diffuse reflectance ``(V, 3)`` from the material's DiffuseCoef."""
-    source = material.diffuse_coef
-    count = len(obj.mesh.vertices)
-    if source.kind == "literal":
-        rgb = source.value
-    elif source.kind == "variable":
-        rgb = obj.variables.get(source.name, source.value)
-        rgb = tuple(rgb) * 3 if len(rgb) == 1 else tuple(rgb)
-    elif source.kind == "vertex_color":
-        if obj.mesh.colors is None:
-            raise InputError(
-                f"object {obj.name!r} uses DiffuseCoef(VertexColor) but its mesh has no vertex "
-                "colours",
-                file=material.file,
-                line=material.line,
-                field="DiffuseCoef",
-            )
-        return np.asarray(obj.mesh.colors, dtype=np.float64)
-    else:  # texture: refused by check_scene until implemented
-        raise SushiPrtError(f"DiffuseCoef source {source.kind!r} is not implemented")
-    rgb = np.asarray(rgb, dtype=np.float64)
-    if rgb.shape != (3,) or np.any(rgb < 0) or not np.all(np.isfinite(rgb)):
-        raise InputError(
-            f"DiffuseCoef of {obj.name!r} must be 3 finite values >= 0, got {rgb}",
-            file=material.file,
-            line=material.line,
-            field="DiffuseCoef",
-        )
-    return np.broadcast_to(rgb, (count, 3))
+            albedo_of(obj, material)
 
 
 def bake(
@@ -138,36 +105,37 @@ def bake(
         plan_simulation(scene, index, seed=seed, chunk_points=chunk_points)
         for index in scene.prt_indices()
     ]
-    total = sum(int(r.traced.sum()) for p in plans for r in p.receivers)
+    total = sum(len(u.point_ids) * p.bounces for p in plans for m in p.members for u in m.units)
     versions = store.versions()
     done = 0
+
+    def advance(points: int) -> None:
+        nonlocal done
+        done += points
+        if progress is not None:
+            progress(done, total)
+
     sets = []
     seconds = {}
     for plan in plans:
-        for receiver in plan.receivers:
-            obj = receiver.obj
-            material = obj.shader.receiver(plan.prt_index)
-            start = time.perf_counter()
-            occluded = np.zeros((len(receiver.positions), material.sh_order**2))
-            rays = 0
-            for unit in receiver.units:
-                result = run_unit(unit)
-                occluded[unit.point_ids] = result.occluded
-                rays += result.rays_traced
-                done += len(unit.point_ids)
-                if progress is not None:
-                    progress(done, total)
-            visibility = shadowed_transfer(receiver.normals, occluded, material.sh_order)
-            transfer = apply_albedo(visibility, albedo_of(obj, material), material.spectral)
-            transfer = transfer.astype(np.float32)
+        start = time.perf_counter()
+        passes, rays = simulate(plan, progress=advance)
+        elapsed = time.perf_counter() - start
+        for member in plan.receivers:
+            obj, material = member.obj, member.material
+            n2 = material.sh_order**2
+            total_transfer = sum(passes[obj.name][: material.bounces])[:, :, :n2]
+            channels = 3 if material.spectral else 1
+            transfer = to_channels(total_transfer, channels).astype(np.float32)
             _check_finite(transfer, obj, material)
             stats = {
-                "points": len(receiver.positions),
-                "traced_points": int(receiver.traced.sum()),
-                "analytic_points": int((~receiver.traced).sum()),
-                "rays_traced": rays,
+                "points": len(member.positions),
+                "traced_points": int(member.traced.sum()),
+                "analytic_points": int((~member.traced).sum()),
+                "rays_traced": rays[obj.name],
+                "bounces": material.bounces,
             }
-            seconds[(obj.name, plan.prt_index)] = time.perf_counter() - start
+            seconds[(obj.name, plan.prt_index)] = elapsed
             meta = {
                 "schema_version": store.SCHEMA_VERSION,
                 "versions": versions,
@@ -178,7 +146,7 @@ def bake(
                 "settings": _settings(material),
                 "blockers": [b.name for b in plan.blockers],
                 "receivers": [r.obj.name for r in plan.receivers],
-                "input_hash": _input_hash(plan.digest, obj, material, seed),
+                "input_hash": _input_hash(plan, obj, material, seed),
                 "stats": stats,
             }
             log.info("%s / PRT %d: %s", obj.name, plan.prt_index, stats)
@@ -200,15 +168,16 @@ def _settings(material: PrtMaterial) -> dict:
     }
 
 
-def _input_hash(simulation_digest: str, obj: SceneObject, material: PrtMaterial, seed: int) -> str:
-    """Content hash of everything that affects one transfer set."""
+def _input_hash(plan: SimulationPlan, obj: SceneObject, material: PrtMaterial, seed: int) -> str:
+    """Content hash of everything that affects one transfer set: the schema, the seed, every
+    member's header line, variables, mesh and transform (their shapes' digests)."""
     h = hashlib.sha256()
-    h.update(
-        json.dumps(
-            [store.SCHEMA_VERSION, seed, material.header_text(), sorted(obj.variables.items())]
-        ).encode()
-    )
-    h.update(simulation_digest.encode())
+    settings = [
+        (m.obj.name, m.material.header_text(), sorted(m.obj.variables.items()), m.obj.mesh.digest)
+        for m in plan.members
+    ]
+    h.update(json.dumps([store.SCHEMA_VERSION, seed, material.header_text(), settings]).encode())
+    h.update(plan.digest.encode())
     h.update(obj.mesh.digest.encode())
     h.update(np.ascontiguousarray(obj.world_from_object).tobytes())
     return h.hexdigest()

@@ -20,15 +20,19 @@ Public names: :class:`Shape`, :class:`SimulationUnit`, :class:`UnitResult`,
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import logging
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
 
+from .config.header import PrtMaterial
 from .config.scene import Scene, SceneObject
+from .errors import InputError, SushiPrtError
 from .mesh import (
     can_occlude,
     is_self_occlusion_free,
@@ -37,15 +41,18 @@ from .mesh import (
     transform_points,
     vertex_normals,
 )
+from .transfer import albedo_channels, apply_albedo, shadowed_transfer
 
 __all__ = [
-    "ReceiverPlan",
+    "MemberPlan",
     "Shape",
     "SimulationPlan",
     "SimulationUnit",
     "UnitResult",
+    "albedo_of",
     "plan_simulation",
     "run_unit",
+    "simulate",
 ]
 
 log = logging.getLogger(__name__)
@@ -80,37 +87,45 @@ class Shape:
 
 @dataclass(frozen=True, eq=False)
 class SimulationUnit:
-    """One simulation (PRT index) applied to one chunk of one receiver's points."""
+    """One pass of one simulation (PRT index) over one chunk of one member's points.
+
+    ``bounce`` 1 is the direct pass (the occluded part of the transfer, ``(P, n²)``); bounce
+    k >= 2 gathers ``previous``, the pass k − 1 transfer of every vertex of every shape in
+    shape order, ``(ΣV, channels·n²)``, giving ``(P, channels·n²)``.
+    """
 
     prt_index: int
-    receiver: str
+    receiver: str  # the member whose points these are (receivers and, with bounces, blockers)
     shapes: tuple[Shape, ...]  # everything that can occlude in this simulation
     positions: np.ndarray  # (P, 3) world space
     normals: np.ndarray  # (P, 3) unit
     offsets: np.ndarray  # (P,) ray-origin lift along the normal
-    point_ids: np.ndarray  # (P,) vertex indices in the receiver's mesh (seed the sequences)
+    point_ids: np.ndarray  # (P,) vertex indices in the member's mesh (seed the sequences)
     sh_order: int
     rays: int
     seed: int
+    bounce: int = 1
+    previous: np.ndarray | None = None
 
     @property
     def stream(self) -> int:
-        """Decorrelates the sequences of different (receiver, index) pairs."""
-        return zlib.crc32(f"{self.receiver}/{self.prt_index}".encode())
+        """Decorrelates the sequences of different (member, index, bounce) triples."""
+        suffix = "" if self.bounce == 1 else f"/bounce{self.bounce}"
+        return zlib.crc32(f"{self.receiver}/{self.prt_index}{suffix}".encode())
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Flat dict of numpy arrays (for ``np.savez``) describing the unit completely."""
+        meta = [self.prt_index, self.sh_order, self.rays, self.seed, len(self.shapes), self.bounce]
         arrays = {
-            "meta": np.array(
-                [self.prt_index, self.sh_order, self.rays, self.seed, len(self.shapes)],
-                dtype=np.int64,
-            ),
+            "meta": np.array(meta, dtype=np.int64),
             "receiver": np.array(self.receiver),
             "positions": self.positions,
             "normals": self.normals,
             "offsets": self.offsets,
             "point_ids": self.point_ids,
         }
+        if self.previous is not None:
+            arrays["previous"] = self.previous
         for k, shape in enumerate(self.shapes):
             arrays[f"shape{k}_name"] = np.array(shape.name)
             arrays[f"shape{k}_vertices"] = shape.vertices
@@ -119,7 +134,7 @@ class SimulationUnit:
 
     @classmethod
     def from_arrays(cls, arrays) -> SimulationUnit:
-        prt_index, sh_order, rays, seed, n_shapes = (int(v) for v in arrays["meta"])
+        prt_index, sh_order, rays, seed, n_shapes, bounce = (int(v) for v in arrays["meta"])
         shapes = tuple(
             Shape(
                 str(arrays[f"shape{k}_name"]),
@@ -139,43 +154,71 @@ class SimulationUnit:
             sh_order,
             rays,
             seed,
+            bounce,
+            arrays["previous"] if "previous" in arrays else None,
         )
+
+    def with_pass(self, bounce: int, previous: np.ndarray) -> SimulationUnit:
+        """The same points and rays for a bounce pass over ``previous``."""
+        return dataclasses.replace(self, bounce=bounce, previous=previous)
 
 
 @dataclass(frozen=True, eq=False)
 class UnitResult:
-    """Output of a unit: the occluded part of the transfer ``(P, n²) float32`` and statistics."""
+    """Output of a unit, ``values (P, K) float32`` (see :class:`SimulationUnit`), and statistics."""
 
-    occluded: np.ndarray
+    values: np.ndarray
     rays_traced: int
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        return {"occluded": self.occluded, "rays_traced": np.array(self.rays_traced, np.int64)}
+        return {"values": self.values, "rays_traced": np.array(self.rays_traced, np.int64)}
 
     @classmethod
     def from_arrays(cls, arrays) -> UnitResult:
-        return cls(np.asarray(arrays["occluded"]), int(arrays["rays_traced"]))
+        return cls(np.asarray(arrays["values"]), int(arrays["rays_traced"]))
 
 
 @dataclass(eq=False)
-class ReceiverPlan:
-    """The points of one receiver in one simulation and which of them need rays."""
+class MemberPlan:
+    """One shape of a simulation: its points, which of them need rays, and its reflectance."""
 
     obj: SceneObject
+    material: PrtMaterial  # its PRT material of this index (receiver or blocker)
     positions: np.ndarray  # (V, 3) world
     normals: np.ndarray  # (V, 3) world, unit (zero where undefined)
     traced: np.ndarray  # (V,) bool: points that need rays
-    units: list[SimulationUnit] = field(default_factory=list)
+    albedo: np.ndarray  # (V, 3) linear RGB
+    units: list[SimulationUnit] = field(default_factory=list)  # direct-pass units
+
+    @property
+    def is_receiver(self) -> bool:
+        return self.material.is_receiver
 
 
 @dataclass(eq=False)
 class SimulationPlan:
-    """All work of one PRT material index."""
+    """All work of one PRT material index.
+
+    ``members`` are the receivers, then the blockers, in the order of ``shapes``. With
+    ``bounces`` > 1 every member is simulated at ``sh_order`` (the largest of the receivers')
+    with ``channels`` (3 when a receiver is Spectral(1), else 1) so that bounces can gather from
+    any of them; with 1 bounce only receivers are simulated, each at its own order.
+    """
 
     prt_index: int
     shapes: tuple[Shape, ...]
-    receivers: list[ReceiverPlan]
-    blockers: list[SceneObject]
+    members: list[MemberPlan]
+    bounces: int
+    sh_order: int
+    channels: int
+
+    @property
+    def receivers(self) -> list[MemberPlan]:
+        return [m for m in self.members if m.is_receiver]
+
+    @property
+    def blockers(self) -> list[SceneObject]:
+        return [m.obj for m in self.members if not m.is_receiver]
 
     @property
     def digest(self) -> str:
@@ -210,6 +253,38 @@ def world_normals(obj: SceneObject) -> np.ndarray:
     return transform_normals(obj.world_from_object, normals)
 
 
+def albedo_of(obj: SceneObject, material: PrtMaterial) -> np.ndarray:
+    """Per-vertex linear diffuse reflectance ``(V, 3)`` from the material's DiffuseCoef."""
+    source = material.diffuse_coef
+    count = len(obj.mesh.vertices)
+    if source.kind == "literal":
+        rgb = source.value
+    elif source.kind == "variable":
+        rgb = obj.variables.get(source.name, source.value)
+        rgb = tuple(rgb) * 3 if len(rgb) == 1 else tuple(rgb)
+    elif source.kind == "vertex_color":
+        if obj.mesh.colors is None:
+            raise InputError(
+                f"object {obj.name!r} uses DiffuseCoef(VertexColor) but its mesh has no vertex "
+                "colours",
+                file=material.file,
+                line=material.line,
+                field="DiffuseCoef",
+            )
+        return np.asarray(obj.mesh.colors, dtype=np.float64)
+    else:  # texture: refused by the bake's checks until implemented
+        raise SushiPrtError(f"DiffuseCoef source {source.kind!r} is not implemented")
+    rgb = np.asarray(rgb, dtype=np.float64)
+    if rgb.shape != (3,) or np.any(rgb < 0) or not np.all(np.isfinite(rgb)):
+        raise InputError(
+            f"DiffuseCoef of {obj.name!r} must be 3 finite values >= 0, got {rgb}",
+            file=material.file,
+            line=material.line,
+            field="DiffuseCoef",
+        )
+    return np.broadcast_to(rgb, (count, 3))
+
+
 def plan_simulation(
     scene: Scene, prt_index: int, seed: int = 0, chunk_points: int = DEFAULT_CHUNK_POINTS
 ) -> SimulationPlan:
@@ -218,18 +293,25 @@ def plan_simulation(
     members = receivers + blockers
     shapes = tuple(world_shape(obj) for obj in members)
     boxes = np.stack([s.bbox() for s in shapes])
+    materials = [r.shader.receiver(prt_index) for r in receivers]
+    bounces = max(m.bounces for m in materials)
+    sh_order = max(m.sh_order for m in materials)
+    channels = 3 if any(m.spectral for m in materials) else 1
+    rays = max(m.rays for m in materials)
     plans = []
-    for k, obj in enumerate(receivers):
-        material = obj.shader.receiver(prt_index)
+    for k, obj in enumerate(members):
+        material = obj.shader.material(prt_index)
         shape = shapes[k]
         normals = world_normals(obj)
-        others = np.delete(boxes, k, axis=0)
         if is_self_occlusion_free(shape.vertices, shape.faces):
-            traced = can_occlude(shape.vertices, normals, others)
+            traced = can_occlude(shape.vertices, normals, np.delete(boxes, k, axis=0))
         else:
             traced = np.ones(len(shape.vertices), dtype=bool)
         traced &= np.linalg.norm(normals, axis=1) > 0.5  # undefined normals get zero transfer
-        plan = ReceiverPlan(obj, shape.vertices, normals, traced)
+        plan = MemberPlan(obj, material, shape.vertices, normals, traced, albedo_of(obj, material))
+        plans.append(plan)
+        if material.is_blocker and bounces == 1:
+            continue  # a blocker's own transfer is only needed to gather bounces from
         offsets = ORIGIN_EDGE_FRACTION * mean_edge_length(shape.vertices, shape.faces)
         ids = np.flatnonzero(traced)
         for start in range(0, len(ids), chunk_points):
@@ -243,13 +325,68 @@ def plan_simulation(
                     normals=normals[chunk],
                     offsets=offsets[chunk],
                     point_ids=chunk.astype(np.uint32),
-                    sh_order=material.sh_order,
-                    rays=material.rays,
+                    sh_order=sh_order if bounces > 1 else material.sh_order,
+                    rays=material.rays if material.is_receiver else rays,
                     seed=seed,
                 )
             )
-        plans.append(plan)
-    return SimulationPlan(prt_index, shapes, plans, blockers)
+    return SimulationPlan(prt_index, shapes, plans, bounces, sh_order, channels)
+
+
+Runner = Callable[[SimulationUnit], UnitResult]
+Progress = Callable[[int], None]  # called with the number of points a unit just finished
+
+
+def simulate(
+    plan: SimulationPlan, run: Runner | None = None, progress: Progress | None = None
+) -> tuple[dict[str, list[np.ndarray]], dict[str, int]]:
+    """Run every pass of ``plan``.
+
+    Returns, per receiver name, the transfer of each pass ``[(V, C, n²) float64, ...]`` with ρ
+    multiplied in (C and n² as the plan says; with 1 bounce, the receiver's own order and
+    channels), and per receiver the number of rays its points traced. ``run`` runs one unit
+    (default: :func:`run_unit` on this machine).
+    """
+    run = run or run_unit
+    rays: dict[str, int] = {m.obj.name: 0 for m in plan.members}
+
+    def execute(unit: SimulationUnit) -> np.ndarray:
+        result = run(unit)
+        rays[unit.receiver] += result.rays_traced
+        if progress is not None:
+            progress(len(unit.point_ids))
+        return result.values
+
+    passes: dict[str, list[np.ndarray]] = {}
+    for member in plan.members:
+        order = plan.sh_order if plan.bounces > 1 else member.material.sh_order
+        if plan.bounces == 1 and not member.is_receiver:
+            continue
+        occluded = np.zeros((len(member.positions), order * order))
+        for unit in member.units:
+            occluded[unit.point_ids] = execute(unit)
+        visibility = shadowed_transfer(member.normals, occluded, order)
+        channels = plan.channels if plan.bounces > 1 else (3 if member.material.spectral else 1)
+        passes[member.obj.name] = [
+            apply_albedo(visibility, albedo_channels(member.albedo, channels))
+        ]
+
+    for bounce in range(2, plan.bounces + 1):
+        previous = np.concatenate(
+            [passes[m.obj.name][-1].reshape(len(m.positions), -1) for m in plan.members]
+        ).astype(np.float32)
+        for member in plan.members:
+            albedo = albedo_channels(member.albedo, plan.channels)
+            gathered = np.zeros(passes[member.obj.name][-1].shape)
+            for unit in member.units:
+                values = execute(unit.with_pass(bounce, previous))
+                gathered[unit.point_ids] = values.reshape(len(unit.point_ids), plan.channels, -1)
+            passes[member.obj.name].append(albedo[:, :, None] * gathered)
+
+    receivers = {m.obj.name for m in plan.receivers}
+    return {k: v for k, v in passes.items() if k in receivers}, {
+        k: v for k, v in rays.items() if k in receivers or plan.bounces > 1
+    }
 
 
 # ---- running units locally -------------------------------------------------------------------
@@ -295,7 +432,34 @@ def run_unit(unit: SimulationUnit) -> UnitResult:
     """Trace one unit on this machine."""
     integrator = make_integrator(unit.sh_order, unit.rays, unit.seed)
     scene = _mitsuba_scene(unit.shapes)
-    occluded = integrator.occluded_projection(
-        scene, unit.positions, unit.normals, unit.point_ids, unit.offsets, stream=unit.stream
-    )
-    return UnitResult(occluded, integrator.rays_traced)
+    args = (scene, unit.positions, unit.normals, unit.point_ids, unit.offsets, unit.stream)
+    if unit.bounce == 1:
+        values = integrator.occluded_projection(*args)
+    else:
+        values = integrator.gather_bounce(*args, _bounce_surface(scene, unit))
+    return UnitResult(values, integrator.rays_traced)
+
+
+_SURFACE_CACHE: dict[tuple, object] = {}
+
+
+def _bounce_surface(scene, unit: SimulationUnit):
+    """The device buffers a bounce gathers from (shared by the chunks of one pass)."""
+    from mitsuba_plugins.prt_transfer import BounceSurface
+
+    key = (id(scene), id(unit.previous))
+    if key not in _SURFACE_CACHE:
+        _SURFACE_CACHE.clear()
+        counts = [len(s.vertices) for s in unit.shapes]
+        vertex_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        face_counts = [len(s.faces) for s in unit.shapes]
+        face_start = np.concatenate([[0], np.cumsum(face_counts)[:-1]])
+        _SURFACE_CACHE[key] = BounceSurface(
+            scene,
+            [f"shape{k}" for k in range(len(unit.shapes))],
+            np.concatenate([s.vertices for s in unit.shapes]),
+            np.concatenate([s.faces + v0 for s, v0 in zip(unit.shapes, vertex_start, strict=True)]),
+            face_start,
+            unit.previous,
+        )
+    return _SURFACE_CACHE[key]

@@ -16,8 +16,13 @@ control variate, estimated by :mod:`mitsuba_plugins.prt_transfer`):
 Shapes: visibility transfer ``(P, n²)``; transfer with albedo ``(P, C, n²)`` with C = 3 for
 Spectral(1) and C = 1 otherwise (ρ reduced to luminance with D3DX's weights).
 
+Interreflection (``Bounces(n)``, the direct pass is bounce 1): pass k gathers the previous pass
+at the points its cosine-weighted rays hit, t⁽ᵏ⁾(x) = (ρ/π) ∫ t⁽ᵏ⁻¹⁾(h(x, s)) max(n·s, 0) ds, per
+channel; the transfer is the sum of the passes.
+
 Public names: :data:`LUMINANCE_WEIGHTS`, :func:`unoccluded_transfer`,
-:func:`shadowed_transfer`, :func:`apply_albedo`, :func:`exit_radiance`.
+:func:`shadowed_transfer`, :func:`albedo_channels`, :func:`apply_albedo`, :func:`to_channels`,
+:func:`exit_radiance`.
 """
 
 from __future__ import annotations
@@ -28,9 +33,11 @@ from . import sh
 
 __all__ = [
     "LUMINANCE_WEIGHTS",
+    "albedo_channels",
     "apply_albedo",
     "exit_radiance",
     "shadowed_transfer",
+    "to_channels",
     "unoccluded_transfer",
 ]
 
@@ -61,12 +68,25 @@ def shadowed_transfer(normals: np.ndarray, occluded: np.ndarray | None, order: i
     return transfer
 
 
-def apply_albedo(visibility: np.ndarray, albedo: np.ndarray, spectral: bool) -> np.ndarray:
-    """Multiply ρ in: ``visibility (P, n²)``, ``albedo (P, 3)`` linear RGB -> ``(P, C, n²)``."""
+def albedo_channels(albedo: np.ndarray, channels: int) -> np.ndarray:
+    """``albedo (P, 3)`` linear RGB as ``(P, channels)``: itself, or its luminance for 1."""
     albedo = np.asarray(albedo, dtype=np.float64)
-    if not spectral:
-        albedo = (albedo @ LUMINANCE_WEIGHTS)[:, None]
-    return albedo[:, :, None] * visibility[:, None, :]
+    return albedo if channels == 3 else (albedo @ LUMINANCE_WEIGHTS)[:, None]
+
+
+def to_channels(transfer: np.ndarray, channels: int) -> np.ndarray:
+    """``transfer (P, C, n²)`` with ``channels`` channels: unchanged, or RGB reduced to
+    luminance (D3DX weights) for a mono receiver simulated with spectral ones."""
+    if transfer.shape[1] == channels:
+        return transfer
+    if channels == 1 and transfer.shape[1] == 3:
+        return np.einsum("c,pcn->pn", LUMINANCE_WEIGHTS, transfer)[:, None, :]
+    raise ValueError(f"cannot turn {transfer.shape[1]} channels into {channels}")
+
+
+def apply_albedo(visibility: np.ndarray, albedo: np.ndarray) -> np.ndarray:
+    """Multiply ρ in: ``visibility (P, n²)``, ``albedo (P, C)`` -> ``(P, C, n²)``."""
+    return np.asarray(albedo)[:, :, None] * visibility[:, None, :]
 
 
 def exit_radiance(transfer: np.ndarray, lighting: np.ndarray) -> np.ndarray:

@@ -408,7 +408,7 @@ ERRORS = [
     ('PrtReceiver0 TexTargets("a")\n  TextureTargets("b")', 2, 3, "TexTargets", None, "twice"),
     ("PrtReceiver0 DiffuseCoef(cBase)", 1, 26, "DiffuseCoef", None, "'cBase' is not declared"),
     ("PrtBlocker0 SHOrder(3)", 1, 13, "SHOrder", None, "applies to receivers only"),
-    ("PrtBlocker0 BindFrame(0) DiffuseCoef(1)", 1, 26, "DiffuseCoef", None, "receivers only"),
+    ("PrtBlocker0 BindFrame(0) Rays(16)", 1, 26, "Rays", None, "receivers only"),
 ]
 
 

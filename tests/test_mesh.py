@@ -134,5 +134,5 @@ def test_simulation_units_serialise_and_give_the_same_result(tmp_path):
     np.savez(tmp_path / "result.npz", **b.to_arrays())
     with np.load(tmp_path / "result.npz") as data:
         b = UnitResult.from_arrays(dict(data))
-    np.testing.assert_array_equal(a.occluded, b.occluded)
+    np.testing.assert_array_equal(a.values, b.values)
     assert a.rays_traced == b.rays_traced == len(torus.vertices) * 64

@@ -257,10 +257,12 @@ def test_light_group_windows_remove_negative_radiance():
 
 
 def test_vertex_colour_albedo_without_colours_fails_before_any_ray(monkeypatch):
-    import sushi_prt.preprocess as bake_module
+    import sushi_prt.simulate
     from sushi_prt.errors import InputError
 
-    monkeypatch.setattr(bake_module, "run_unit", lambda unit: pytest.fail("traced before checks"))
+    monkeypatch.setattr(
+        sushi_prt.simulate, "run_unit", lambda unit: pytest.fail("traced before checks")
+    )
     scene = sushi_prt.Scene()
     v, f = grid_plane()
     scene.add_object("plane", mesh=(v, f), shader="PrtReceiver0 DiffuseCoef(VertexColor)")

@@ -68,12 +68,12 @@ def test_unoccluded_plane_is_the_clamped_cosine_exactly():
 
 
 def test_convex_object_alone_traces_no_rays(monkeypatch):
-    import sushi_prt.preprocess as bake_module
+    import sushi_prt.simulate
 
     def no_rays(unit):
         raise AssertionError(f"{unit.receiver}: a convex receiver alone must trace no rays")
 
-    monkeypatch.setattr(bake_module, "run_unit", no_rays)
+    monkeypatch.setattr(sushi_prt.simulate, "run_unit", no_rays)
     scene = sushi_prt.Scene()
     v, f = icosphere(3)
     scene.add_object("ball", mesh=(v, f), shader="PrtReceiver0 SHOrder(4)")

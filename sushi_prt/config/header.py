@@ -72,7 +72,8 @@ BindFrame          integer >= 0 or string                        unset        ``
 =================  ===========================================  ===========  =================
 
 Aliases: ``TextureTargets`` and ``TextureTarget`` for ``TexTargets``, ``AbsorbtionCoef`` (the
-talk's spelling) for ``AbsorptionCoef``. A blocker takes only ``BindFrame``. Refraction,
+talk's spelling) for ``AbsorptionCoef``. A blocker takes only ``BindFrame`` and ``DiffuseCoef``
+(its reflectance, which interreflection bounces of its index gather; default white). Refraction,
 ScatteringCoef and AbsorptionCoef are only used with ``SSS(1)``.
 
 Errors are :class:`~sushi_prt.errors.HeaderError` located by file, line and column (both from 1,
@@ -567,7 +568,7 @@ _OPTIONS: tuple[_Option, ...] = (
     _Option("PCAClusters", "pca_clusters", _integer(1)),
     _Option("Dilation", "dilation", _integer(0)),
     _Option("TexTargets", "tex_targets", _strings, aliases=("TextureTargets", "TextureTarget")),
-    _Option("DiffuseCoef", "diffuse_coef", _diffuse),
+    _Option("DiffuseCoef", "diffuse_coef", _diffuse, receivers_only=False),
     _Option("WSNormals", "ws_normals", _string),
     _Option("Refraction", "refraction", _positive_number),
     _Option("ScatteringCoef", "scattering_coef", _rgb),
@@ -916,7 +917,7 @@ class _HeaderParser:
                     "applies to receivers only",
                     token.pos,
                     field=option.name,
-                    expected="only BindFrame on a blocker",
+                    expected="only BindFrame and DiffuseCoef on a blocker",
                 )
             opening = self._next()
             if opening.kind != "(":
