@@ -114,13 +114,19 @@ def closest_points(
 ) -> ClosestPoints:
     """Exact closest point on the mesh ``(vertices (V, 3), faces (F, 3))`` to each query ``(Q, 3)``.
 
-    Without ``normals`` the nearest face wins; equally near faces (a point on a shared edge) go to
-    the lowest face index. With query ``normals (Q, 3)`` (any length; zero means "no preference"),
-    every face within ``(1 + 1e-3) * best + 1e-9 * bbox_diagonal`` of the query competes, and the
-    one whose face normal agrees best with the query normal wins. That keeps a runtime vertex on
-    the front of a thin two-sided sheet (a leaf, a cloth modelled as two coincident layers) from
-    taking the back layer's values. Sheets thicker than the window are told apart by distance
-    alone.
+    Without ``normals`` the nearest face wins; faces at the same computed distance (a point on a
+    shared edge) go to the lowest face index, so coincident layers are told apart by rounding.
+
+    With query ``normals (Q, 3)`` (any length; zero means "no preference"), every face within
+    ``(1 + 1e-3) * best + 1e-9 * bbox_diagonal`` of the query competes, and the one whose face
+    normal agrees best with the query normal wins (then the nearer, then the lower index). That
+    keeps a runtime vertex on the front of a thin two-sided sheet (a leaf, or cloth modelled as
+    two coincident layers with their own vertices) from taking the back layer's values. Layers
+    farther apart than the window are told apart by distance alone.
+
+    The search is exact whatever the query's distance, but its cost grows with the distance over
+    the triangle size (a radius query gathers the faces of a cap that wide): meant for queries on
+    or near the surface.
 
     Raises :class:`~sushi_prt.errors.InputError` (a ``ValueError``) naming the bad array.
     """
@@ -370,7 +376,11 @@ def _closest_on_edges(p, a, b, c):
         better = d < best_d
         bary = np.zeros((len(p), 3))
         bary[:, i], bary[:, j] = 1.0 - t, t
-        best_bary[better], best_point[better], best_d[better] = bary[better], point[better], d[better]
+        best_bary[better], best_point[better], best_d[better] = (
+            bary[better],
+            point[better],
+            d[better],
+        )
     return best_bary, best_point
 
 
@@ -415,7 +425,7 @@ def _values(name, array, rows) -> np.ndarray:
 
 
 def _check_finite(name, array) -> None:
-    finite = np.isfinite(array).reshape(len(array), -1).all(axis=1)
+    finite = np.isfinite(array).all(axis=tuple(range(1, array.ndim)))  # (N,)
     if not finite.all():
         bad = int(np.flatnonzero(~finite)[0])
         raise InputError(

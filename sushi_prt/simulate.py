@@ -409,9 +409,14 @@ def _mitsuba_scene(shapes: tuple[Shape, ...]):
     return _SCENE_CACHE[key]
 
 
-def mitsuba_mesh(mi, name: str, vertices: np.ndarray, faces: np.ndarray, normals=None):
-    """A ``mi.Mesh`` from numpy arrays (copied into fresh Dr.Jit buffers)."""
-    mesh = mi.Mesh(name, len(vertices), len(faces), has_vertex_normals=normals is not None)
+def mitsuba_mesh(mi, name: str, vertices: np.ndarray, faces: np.ndarray, normals=None, bsdf=None):
+    """A ``mi.Mesh`` from numpy arrays (copied into fresh Dr.Jit buffers), with ``bsdf``."""
+    props = mi.Properties()
+    if bsdf is not None:
+        props["bsdf"] = bsdf
+    mesh = mi.Mesh(
+        name, len(vertices), len(faces), props=props, has_vertex_normals=normals is not None
+    )
     params = mi.traverse(mesh)
     params["vertex_positions"] = mi.Float(np.ascontiguousarray(vertices, np.float32).ravel())
     params["faces"] = mi.UInt32(np.ascontiguousarray(faces, np.uint32).ravel())

@@ -488,11 +488,6 @@ def test_material_index_limit():
 @pytest.mark.parametrize(
     "options, reason",
     [
-        (
-            "Bounces(3)",
-            "Bounces(3): interreflection bounces are not supported yet "
-            "(the direct pass is bounce 1)",
-        ),
         ("SSS(1)", "SSS(1): subsurface scattering"),
         ('TexTargets("tPCA0")', 'TexTargets("tPCA0"): texture targets'),
         ("Dilation(2)", "Dilation(2): dilation"),
@@ -518,6 +513,7 @@ def test_unsupported_features(options, reason):
     [
         "",
         "SHOrder(6) Rays(2048) Bounces(1) SSS(0) Spectral(1)",
+        "Bounces(3)",
         "DiffuseCoef(0.5)",
         "DiffuseCoef(VertexColor)",
         "Refraction(1.5) ScatteringCoef(1) AbsorptionCoef(1)",

@@ -227,13 +227,13 @@ def test_cli_demo_style_bake_and_relight(tmp_path):
         run + ["bake", str(bad), "--out", str(tmp_path / "c")], capture_output=True, text=True
     )
     assert done.returncode == 2 and "SHOrder" in done.stderr and "plane.fx:2" in done.stderr
-    unsupported = write_scene(tmp_path, OBJECT, shader="PrtReceiver0 Bounces(3)")
+    unsupported = write_scene(tmp_path, OBJECT, shader="PrtReceiver0 SSS(1)")
     done = subprocess.run(
         run + ["bake", str(unsupported), "--out", str(tmp_path / "d")],
         capture_output=True,
         text=True,
     )
-    assert done.returncode == 3 and "Bounces(3)" in done.stderr
+    assert done.returncode == 3 and "SSS(1)" in done.stderr
     assert not (tmp_path / "d").exists(), "a refused bake writes nothing"
 
 

@@ -335,11 +335,6 @@ class _Unsupported:
 
 # What the baker parses but does not implement yet. Delete a row when its feature lands.
 _NOT_SUPPORTED_YET: tuple[_Unsupported, ...] = (
-    _Unsupported(
-        "Bounces",
-        "interreflection bounces are not supported yet (the direct pass is bounce 1)",
-        lambda m: m.bounces > 1,
-    ),
     _Unsupported("SSS", "subsurface scattering is not supported yet", lambda m: m.sss),
     _Unsupported("TexTargets", "texture targets (per-texel transfer) are not supported yet"),
     _Unsupported("Dilation", "dilation of texture targets is not supported yet"),

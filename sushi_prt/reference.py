@@ -1,0 +1,125 @@
+"""Ground truth from Mitsuba's own path tracer under the same distant lighting.
+
+:func:`path_traced_radiance` builds, for one PRT material index, a Mitsuba scene of the same
+world-space meshes (receivers and blockers) with diffuse BSDFs of the same per-vertex
+reflectance, lit by a distant environment (a constant, or a lat-long image in Mitsuba's
+``envmap`` convention — :func:`sushi_prt.sh.project_latlong` projects the same image), and
+evaluates the outgoing radiance at surface points with the ``path`` integrator. A PRT bake with
+``Bounces(n)`` corresponds to ``max_depth = n + 1`` (Mitsuba counts the camera segment).
+
+Rays start just above each point (along its normal, by ``lift`` × the scene extent) and look
+back at it, so the path tracer's first hit is the point itself; radiance is averaged over
+``spp`` samples and returned with its standard error, so comparisons can be made within the
+reference's own noise.
+
+Public names: :func:`path_traced_radiance`, :class:`ReferenceRadiance`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config.scene import Scene
+from .simulate import albedo_of, mitsuba_mesh, world_shape
+
+__all__ = ["ReferenceRadiance", "path_traced_radiance"]
+
+
+@dataclass(frozen=True)
+class ReferenceRadiance:
+    """Path-traced outgoing radiance at points: ``mean (P, 3)``, ``stderr (P, 3)``."""
+
+    mean: np.ndarray
+    stderr: np.ndarray
+    spp: int
+    max_depth: int
+
+
+def path_traced_radiance(
+    scene: Scene,
+    prt_index: int,
+    points: np.ndarray,
+    normals: np.ndarray,
+    *,
+    environment: float | np.ndarray = 1.0,
+    max_depth: int = 2,
+    spp: int = 1024,
+    seed: int = 0,
+    lift: float = 1e-4,
+    batch: int = 1 << 20,
+) -> ReferenceRadiance:
+    """Radiance leaving ``points (P, 3)`` along their ``normals (P, 3)`` (world space) in the
+    simulation of ``prt_index``, by Mitsuba's ``path`` integrator (module docstring)."""
+    from .backend import mitsuba
+
+    mi = mitsuba()
+    import drjit as dr
+
+    receivers, blockers = scene.members(prt_index)
+    scene_dict: dict = {"type": "scene", "integrator": {"type": "path", "max_depth": max_depth}}
+    extent = 0.0
+    for k, obj in enumerate(receivers + blockers):
+        shape = world_shape(obj)
+        extent = max(extent, float(np.ptp(shape.vertices, axis=0).max()))
+        bsdf = mi.load_dict(
+            {"type": "diffuse", "reflectance": {"type": "mesh_attribute", "name": "vertex_albedo"}}
+        )
+        mesh = mitsuba_mesh(mi, obj.name, shape.vertices, shape.faces, bsdf=bsdf)
+        albedo = albedo_of(obj, obj.shader.material(prt_index))
+        mesh.add_attribute(
+            "vertex_albedo", 3, mi.Float(np.ascontiguousarray(albedo, np.float32).ravel())
+        )
+        scene_dict[f"shape{k}"] = mesh
+    if np.isscalar(environment):
+        radiance = {"type": "rgb", "value": float(environment)}
+        scene_dict["sky"] = {"type": "constant", "radiance": radiance}
+    else:
+        image = np.ascontiguousarray(environment, dtype=np.float32)
+        scene_dict["sky"] = {"type": "envmap", "bitmap": mi.Bitmap(image)}
+    mscene = mi.load_dict(scene_dict)
+    integrator = mscene.integrator()
+
+    points = np.asarray(points, dtype=np.float64)
+    normals = np.asarray(normals, dtype=np.float64)
+    count = len(points)
+    total = np.zeros((count, 3))
+    square = np.zeros((count, 3))
+    _check_on_surface(mi, mscene, points, normals, lift * extent)
+    per_batch = max(1, batch // max(count, 1))
+    done = 0
+    sampler = mi.load_dict({"type": "independent"})
+    while done < spp:
+        n = min(per_batch, spp - done)
+        origin = np.repeat(points + normals * (lift * extent), n, axis=0)
+        direction = -np.repeat(normals, n, axis=0)
+        ray = mi.Ray3f(
+            mi.Point3f(np.ascontiguousarray(origin.T, np.float32)),
+            mi.Vector3f(np.ascontiguousarray(direction.T, np.float32)),
+        )
+        sampler.seed(seed + done, count * n)
+        value, _, _ = integrator.sample(mscene, sampler, ray)
+        dr.eval(value)
+        rgb = np.stack([np.asarray(value[c]) for c in range(3)], axis=1).reshape(count, n, 3)
+        total += rgb.sum(axis=1)
+        square += (rgb.astype(np.float64) ** 2).sum(axis=1)
+        done += n
+    mean = total / spp
+    variance = np.maximum(square / spp - mean**2, 0.0)
+    return ReferenceRadiance(mean, np.sqrt(variance / spp), spp, max_depth)
+
+
+def _check_on_surface(mi, mscene, points, normals, lift: float) -> None:
+    """Each query ray must hit the scene right at its point (not miss past a mesh border)."""
+    ray = mi.Ray3f(
+        mi.Point3f(np.ascontiguousarray((points + normals * lift).T, np.float32)),
+        mi.Vector3f(np.ascontiguousarray(-normals.T, np.float32)),
+    )
+    t = np.asarray(mscene.ray_intersect_preliminary(ray).t)
+    off = np.flatnonzero(~(t < 3.0 * lift))
+    if len(off):
+        raise ValueError(
+            f"{len(off)} query points are not on a front surface seen along their normal "
+            f"(first: point {off[0]} at {points[off[0]]}); use points inside faces"
+        )
