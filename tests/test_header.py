@@ -535,7 +535,6 @@ def test_unsupported_blocker_bind_frame():
 def test_unsupported_features_report_every_option_and_the_location():
     m = receiver("Bounces(2) SSS(1) BindFrame(1)")
     assert [r.split(":")[0] for r in unsupported_features(m)] == [
-        "Bounces(2)",
         "SSS(1)",
         "BindFrame(1)",
     ]

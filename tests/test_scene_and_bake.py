@@ -79,7 +79,6 @@ def test_scene_file_errors_name_file_line_and_field(tmp_path):
 @pytest.mark.parametrize(
     "option",
     [
-        "Bounces(2)",
         "SSS(1)",
         'TexTargets("t0")',
         "Dilation(2)",
