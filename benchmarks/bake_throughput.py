@@ -65,7 +65,7 @@ def measure(order: int, rays: int, spectral: bool, repeats: int) -> dict:
     scene = build_scene(order, rays, spectral)
     plan = plan_simulation(scene, 0)
     (receiver,) = plan.receivers
-    unit = receiver.units[0]
+    unit = receiver.sets["vertex"].units[0]
     mscene = _mitsuba_scene(plan.shapes)
     integrator = make_integrator(order, rays, 0)
     args = (unit.positions, unit.normals, unit.point_ids, unit.offsets)

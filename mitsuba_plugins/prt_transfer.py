@@ -41,8 +41,8 @@ hashed from (seed, stream, point id), mapped to the cosine-weighted hemisphere. 
 changes between launches (ray count, seed, offsets) enters the kernel as an opaque variable, so
 a kernel compiles once per SH order and scene.
 
-The integrator's ``sample()`` displays a baked per-vertex radiance attribute (``prt_radiance``,
-3 floats) at the primary hit: the preview and per-vertex images of the same camera.
+The integrator's ``sample()`` displays relit radiance at the primary hit (each relit object is an
+area emitter of its radiance): the preview and per-vertex / per-texel images of one camera.
 """
 
 from __future__ import annotations
@@ -53,10 +53,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-__all__ = ["BounceSurface", "PrtTransferIntegrator", "RADIANCE_ATTRIBUTE", "register"]
+__all__ = ["BounceSurface", "PrtTransferIntegrator", "register"]
 
 PLUGIN_NAME = "prt_transfer"
-RADIANCE_ATTRIBUTE = "vertex_prt_radiance"
 LANES_PER_POINT = 16  # one Embree packet per point
 # Ray origins move off the surface along the normal by the caller's per-point offset (a fraction
 # of the local feature size) plus this fraction of |x|_inf: ~250 float32 ulps of the coordinates,
@@ -242,15 +241,14 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
             out.append((ray, active))
         return out
 
-    # ---- display of baked per-vertex radiance ---------------------------------------------
+    # ---- display of relit radiance -------------------------------------------------------
     def sample(self, scene, sampler, ray, medium=None, active=True):
+        """Radiance of the emitter at the primary hit: relit objects are emitters of their
+        radiance (per-vertex attribute or radiance image), so this shows the relit scene."""
         si = scene.ray_intersect(mi.Ray3f(ray), active)
         active_hit = mi.Bool(active) & si.is_valid()
-        radiance = mi.Color3f(0.0)
-        shapes = scene.shapes()
-        if any(s.has_attribute(RADIANCE_ATTRIBUTE) for s in shapes):
-            radiance = si.shape.eval_attribute_3(RADIANCE_ATTRIBUTE, si, active_hit)
-        radiance = dr.select(active_hit, radiance, 0.0)
+        emitter = si.emitter(scene, active_hit)
+        radiance = dr.select(active_hit, emitter.eval(si, active_hit), 0.0)
         return mi.Spectrum(radiance), active_hit, []
 
     def to_string(self):

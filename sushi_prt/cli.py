@@ -3,8 +3,9 @@
 Subcommands::
 
     sushi-prt bake SCENE.toml --out DIR [--seed N]      first pass: simulate and save transfer
+    sushi-prt export SCENE.toml DIR [--out DIR2]        second pass: texel targets, runtime meshes
     sushi-prt relight SCENE.toml DIR [--out DIR2]       light the bake, write PLYs and preview.png
-    sushi-prt demo [--out DIR]                          bake and relight the bundled default scene
+    sushi-prt demo [--out DIR]                          bake, export and relight the default scene
 
 Errors of the input (header, scene, mesh) print one located message and exit with status 2;
 options that are parsed but not implemented yet exit with status 3.
@@ -64,13 +65,30 @@ def _bake(scene_path: Path, out: Path, seed: int, progress: bool) -> BakeResult:
     return result
 
 
+def _export(scene_path: Path, bake_dir: Path, out: Path) -> None:
+    from .export import export
+
+    scene = Scene.load(scene_path)
+    manifest = export(scene, BakeResult.load(bake_dir), out)
+    textures = sum(len(t["files"]) for t in manifest["texel_targets"])
+    print(f"exported {len(manifest['vertex'])} vertex sets and {textures} texel targets -> {out}")
+    for item in manifest["resampled"]:
+        report = item["report"]
+        print(
+            f"  {item['object']} PRT {item['prt_index']}: resampled onto the runtime mesh, "
+            f"round-trip relative RMS {report['round_trip_rms']:.3g}, "
+            f"max distance {report['relative_distance_max']:.3g} of the bbox diagonal"
+        )
+
+
 def _relight(scene_path: Path, bake_dir: Path, out: Path) -> None:
     from .relight import relight, write_outputs
 
     scene = Scene.load(scene_path)
     result = BakeResult.load(bake_dir)
-    written = write_outputs(scene, relight(scene, result), out)
-    print(f"relit {len(written) - 1} objects -> {out} (preview: {out / 'preview.png'})")
+    relit = relight(scene, result)
+    write_outputs(scene, relit, out)
+    print(f"relit {len(relit)} objects -> {out} (preview: {out / 'preview.png'})")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,6 +101,11 @@ def main(argv: list[str] | None = None) -> int:
     p_bake.add_argument("--out", type=Path, required=True, help="bake folder to write")
     p_bake.add_argument("--seed", type=int, default=0)
     p_bake.add_argument("--no-progress", action="store_true")
+
+    p_export = sub.add_parser("export", help="second pass: texel targets, runtime meshes")
+    p_export.add_argument("scene", type=Path)
+    p_export.add_argument("bake_dir", type=Path)
+    p_export.add_argument("--out", type=Path, default=None, help="default: BAKE_DIR/export")
 
     p_relight = sub.add_parser("relight", help="light a bake with the scene's light groups")
     p_relight.add_argument("scene", type=Path)
@@ -102,10 +125,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "bake":
             _bake(args.scene, args.out, args.seed, progress=not args.no_progress)
+        elif args.command == "export":
+            _export(args.scene, args.bake_dir, args.out or args.bake_dir / "export")
         elif args.command == "relight":
             _relight(args.scene, args.bake_dir, args.out or args.bake_dir / "relit")
         else:
             _bake(DEFAULT_SCENE, args.out, args.seed, progress=sys.stderr.isatty())
+            _export(DEFAULT_SCENE, args.out, args.out / "export")
             _relight(DEFAULT_SCENE, args.out, args.out / "relit")
     except InputError as exc:
         print(f"sushi-prt: error: {exc}", file=sys.stderr)

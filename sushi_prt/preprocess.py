@@ -27,11 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import store
+from . import store, texel
 from .config.header import PrtMaterial, check_supported, ignored_options
 from .config.scene import Scene, SceneObject
-from .errors import SushiPrtError
-from .simulate import DEFAULT_CHUNK_POINTS, SimulationPlan, albedo_of, plan_simulation, simulate
+from .errors import InputError, SushiPrtError
+from .simulate import DEFAULT_CHUNK_POINTS, SimulationPlan, plan_simulation, simulate
 from .transfer import to_channels
 
 __all__ = ["BakeResult", "bake", "check_scene"]
@@ -74,14 +74,22 @@ class BakeResult:
 
 def check_scene(scene: Scene) -> None:
     """Before any work: raise :class:`~sushi_prt.errors.NotSupportedYetError` for any
-    unimplemented option and :class:`~sushi_prt.errors.InputError` for an albedo that cannot be
-    had; log a warning for options that have no effect."""
+    unimplemented option; log a warning for options that have no effect. (Inputs such as
+    albedo sources and textures are checked while planning, also before any ray.)"""
     for obj in scene.objects.values():
         for material in obj.shader:
             check_supported(material)
+            if material.is_receiver and material.tex_targets:
+                try:
+                    texel.check_target_count(
+                        material.tex_targets, 3 if material.spectral else 1, material.sh_order**2
+                    )
+                except InputError as exc:
+                    raise InputError(
+                        exc.message, file=material.file, line=material.line, field="TexTargets"
+                    ) from exc
             for note in ignored_options(material):
                 log.warning("%s (object %r): %s", material.file, obj.name, note)
-            albedo_of(obj, material)
 
 
 def bake(
@@ -105,7 +113,13 @@ def bake(
         plan_simulation(scene, index, seed=seed, chunk_points=chunk_points)
         for index in scene.prt_indices()
     ]
-    total = sum(len(u.point_ids) * p.bounces for p in plans for m in p.members for u in m.units)
+    total = sum(
+        len(unit.point_ids) * plan.bounces
+        for plan in plans
+        for member in plan.members
+        for sample_plan in member.sets.values()
+        for unit in sample_plan.units
+    )
     versions = store.versions()
     done = 0
 
@@ -128,10 +142,12 @@ def bake(
             channels = 3 if material.spectral else 1
             transfer = to_channels(total_transfer, channels).astype(np.float32)
             _check_finite(transfer, obj, material)
+            target = member.sets[member.target]
             stats = {
-                "points": len(member.positions),
-                "traced_points": int(member.traced.sum()),
-                "analytic_points": int((~member.traced).sum()),
+                "target": member.target,
+                "points": len(target.samples),
+                "traced_points": int(target.traced.sum()),
+                "analytic_points": int((~target.traced).sum()),
                 "rays_traced": rays[obj.name],
                 "bounces": material.bounces,
             }
@@ -150,11 +166,33 @@ def bake(
                 "stats": stats,
             }
             log.info("%s / PRT %d: %s", obj.name, plan.prt_index, stats)
-            sets.append(store.TransferSet(obj.name, plan.prt_index, transfer, meta))
+            layout = target.samples.layout
+            if layout is not None:
+                meta["uv_source"] = layout.uv_source
+                meta["texel_resolution"] = list(layout.texels.resolution)
+            sets.append(
+                store.TransferSet(obj.name, plan.prt_index, transfer, meta, _layout_arrays(layout))
+            )
     result = BakeResult(sets, {"seed": seed, "scene": scene.name, "versions": versions}, seconds)
     if out is not None:
         result.save(out)
     return result
+
+
+def _layout_arrays(layout) -> dict[str, np.ndarray] | None:
+    """The texel layout a texel-target set refers to, as arrays for the store."""
+    if layout is None:
+        return None
+    return {
+        "texel_xy": layout.texels.xy,
+        "texel_face": layout.texels.face,
+        "texel_barycentric": layout.texels.barycentric,
+        "texel_inside": layout.texels.inside,
+        "texel_resolution": np.array(layout.texels.resolution),
+        "layout_uvs": layout.uvs,
+        "layout_faces": layout.faces,
+        "layout_vmap": layout.vmap,
+    }
 
 
 def _settings(material: PrtMaterial) -> dict:
@@ -164,6 +202,8 @@ def _settings(material: PrtMaterial) -> dict:
         "bounces": material.bounces,
         "spectral": material.spectral,
         "diffuse_coef": material.diffuse_coef.header_text(),
+        "tex_targets": list(material.tex_targets),
+        "dilation": material.dilation or 0,
         "channels": 3 if material.spectral else 1,
     }
 

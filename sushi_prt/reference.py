@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config.scene import Scene
-from .simulate import albedo_of, mitsuba_mesh, world_shape
+from .samples import albedo_of
+from .simulate import mitsuba_mesh, world_shape
 
 __all__ = ["ReferenceRadiance", "path_traced_radiance"]
 

@@ -15,20 +15,24 @@ from __future__ import annotations
 
 import logging
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from . import texel, textures
 from .atomic import atomic_write
 from .config.scene import Camera, LightGroup, Scene
 from .errors import SceneError
+from .export import texel_samples_of
+from .imageio import write_exr, write_png
 from .mesh import transform_points
 from .preprocess import BakeResult
 from .sh import lights as sh_lights
 from .sh import projection as sh_projection
 from .transfer import exit_radiance
 
-__all__ = ["light_group_signals", "relight", "render_preview", "write_outputs"]
+__all__ = ["Relit", "light_group_signals", "relight", "render_preview", "write_outputs"]
 
 log = logging.getLogger(__name__)
 
@@ -45,9 +49,23 @@ def light_group_signals(group: LightGroup, order: int) -> np.ndarray:
     return signal
 
 
-def relight(scene: Scene, result: BakeResult) -> dict[str, np.ndarray]:
-    """Exit radiance ``(V, 3)`` linear RGB per receiving object (objects with no receiver
-    material, i.e. pure blockers, are not drawn and get no entry)."""
+@dataclass(frozen=True, eq=False)
+class Relit:
+    """Exit radiance of one object: ``vertex (V, 3)`` linear RGB at its mesh vertices, and for
+    objects with texel targets ``image (H, W, 3)`` over ``layout`` (the set's UV layout)."""
+
+    vertex: np.ndarray
+    image: np.ndarray | None = None
+    layout: dict | None = None
+
+
+def relight(scene: Scene, result: BakeResult) -> dict[str, Relit]:
+    """Light every receiving object with its light groups (pure blockers get no entry).
+
+    Vertex-target sets add L·T at the vertices; texel-target sets add L·T per texel into the
+    object's radiance image, which is also sampled at the vertices (through the layout's UVs)
+    for the PLY; vertex contributions are interpolated into the image, so both views agree.
+    """
     group_of: dict[int, LightGroup] = {}
     for group in scene.light_groups:
         for index in group.prt_indices:
@@ -60,12 +78,13 @@ def relight(scene: Scene, result: BakeResult) -> dict[str, np.ndarray]:
                 )
             group_of[index] = group
     cache: dict[tuple[str, int], np.ndarray] = {}
-    radiance: dict[str, np.ndarray] = {}
+    relit: dict[str, Relit] = {}
     for obj in scene.objects.values():
         receivers = obj.shader.receivers
         if not receivers:
             continue
-        total = np.zeros((len(obj.mesh.vertices), 3))
+        vertex = np.zeros((len(obj.mesh.vertices), 3))
+        texel_sum, samples, layout = None, None, None
         for material in receivers:
             group = group_of.get(material.index)
             if group is None:
@@ -76,24 +95,56 @@ def relight(scene: Scene, result: BakeResult) -> dict[str, np.ndarray]:
             key = (group.name, material.sh_order)
             if key not in cache:
                 cache[key] = light_group_signals(group, material.sh_order)
-            total += exit_radiance(result.transfer(obj.name, material.index), cache[key])
-        if not np.all(np.isfinite(total)):
+            ts = result.sets[(obj.name, material.index)]
+            radiance = exit_radiance(ts.transfer, cache[key])
+            if ts.layout is None:
+                vertex += radiance
+                continue
+            if samples is not None and not np.array_equal(ts.layout["texel_xy"], samples.xy):
+                raise SceneError(f"object {obj.name!r}: texel sets of different layouts")
+            samples, layout = texel_samples_of(ts), ts.layout
+            texel_sum = radiance if texel_sum is None else texel_sum + radiance
+        image = None
+        if texel_sum is not None:
+            faces, vmap = layout["layout_faces"], layout["layout_vmap"]
+            texel_sum = texel_sum + texel.interpolate(vertex[vmap], faces, samples)
+            image, valid = texel.dilate(
+                texel.samples_to_image(texel_sum, samples), samples.coverage, 2
+            )
+            vertex = vertex + _image_at_vertices(image, valid, layout, len(vertex))
+        if not np.all(np.isfinite(vertex)) or (
+            image is not None and not np.all(np.isfinite(image))
+        ):
             raise SceneError(f"non-finite radiance for object {obj.name!r}")
-        radiance[obj.name] = total
-    return radiance
+        relit[obj.name] = Relit(vertex, image, layout)
+    return relit
+
+
+def _image_at_vertices(image, valid, layout, count: int) -> np.ndarray:
+    """The radiance image sampled (bilinear) at each layout vertex, averaged per mesh vertex."""
+    tex = textures.Texture(image=image.astype(np.float32), name="radiance")
+    values = textures.sample_bilinear(tex, layout["layout_uvs"])
+    total = np.zeros((count, 3))
+    hits = np.zeros(count)
+    np.add.at(total, layout["layout_vmap"], values)
+    np.add.at(hits, layout["layout_vmap"], 1.0)
+    return total / np.maximum(hits, 1.0)[:, None]
 
 
 def write_outputs(
-    scene: Scene, radiance: dict[str, np.ndarray], out: str | os.PathLike, preview: bool = True
+    scene: Scene, relit: dict[str, Relit], out: str | os.PathLike, preview: bool = True
 ) -> list[Path]:
-    """Write ``<out>/<object>.ply`` (world space, vertex colours) and ``<out>/preview.png``."""
+    """Write ``<out>/<object>.ply`` (world space, sRGB vertex colours and linear
+    ``radiance_r/g/b``), ``<out>/<object>.radiance.exr`` for texel targets, and
+    ``<out>/preview.png``."""
     import colour
     import trimesh
 
     out = Path(out)
     written = []
-    for name, rgb in radiance.items():
+    for name, lit in relit.items():
         obj = scene.objects[name]
+        rgb = lit.vertex
         srgb = np.asarray(colour.cctf_encoding(np.clip(rgb, 0.0, 1.0), function="sRGB"))
         rgba = np.hstack([np.round(srgb * 255), np.full((len(rgb), 1), 255)]).astype(np.uint8)
         mesh = trimesh.Trimesh(
@@ -108,28 +159,31 @@ def write_outputs(
         data = mesh.export(file_type="ply", encoding="binary")
         atomic_write(path, lambda tmp, data=data: Path(tmp).write_bytes(data))
         written.append(path)
+        if lit.image is not None:
+            write_exr(out / f"{name}.radiance.exr", lit.image.astype(np.float32))
+            written.append(out / f"{name}.radiance.exr")
     if preview:
         path = out / "preview.png"
-        render_preview(scene, radiance, path)
+        render_preview(scene, relit, path)
         written.append(path)
     return written
 
 
 def render_preview(
     scene: Scene,
-    radiance: dict[str, np.ndarray],
+    relit: dict[str, Relit],
     path: str | os.PathLike,
     camera: Camera | None = None,
     spp: int = 4,
 ) -> np.ndarray:
-    """Render the relit objects through the scene's camera; writes a PNG, returns linear RGB."""
+    """Render the relit objects through the scene's camera; writes a PNG, returns linear RGB.
+
+    Each object becomes an emitter of its relit radiance (per-vertex colours, or its radiance
+    image through the layout's UVs) displayed by the ``prt_transfer`` integrator."""
     from .backend import mitsuba
-    from .imageio import write_png
     from .simulate import mitsuba_mesh
 
     mi = mitsuba()
-    from mitsuba_plugins.prt_transfer import RADIANCE_ATTRIBUTE
-
     camera = camera or scene.camera or Camera()
     desc = {"type": "scene", "integrator": {"type": "prt_transfer"}}
     width, height = camera.resolution
@@ -143,12 +197,29 @@ def render_preview(
         "film": {"type": "hdrfilm", "width": width, "height": height, "rfilter": {"type": "box"}},
         "sampler": {"type": "independent", "sample_count": spp},
     }
-    for k, (name, rgb) in enumerate(radiance.items()):
+    for k, (name, lit) in enumerate(relit.items()):
         obj = scene.objects[name]
-        mesh = mitsuba_mesh(
-            mi, name, transform_points(obj.world_from_object, obj.mesh.vertices), obj.mesh.faces
-        )
-        mesh.add_attribute(RADIANCE_ATTRIBUTE, 3, mi.Float(rgb.astype(np.float32).ravel()))
+        world = transform_points(obj.world_from_object, obj.mesh.vertices)
+        if lit.image is None:
+            radiance = {"type": "mesh_attribute", "name": "vertex_radiance"}
+            emitter = mi.load_dict({"type": "area", "radiance": radiance})
+            mesh = mitsuba_mesh(mi, name, world, obj.mesh.faces, emitter=emitter)
+            mesh.add_attribute(
+                "vertex_radiance", 3, mi.Float(lit.vertex.astype(np.float32).ravel())
+            )
+        else:
+            bitmap = mi.Bitmap(np.ascontiguousarray(lit.image, dtype=np.float32))
+            radiance = {"type": "bitmap", "bitmap": bitmap, "raw": True}
+            emitter = mi.load_dict({"type": "area", "radiance": radiance})
+            uvs = lit.layout["layout_uvs"] * [1.0, -1.0] + [0.0, 1.0]  # Mitsuba's v points down
+            mesh = mitsuba_mesh(
+                mi,
+                name,
+                world[lit.layout["layout_vmap"]],
+                lit.layout["layout_faces"],
+                texcoords=uvs,
+                emitter=emitter,
+            )
         desc[f"object{k}"] = mesh
     image = np.asarray(mi.render(mi.load_dict(desc)))[..., :3]
     write_png(path, image)

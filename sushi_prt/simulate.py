@@ -32,24 +32,17 @@ import numpy as np
 
 from .config.header import PrtMaterial
 from .config.scene import Scene, SceneObject
-from .errors import InputError, SushiPrtError
-from .mesh import (
-    can_occlude,
-    is_self_occlusion_free,
-    mean_edge_length,
-    transform_normals,
-    transform_points,
-    vertex_normals,
-)
+from .mesh import can_occlude, is_self_occlusion_free, transform_points
+from .samples import SurfaceSamples, texel_samples, vertex_samples
 from .transfer import albedo_channels, apply_albedo, shadowed_transfer
 
 __all__ = [
     "MemberPlan",
+    "SamplePlan",
     "Shape",
     "SimulationPlan",
     "SimulationUnit",
     "UnitResult",
-    "albedo_of",
     "plan_simulation",
     "run_unit",
     "simulate",
@@ -58,10 +51,6 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 DEFAULT_CHUNK_POINTS = 32768
-# Ray origins are lifted along the normal by this fraction of the mean length of the vertex's
-# edges (plus a float-precision term in the integrator): far below the mesh's features, so the
-# sky seen through an opening does not grow, yet above the facets of a curved surface.
-ORIGIN_EDGE_FRACTION = 1e-4
 
 
 @dataclass(frozen=True, eq=False)
@@ -179,20 +168,39 @@ class UnitResult:
 
 
 @dataclass(eq=False)
+class SamplePlan:
+    """One set of surface samples of a member and which of them need rays."""
+
+    samples: SurfaceSamples
+    traced: np.ndarray  # (N,) bool
+    units: list[SimulationUnit] = field(default_factory=list)  # direct-pass units
+    rows: list[np.ndarray] = field(default_factory=list)  # sample rows of each unit
+
+    def chunks(self):
+        """``(unit, rows)`` pairs: each direct-pass unit and the sample rows it covers."""
+        return zip(self.units, self.rows, strict=True)
+
+
+@dataclass(eq=False)
 class MemberPlan:
-    """One shape of a simulation: its points, which of them need rays, and its reflectance."""
+    """One shape of a simulation and its sample sets.
+
+    ``sets["vertex"]`` (vertex targets, and every member when bounces are gathered) and
+    ``sets["texel"]`` (receivers with TexTargets).
+    """
 
     obj: SceneObject
     material: PrtMaterial  # its PRT material of this index (receiver or blocker)
-    positions: np.ndarray  # (V, 3) world
-    normals: np.ndarray  # (V, 3) world, unit (zero where undefined)
-    traced: np.ndarray  # (V,) bool: points that need rays
-    albedo: np.ndarray  # (V, 3) linear RGB
-    units: list[SimulationUnit] = field(default_factory=list)  # direct-pass units
+    sets: dict[str, SamplePlan]
 
     @property
     def is_receiver(self) -> bool:
         return self.material.is_receiver
+
+    @property
+    def target(self) -> str:
+        """Where the output goes: ``"texel"`` with TexTargets, else ``"vertex"``."""
+        return "texel" if self.material.tex_targets else "vertex"
 
 
 @dataclass(eq=False)
@@ -200,9 +208,9 @@ class SimulationPlan:
     """All work of one PRT material index.
 
     ``members`` are the receivers, then the blockers, in the order of ``shapes``. With
-    ``bounces`` > 1 every member is simulated at ``sh_order`` (the largest of the receivers')
-    with ``channels`` (3 when a receiver is Spectral(1), else 1) so that bounces can gather from
-    any of them; with 1 bounce only receivers are simulated, each at its own order.
+    ``bounces`` > 1 every member's vertices are simulated at ``sh_order`` (the largest of the
+    receivers') with ``channels`` (3 when a receiver is Spectral(1), else 1), so that bounces can
+    gather from any of them; with 1 bounce only receivers are simulated, each at its own order.
     """
 
     prt_index: int
@@ -228,6 +236,14 @@ class SimulationPlan:
             h.update(shape.digest.encode())
         return h.hexdigest()
 
+    def order_of(self, member: MemberPlan) -> int:
+        return self.sh_order if self.bounces > 1 else member.material.sh_order
+
+    def channels_of(self, member: MemberPlan) -> int:
+        if self.bounces > 1:
+            return self.channels
+        return 3 if member.material.spectral else 1
+
 
 def world_shape(obj: SceneObject) -> Shape:
     return Shape(
@@ -235,60 +251,11 @@ def world_shape(obj: SceneObject) -> Shape:
     )
 
 
-def world_normals(obj: SceneObject) -> np.ndarray:
-    """Unit world-space vertex normals: the file's where it has usable ones, else angle-weighted
-    normals of the faces (a documented repair for zero or non-finite normals, with a warning)."""
-    mesh = obj.mesh
-    normals = vertex_normals(mesh.vertices, mesh.faces)
-    if mesh.normals is not None:
-        given = mesh.normals
-        bad = ~np.isfinite(given).all(axis=1) | (np.linalg.norm(given, axis=1) < 1e-12)
-        if bad.any():
-            log.warning(
-                "%s: %d vertex normals are zero or not finite; using face normals there",
-                mesh.source,
-                int(bad.sum()),
-            )
-        normals = np.where(bad[:, None], normals, np.nan_to_num(given))
-    return transform_normals(obj.world_from_object, normals)
-
-
-def albedo_of(obj: SceneObject, material: PrtMaterial) -> np.ndarray:
-    """Per-vertex linear diffuse reflectance ``(V, 3)`` from the material's DiffuseCoef."""
-    source = material.diffuse_coef
-    count = len(obj.mesh.vertices)
-    if source.kind == "literal":
-        rgb = source.value
-    elif source.kind == "variable":
-        rgb = obj.variables.get(source.name, source.value)
-        rgb = tuple(rgb) * 3 if len(rgb) == 1 else tuple(rgb)
-    elif source.kind == "vertex_color":
-        if obj.mesh.colors is None:
-            raise InputError(
-                f"object {obj.name!r} uses DiffuseCoef(VertexColor) but its mesh has no vertex "
-                "colours",
-                file=material.file,
-                line=material.line,
-                field="DiffuseCoef",
-            )
-        return np.asarray(obj.mesh.colors, dtype=np.float64)
-    else:  # texture: refused by the bake's checks until implemented
-        raise SushiPrtError(f"DiffuseCoef source {source.kind!r} is not implemented")
-    rgb = np.asarray(rgb, dtype=np.float64)
-    if rgb.shape != (3,) or np.any(rgb < 0) or not np.all(np.isfinite(rgb)):
-        raise InputError(
-            f"DiffuseCoef of {obj.name!r} must be 3 finite values >= 0, got {rgb}",
-            file=material.file,
-            line=material.line,
-            field="DiffuseCoef",
-        )
-    return np.broadcast_to(rgb, (count, 3))
-
-
 def plan_simulation(
     scene: Scene, prt_index: int, seed: int = 0, chunk_points: int = DEFAULT_CHUNK_POINTS
 ) -> SimulationPlan:
-    """Group the members of ``prt_index``, find the points that need rays, cut them in units."""
+    """Group the members of ``prt_index``, take their surface samples, find the samples that
+    need rays, and cut those into units. Raises input errors before any ray is traced."""
     receivers, blockers = scene.members(prt_index)
     members = receivers + blockers
     shapes = tuple(world_shape(obj) for obj in members)
@@ -297,39 +264,46 @@ def plan_simulation(
     bounces = max(m.bounces for m in materials)
     sh_order = max(m.sh_order for m in materials)
     channels = 3 if any(m.spectral for m in materials) else 1
-    rays = max(m.rays for m in materials)
+    blocker_rays = max(m.rays for m in materials)
     plans = []
     for k, obj in enumerate(members):
         material = obj.shader.material(prt_index)
-        shape = shapes[k]
-        normals = world_normals(obj)
-        if is_self_occlusion_free(shape.vertices, shape.faces):
-            traced = can_occlude(shape.vertices, normals, np.delete(boxes, k, axis=0))
-        else:
-            traced = np.ones(len(shape.vertices), dtype=bool)
-        traced &= np.linalg.norm(normals, axis=1) > 0.5  # undefined normals get zero transfer
-        plan = MemberPlan(obj, material, shape.vertices, normals, traced, albedo_of(obj, material))
-        plans.append(plan)
-        if material.is_blocker and bounces == 1:
-            continue  # a blocker's own transfer is only needed to gather bounces from
-        offsets = ORIGIN_EDGE_FRACTION * mean_edge_length(shape.vertices, shape.faces)
-        ids = np.flatnonzero(traced)
-        for start in range(0, len(ids), chunk_points):
-            chunk = ids[start : start + chunk_points]
-            plan.units.append(
-                SimulationUnit(
-                    prt_index=prt_index,
-                    receiver=obj.name,
-                    shapes=shapes,
-                    positions=shape.vertices[chunk],
-                    normals=normals[chunk],
-                    offsets=offsets[chunk],
-                    point_ids=chunk.astype(np.uint32),
-                    sh_order=sh_order if bounces > 1 else material.sh_order,
-                    rays=material.rays if material.is_receiver else rays,
-                    seed=seed,
+        kinds = []
+        if bounces > 1 or (material.is_receiver and not material.tex_targets):
+            kinds.append("vertex")
+        if material.is_receiver and material.tex_targets:
+            kinds.append("texel")
+        self_free = is_self_occlusion_free(shapes[k].vertices, shapes[k].faces)
+        others = np.delete(boxes, k, axis=0)
+        sets = {}
+        for kind in kinds:
+            samples = (vertex_samples if kind == "vertex" else texel_samples)(obj, material)
+            if self_free:
+                traced = can_occlude(samples.positions, samples.normals, others)
+            else:
+                traced = np.ones(len(samples), dtype=bool)
+            traced &= np.linalg.norm(samples.normals, axis=1) > 0.5  # undefined: zero transfer
+            plan = SamplePlan(samples, traced)
+            ids = np.flatnonzero(traced)
+            for start in range(0, len(ids), chunk_points):
+                chunk = ids[start : start + chunk_points]
+                plan.rows.append(chunk)
+                plan.units.append(
+                    SimulationUnit(
+                        prt_index=prt_index,
+                        receiver=obj.name if kind == "vertex" else f"{obj.name}/texels",
+                        shapes=shapes,
+                        positions=samples.positions[chunk],
+                        normals=samples.normals[chunk],
+                        offsets=samples.offsets[chunk],
+                        point_ids=samples.ids[chunk],
+                        sh_order=sh_order if bounces > 1 else material.sh_order,
+                        rays=material.rays if material.is_receiver else blocker_rays,
+                        seed=seed,
+                    )
                 )
-            )
+            sets[kind] = plan
+        plans.append(MemberPlan(obj, material, sets))
     return SimulationPlan(prt_index, shapes, plans, bounces, sh_order, channels)
 
 
@@ -342,51 +316,51 @@ def simulate(
 ) -> tuple[dict[str, list[np.ndarray]], dict[str, int]]:
     """Run every pass of ``plan``.
 
-    Returns, per receiver name, the transfer of each pass ``[(V, C, n²) float64, ...]`` with ρ
-    multiplied in (C and n² as the plan says; with 1 bounce, the receiver's own order and
-    channels), and per receiver the number of rays its points traced. ``run`` runs one unit
-    (default: :func:`run_unit` on this machine).
+    Returns, per receiver name, the transfer of each pass at its target samples
+    ``[(N, C, n²) float64, ...]`` with ρ multiplied in (C and n² as
+    :meth:`SimulationPlan.channels_of` / :meth:`~SimulationPlan.order_of` say), and per receiver
+    the number of rays its samples traced. ``run`` runs one unit (default: :func:`run_unit`).
     """
     run = run or run_unit
     rays: dict[str, int] = {m.obj.name: 0 for m in plan.members}
 
-    def execute(unit: SimulationUnit) -> np.ndarray:
+    def execute(member: MemberPlan, unit: SimulationUnit) -> np.ndarray:
         result = run(unit)
-        rays[unit.receiver] += result.rays_traced
+        rays[member.obj.name] += result.rays_traced
         if progress is not None:
             progress(len(unit.point_ids))
         return result.values
 
-    passes: dict[str, list[np.ndarray]] = {}
+    passes: dict[tuple[str, str], list[np.ndarray]] = {}
     for member in plan.members:
-        order = plan.sh_order if plan.bounces > 1 else member.material.sh_order
-        if plan.bounces == 1 and not member.is_receiver:
-            continue
-        occluded = np.zeros((len(member.positions), order * order))
-        for unit in member.units:
-            occluded[unit.point_ids] = execute(unit)
-        visibility = shadowed_transfer(member.normals, occluded, order)
-        channels = plan.channels if plan.bounces > 1 else (3 if member.material.spectral else 1)
-        passes[member.obj.name] = [
-            apply_albedo(visibility, albedo_channels(member.albedo, channels))
-        ]
+        order, channels = plan.order_of(member), plan.channels_of(member)
+        for kind, sample_plan in member.sets.items():
+            samples = sample_plan.samples
+            occluded = np.zeros((len(samples), order * order))
+            for unit, rows in sample_plan.chunks():
+                occluded[rows] = execute(member, unit)
+            visibility = shadowed_transfer(samples.normals, occluded, order)
+            albedo = albedo_channels(samples.albedo, channels)
+            passes[(member.obj.name, kind)] = [apply_albedo(visibility, albedo)]
 
     for bounce in range(2, plan.bounces + 1):
         previous = np.concatenate(
-            [passes[m.obj.name][-1].reshape(len(m.positions), -1) for m in plan.members]
+            [
+                passes[(m.obj.name, "vertex")][-1].reshape(len(m.sets["vertex"].samples), -1)
+                for m in plan.members
+            ]
         ).astype(np.float32)
         for member in plan.members:
-            albedo = albedo_channels(member.albedo, plan.channels)
-            gathered = np.zeros(passes[member.obj.name][-1].shape)
-            for unit in member.units:
-                values = execute(unit.with_pass(bounce, previous))
-                gathered[unit.point_ids] = values.reshape(len(unit.point_ids), plan.channels, -1)
-            passes[member.obj.name].append(albedo[:, :, None] * gathered)
+            for kind, sample_plan in member.sets.items():
+                albedo = albedo_channels(sample_plan.samples.albedo, plan.channels)
+                gathered = np.zeros(passes[(member.obj.name, kind)][-1].shape)
+                for unit, rows in sample_plan.chunks():
+                    values = execute(member, unit.with_pass(bounce, previous))
+                    gathered[rows] = values.reshape(len(unit.point_ids), plan.channels, -1)
+                passes[(member.obj.name, kind)].append(albedo[:, :, None] * gathered)
 
-    receivers = {m.obj.name for m in plan.receivers}
-    return {k: v for k, v in passes.items() if k in receivers}, {
-        k: v for k, v in rays.items() if k in receivers or plan.bounces > 1
-    }
+    outputs = {m.obj.name: passes[(m.obj.name, m.target)] for m in plan.receivers}
+    return outputs, {m.obj.name: rays[m.obj.name] for m in plan.receivers}
 
 
 # ---- running units locally -------------------------------------------------------------------
@@ -409,19 +383,31 @@ def _mitsuba_scene(shapes: tuple[Shape, ...]):
     return _SCENE_CACHE[key]
 
 
-def mitsuba_mesh(mi, name: str, vertices: np.ndarray, faces: np.ndarray, normals=None, bsdf=None):
-    """A ``mi.Mesh`` from numpy arrays (copied into fresh Dr.Jit buffers), with ``bsdf``."""
+def mitsuba_mesh(
+    mi, name: str, vertices, faces, normals=None, texcoords=None, bsdf=None, emitter=None
+):
+    """A ``mi.Mesh`` from numpy arrays (copied into fresh Dr.Jit buffers), with an optional
+    ``bsdf`` and ``emitter``; ``texcoords (V, 2)`` in Mitsuba's convention (v down)."""
     props = mi.Properties()
     if bsdf is not None:
         props["bsdf"] = bsdf
+    if emitter is not None:
+        props["emitter"] = emitter
     mesh = mi.Mesh(
-        name, len(vertices), len(faces), props=props, has_vertex_normals=normals is not None
+        name,
+        len(vertices),
+        len(faces),
+        props=props,
+        has_vertex_normals=normals is not None,
+        has_vertex_texcoords=texcoords is not None,
     )
     params = mi.traverse(mesh)
     params["vertex_positions"] = mi.Float(np.ascontiguousarray(vertices, np.float32).ravel())
     params["faces"] = mi.UInt32(np.ascontiguousarray(faces, np.uint32).ravel())
     if normals is not None:
         params["vertex_normals"] = mi.Float(np.ascontiguousarray(normals, np.float32).ravel())
+    if texcoords is not None:
+        params["vertex_texcoords"] = mi.Float(np.ascontiguousarray(texcoords, np.float32).ravel())
     params.update()
     return mesh
 

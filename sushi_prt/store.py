@@ -3,11 +3,15 @@
 Layout of a bake folder::
 
     manifest.json                     schema version, versions, seed, one entry per set
-    transfer/<object>.prt<index>.npz  'transfer' (V, C, n²) float32, 'meta' (JSON string)
+    transfer/<object>.prt<index>.npz  'transfer' (N, C, n²) float32, 'meta' (JSON string)
 
 ``transfer[v, c, i]`` is coefficient i = l² + l + m of channel c (C = 3 with Spectral(1), else 1)
 at vertex v of the object's mesh, in the mesh's own vertex order, world space; normalisation in
-:mod:`sushi_prt.transfer`. ``meta`` holds the schema version, sushi-prt/Mitsuba/Dr.Jit versions,
+:mod:`sushi_prt.transfer`. For a receiver with TexTargets, N counts texels instead and the file
+also holds the layout: ``texel_xy (N, 2)`` (x right, y down), ``texel_resolution (2,)`` (W, H),
+``layout_uvs (V2, 2)``, ``layout_faces (F, 3)`` and ``layout_vmap (V2,)`` (the mesh vertex of
+each layout vertex; the identity unless the mesh was unwrapped with xatlas, which ``meta``
+records as ``uv_source``). ``meta`` holds the schema version, sushi-prt/Mitsuba/Dr.Jit versions,
 the seed, the material's header settings, the content hash of every input that affects the set
 and bake statistics. Each file is written to a temporary name and renamed into place; the
 manifest is written last, so a reader that goes through it never sees a half-written bake.
@@ -41,8 +45,9 @@ class TransferSet:
 
     object: str
     prt_index: int
-    transfer: np.ndarray  # (V, C, n²) float32
+    transfer: np.ndarray  # (N, C, n²) float32: N vertices, or N texels of `layout`
     meta: dict
+    layout: dict[str, np.ndarray] | None = None  # texel targets: texel_xy, layout_uvs, ...
 
     @property
     def file_name(self) -> str:
@@ -73,7 +78,9 @@ def save_sets(out: str | os.PathLike, sets: Iterable[TransferSet], bake_meta: di
 
         def write(tmp, ts=ts, meta_text=meta_text):
             with open(tmp, "wb") as stream:
-                np.savez(stream, transfer=ts.transfer, meta=np.array(meta_text))
+                np.savez(
+                    stream, transfer=ts.transfer, meta=np.array(meta_text), **(ts.layout or {})
+                )
 
         atomic_write(out / ts.file_name, write)
         entries.append(
@@ -108,12 +115,14 @@ def load_sets(out: str | os.PathLike) -> tuple[list[TransferSet], dict]:
     sets = []
     for entry in manifest["sets"]:
         with np.load(out / entry["file"], allow_pickle=False) as data:
+            layout = {k: data[k] for k in data.files if k not in ("transfer", "meta")}
             sets.append(
                 TransferSet(
                     entry["object"],
                     int(entry["prt_index"]),
                     data["transfer"],
                     json.loads(str(data["meta"])),
+                    layout or None,
                 )
             )
     return sets, manifest

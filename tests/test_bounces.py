@@ -40,7 +40,7 @@ def box_scene(bounces: int, box_is_receiver: bool = False, rays: int = 1024) -> 
 
 def floor_points(scene, count, seed=0):
     """Interior floor vertices outside the box footprint (the path tracer's query points)."""
-    floor = plan_simulation(scene, 0).members[0]
+    floor = plan_simulation(scene, 0).members[0].sets["vertex"].samples
     x = floor.positions
     ok = (np.abs(x[:, [0, 2]]).max(axis=1) > 0.55) & (np.abs(x[:, [0, 2]]).max(axis=1) < 1.9)
     pick = np.random.default_rng(seed).choice(np.flatnonzero(ok), size=count, replace=False)

@@ -489,15 +489,11 @@ def test_material_index_limit():
     "options, reason",
     [
         ("SSS(1)", "SSS(1): subsurface scattering"),
-        ('TexTargets("tPCA0")', 'TexTargets("tPCA0"): texture targets'),
-        ("Dilation(2)", "Dilation(2): dilation"),
         ("HighQualityCPCA(1)", "HighQualityCPCA(1): CPCA"),
         ("HighQualityCPCA(0)", "HighQualityCPCA(0): CPCA"),
         ("PCAWeightVectors(7)", "PCAWeightVectors(7): CPCA"),
         ("PCAClusters(1)", "PCAClusters(1): CPCA"),
         ("BindFrame(3)", "BindFrame(3): posing"),
-        ('WSNormals("tBump")', 'WSNormals("tBump"): world-space normal maps'),
-        ('DiffuseCoef("tBase")', 'DiffuseCoef("tBase"): albedo textures'),
     ],
 )
 def test_unsupported_features(options, reason):

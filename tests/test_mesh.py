@@ -126,7 +126,7 @@ def test_simulation_units_serialise_and_give_the_same_result(tmp_path):
     scene = sushi_prt.Scene()
     torus = trimesh.creation.torus(0.8, 0.3, major_sections=16, minor_sections=8)
     scene.add_object("torus", mesh=(torus.vertices, torus.faces), shader="PrtReceiver0 Rays(64)")
-    (unit,) = plan_simulation(scene, 0).receivers[0].units
+    (unit,) = plan_simulation(scene, 0).receivers[0].sets["vertex"].units
     np.savez(tmp_path / "unit.npz", **unit.to_arrays())
     with np.load(tmp_path / "unit.npz") as data:
         again = SimulationUnit.from_arrays(dict(data))

@@ -80,14 +80,10 @@ def test_scene_file_errors_name_file_line_and_field(tmp_path):
     "option",
     [
         "SSS(1)",
-        'TexTargets("t0")',
-        "Dilation(2)",
         "HighQualityCPCA(1)",
         "PCAWeightVectors(4)",
         "PCAClusters(2)",
         "BindFrame(1)",
-        'WSNormals("n")',
-        'DiffuseCoef("tBase")',
     ],
 )
 def test_unimplemented_options_fail_the_bake_loudly(option):
@@ -194,7 +190,7 @@ def test_relight_writes_meshes_and_preview(tmp_path):
     # an unoccluded white plane under a directional light along its normal reflects its colour
     # (D3DX normalisation), and the indoor and outdoor groups add up
     np.testing.assert_allclose(
-        radiance["plane"], np.broadcast_to([0.4, 0.4, 0.4], (len(v), 3)), atol=1e-5
+        radiance["plane"].vertex, np.broadcast_to([0.4, 0.4, 0.4], (len(v), 3)), atol=1e-5
     )
     written = write_outputs(scene, radiance, tmp_path)
     mesh = trimesh.load(tmp_path / "plane.ply", process=False)
@@ -246,7 +242,7 @@ def test_light_group_windows_remove_negative_radiance():
         scene = sushi_prt.Scene()
         scene.add_object("ball", mesh=(v, f), shader="PrtReceiver0 SHOrder(8)")
         scene.add_light_group("sun", [0], [sun], window=window)
-        minimum[window] = relight(scene, sushi_prt.bake(scene))["ball"].min()
+        minimum[window] = relight(scene, sushi_prt.bake(scene))["ball"].vertex.min()
     assert minimum["none"] < -1e-3, minimum  # ringing of a sharp light at order 8
     assert minimum["dering"] >= -1e-6, minimum
     assert minimum["none"] < minimum["hann"], minimum

@@ -179,9 +179,10 @@ def test_occluded_scene_matches_brute_force(mi):
     for receiver in plan.receivers:
         name = receiver.obj.name
         order = receiver.obj.shader.receiver(0).sh_order
-        pick = rng.choice(len(receiver.positions), size=24, replace=False)
+        samples = receiver.sets["vertex"].samples
+        pick = rng.choice(len(samples), size=24, replace=False)
         ref, sigma = brute_force_transfer(
-            mi, plan.shapes, receiver.positions[pick], receiver.normals[pick], order, rays=65536
+            mi, plan.shapes, samples.positions[pick], samples.normals[pick], order, rays=65536
         )
         ours = result.transfer(name, 0)[pick, 0, :]
         bound = TOL["brute_sigma"] * sigma + TOL["brute_floor"]

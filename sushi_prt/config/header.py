@@ -336,18 +336,10 @@ class _Unsupported:
 # What the baker parses but does not implement yet. Delete a row when its feature lands.
 _NOT_SUPPORTED_YET: tuple[_Unsupported, ...] = (
     _Unsupported("SSS", "subsurface scattering is not supported yet", lambda m: m.sss),
-    _Unsupported("TexTargets", "texture targets (per-texel transfer) are not supported yet"),
-    _Unsupported("Dilation", "dilation of texture targets is not supported yet"),
     _Unsupported("HighQualityCPCA", "CPCA compression is not supported yet"),
     _Unsupported("PCAWeightVectors", "CPCA compression is not supported yet"),
     _Unsupported("PCAClusters", "CPCA compression is not supported yet"),
     _Unsupported("BindFrame", "posing the model at an animation frame is not supported yet"),
-    _Unsupported("WSNormals", "world-space normal maps are not supported yet"),
-    _Unsupported(
-        "DiffuseCoef",
-        "albedo textures are not supported yet (use a literal, a variable or VertexColor)",
-        lambda m: m.diffuse_coef.kind == "texture",
-    ),
 )
 
 # Options that only subsurface scattering reads.
@@ -364,14 +356,18 @@ def unsupported_features(material: PrtMaterial) -> list[str]:
 
 
 def ignored_options(material: PrtMaterial) -> list[str]:
-    """Options ``material`` gives that have no effect (SSS-only options with ``SSS(0)``)."""
-    if material.sss:
-        return []
-    return [
-        f"{format_option(material, name)}: has no effect without SSS(1)"
-        for name in _SSS_ONLY
-        if name in material.explicit
-    ]
+    """Options ``material`` gives that have no effect: SSS-only options with ``SSS(0)``, and
+    ``Dilation`` without ``TexTargets``."""
+    notes = []
+    if not material.sss:
+        notes += [
+            f"{format_option(material, name)}: has no effect without SSS(1)"
+            for name in _SSS_ONLY
+            if name in material.explicit
+        ]
+    if "Dilation" in material.explicit and not material.tex_targets:
+        notes.append(f"{format_option(material, 'Dilation')}: has no effect without TexTargets")
+    return notes
 
 
 def check_supported(material: PrtMaterial) -> None:

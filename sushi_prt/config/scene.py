@@ -12,6 +12,11 @@ Scene file format (TOML; paths are relative to the scene file)::
     transform = { translate = [0, 0, 0], rotate_deg = [0, 90, 0], scale = 1.0 }
     # or: transform = { matrix = [[...4 rows of 4...]] } (world_from_object)
     variables = { cFloor = [0.8, 0.7, 0.6] }   # artist-variable overrides (float3 or float)
+    textures = { tBase = "textures/floor.png" } # shader texture names -> files (default:
+                                         # <name>.exr, then <name>.png beside the scene)
+    texel_resolution = [512, 512]        # TexTargets resolution (default 256 x 256)
+    unwrap = true                        # no UVs + TexTargets: unwrap with xatlas (false: fail)
+    runtime_mesh = "meshes/floor_lo.ply" # simulate on `mesh`, apply to this one (second pass)
 
     [[light_group]]
     name = "outdoor"
@@ -58,7 +63,18 @@ except ModuleNotFoundError:  # Python 3.10
 
 __all__ = ["Camera", "LightGroup", "Scene", "SceneObject", "transform_matrix"]
 
-_OBJECT_KEYS = ("name", "mesh", "shader", "transform", "variables")
+_OBJECT_KEYS = (
+    "name",
+    "mesh",
+    "shader",
+    "transform",
+    "variables",
+    "textures",
+    "texel_resolution",
+    "unwrap",
+    "runtime_mesh",
+)
+DEFAULT_TEXEL_RESOLUTION = (256, 256)
 _TRANSFORM_KEYS = ("translate", "rotate_deg", "scale", "matrix")
 _GROUP_KEYS = ("name", "prt_indices", "window", "light")
 WINDOWS = ("none", "hann", "dering")  # per-band windowing of a light group's SH signal
@@ -75,6 +91,11 @@ class SceneObject:
     shader: ShaderHeader
     world_from_object: np.ndarray
     variables: dict[str, tuple[float, ...]] = field(default_factory=dict)
+    textures: dict[str, str] = field(default_factory=dict)  # shader texture name -> file
+    base_dir: str = "."  # where texture names are looked up
+    texel_resolution: tuple[int, int] = DEFAULT_TEXEL_RESOLUTION
+    unwrap: bool = True
+    runtime_mesh: MeshData | None = None  # the second pass resamples results onto it
 
 
 @dataclass(frozen=True)
@@ -120,6 +141,11 @@ class Scene:
         shader: str | os.PathLike | ShaderHeader,
         transform: np.ndarray | dict | None = None,
         variables: dict | None = None,
+        textures: dict | None = None,
+        base_dir: str | os.PathLike = ".",
+        texel_resolution: int | tuple[int, int] | None = None,
+        unwrap: bool = True,
+        runtime_mesh: str | os.PathLike | tuple | MeshData | None = None,
     ) -> SceneObject:
         """Add an object. ``mesh``: a PLY/OBJ path, ``(vertices, faces)`` or :class:`MeshData`;
         ``shader``: a shader path, header text (``"PrtReceiver0 SHOrder(3)"``) or a parsed
@@ -134,6 +160,11 @@ class Scene:
             shader=_as_shader(shader),
             world_from_object=transform_matrix(transform),
             variables={k: _as_floats(v, f"variables.{k}") for k, v in (variables or {}).items()},
+            textures=_as_texture_map(textures),
+            base_dir=str(base_dir),
+            texel_resolution=_as_resolution(texel_resolution),
+            unwrap=_as_bool(unwrap, "unwrap"),
+            runtime_mesh=None if runtime_mesh is None else _as_mesh(runtime_mesh),
         )
         for var in obj.variables:
             if var not in obj.shader.variables:
@@ -271,12 +302,18 @@ class _SceneLoader:
             if key not in table:
                 raise self.error(f"{where} has no {key!r}", key="object", section=None)
         try:
+            runtime = table.get("runtime_mesh")
             scene.add_object(
                 table["name"],
                 mesh=self._path(table["mesh"], "mesh", i),
                 shader=self._path(table["shader"], "shader", i),
                 transform=table.get("transform"),
                 variables=table.get("variables"),
+                textures=table.get("textures"),
+                base_dir=self.base,
+                texel_resolution=table.get("texel_resolution"),
+                unwrap=table.get("unwrap", True),
+                runtime_mesh=None if runtime is None else self._path(runtime, "runtime_mesh", i),
             )
         except SceneError as exc:
             if exc.file is not None:
@@ -416,6 +453,38 @@ def _is_numeric(value) -> bool:
     return isinstance(value, (list, tuple)) and all(
         isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
     )
+
+
+def _as_texture_map(textures) -> dict[str, str]:
+    if textures is None:
+        return {}
+    if not isinstance(textures, dict) or not all(
+        isinstance(k, str) and isinstance(v, str) for k, v in textures.items()
+    ):
+        raise SceneError("must map shader texture names to file paths", field="textures")
+    return dict(textures)
+
+
+def _as_resolution(value) -> tuple[int, int]:
+    if value is None:
+        return DEFAULT_TEXEL_RESOLUTION
+    pair = (value, value) if isinstance(value, int) and not isinstance(value, bool) else value
+    if not (
+        isinstance(pair, (list, tuple))
+        and len(pair) == 2
+        and all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 16384 for v in pair)
+    ):
+        raise SceneError(
+            f"must be an integer or [width, height] in 1..16384, got {value!r}",
+            field="texel_resolution",
+        )
+    return (int(pair[0]), int(pair[1]))
+
+
+def _as_bool(value, name: str) -> bool:
+    if not isinstance(value, bool):
+        raise SceneError(f"must be true or false, got {value!r}", field=name)
+    return value
 
 
 def _as_mesh(mesh) -> MeshData:

@@ -1,0 +1,214 @@
+"""Surface samples: the points of a receiver (or blocker) that transfer is computed at.
+
+Second stage of the pipeline. Without ``TexTargets`` the samples are the mesh's vertices (the
+talk: "target is assumed to be in the vertex stream"); with them, the texels of the mesh's UV
+layout at the object's ``texel_resolution`` (:mod:`sushi_prt.texel`: texel centres, conservative
+so thin triangles are not lost). A mesh without UVs is unwrapped with xatlas (logged, and
+recorded as ``uv_source = "xatlas"``) unless the scene turns unwrapping off.
+
+Each sample carries a world position, a unit normal (geometric/interpolated, or from the
+``WSNormals`` world-space normal map, which is used as is: it is already in world space), the
+diffuse reflectance from ``DiffuseCoef`` (literal, artist variable, ``VertexColor``, or an albedo
+texture sampled through the UVs) and the ray-origin lift (a fraction of the local edge length).
+
+Public names: :class:`SurfaceSamples`, :class:`TexelLayout`, :func:`vertex_samples`,
+:func:`texel_samples`, :func:`albedo_of`.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import texel, textures
+from .config.header import PrtMaterial
+from .config.scene import SceneObject
+from .errors import InputError
+from .mesh import mean_edge_length, transform_normals, transform_points, vertex_normals
+
+__all__ = ["SurfaceSamples", "TexelLayout", "albedo_of", "texel_samples", "vertex_samples"]
+
+log = logging.getLogger(__name__)
+
+# Ray origins are lifted along the normal by this fraction of the mean length of the edges
+# around the sample: far below the mesh's features, so the sky seen through an opening does not
+# grow, yet above the facets of a curved surface.
+ORIGIN_EDGE_FRACTION = 1e-4
+
+
+@dataclass(frozen=True, eq=False)
+class TexelLayout:
+    """The UV layout texel samples refer to (the mesh's own, or an xatlas unwrap of it)."""
+
+    uvs: np.ndarray  # (V2, 2)
+    faces: np.ndarray  # (F, 3) into uvs
+    vmap: np.ndarray  # (V2,) mesh vertex of each layout vertex
+    texels: texel.TexelSamples
+    uv_source: str  # "mesh" or "xatlas"
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceSamples:
+    """Points to simulate: ``positions, normals (N, 3)`` world, ``albedo (N, 3)`` linear RGB,
+    ``offsets (N,)`` ray-origin lift, ``ids (N,)`` stable ids (vertex index, or y·W + x)."""
+
+    kind: str  # "vertex" or "texel"
+    positions: np.ndarray
+    normals: np.ndarray
+    albedo: np.ndarray
+    offsets: np.ndarray
+    ids: np.ndarray
+    layout: TexelLayout | None = None
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+
+def world_normals(obj: SceneObject) -> np.ndarray:
+    """Unit world-space vertex normals: the file's where it has usable ones, else angle-weighted
+    normals of the faces (a documented repair for zero or non-finite normals, with a warning)."""
+    mesh = obj.mesh
+    normals = vertex_normals(mesh.vertices, mesh.faces)
+    if mesh.normals is not None:
+        given = mesh.normals
+        bad = ~np.isfinite(given).all(axis=1) | (np.linalg.norm(given, axis=1) < 1e-12)
+        if bad.any():
+            log.warning(
+                "%s: %d vertex normals are zero or not finite; using face normals there",
+                mesh.source,
+                int(bad.sum()),
+            )
+        normals = np.where(bad[:, None], normals, np.nan_to_num(given))
+    return transform_normals(obj.world_from_object, normals)
+
+
+def vertex_samples(obj: SceneObject, material: PrtMaterial) -> SurfaceSamples:
+    """The object's vertices in world space, in the mesh's own order."""
+    mesh = obj.mesh
+    positions = transform_points(obj.world_from_object, mesh.vertices)
+    normals = world_normals(obj)
+    if material.ws_normals is not None:
+        uvs = _require_uvs(obj, material, "WSNormals")
+        tex = _texture(obj, material, material.ws_normals, "normal", "WSNormals")
+        mapped, valid = textures.normals_at_uvs(tex, uvs)
+        normals = np.where(valid[:, None], mapped, normals)
+    albedo = albedo_of(obj, material)
+    offsets = ORIGIN_EDGE_FRACTION * mean_edge_length(positions, mesh.faces)
+    ids = np.arange(len(positions), dtype=np.uint32)
+    return SurfaceSamples("vertex", positions, normals, albedo, offsets, ids)
+
+
+def texel_samples(obj: SceneObject, material: PrtMaterial) -> SurfaceSamples:
+    """The texels of the object's UV layout at its ``texel_resolution`` (module docstring)."""
+    mesh = obj.mesh
+    layout = _layout(obj, material)
+    samples, vmap, faces = layout.texels, layout.vmap, layout.faces
+    world = transform_points(obj.world_from_object, mesh.vertices)
+    positions = texel.interpolate(world[vmap], faces, samples)
+    normals = _interpolated_normals(world_normals(obj)[vmap], faces, samples)
+    if material.ws_normals is not None:
+        tex = _texture(obj, material, material.ws_normals, "normal", "WSNormals")
+        coverage = None
+        if tex.resolution != samples.resolution:
+            coverage = texel.rasterize_uv(layout.uvs, faces, tex.resolution).coverage
+        mapped, valid = textures.normals_at_texels(tex, coverage, samples.resolution, samples.xy)
+        normals = np.where(valid[:, None], mapped, normals)
+    centres = texel.texel_centers(samples)
+    albedo = albedo_of(obj, material, at_uvs=centres)
+    if material.diffuse_coef.kind == "vertex_color":
+        albedo = texel.interpolate(np.asarray(mesh.colors)[vmap], faces, samples)
+    edges = mean_edge_length(world, mesh.faces)[vmap]
+    offsets = ORIGIN_EDGE_FRACTION * texel.interpolate(edges, faces, samples)
+    width = samples.resolution[0]
+    ids = (samples.xy[:, 1] * width + samples.xy[:, 0]).astype(np.uint32)
+    return SurfaceSamples("texel", positions, normals, albedo, offsets, ids, layout)
+
+
+def albedo_of(
+    obj: SceneObject, material: PrtMaterial, at_uvs: np.ndarray | None = None
+) -> np.ndarray:
+    """Linear diffuse reflectance ``(N, 3)`` from the material's DiffuseCoef: at the object's
+    vertices, or at the texture coordinates ``at_uvs (N, 2)`` (texel centres)."""
+    source = material.diffuse_coef
+    count = len(obj.mesh.vertices)
+    if source.kind == "vertex_color":
+        if obj.mesh.colors is None:
+            raise InputError(
+                f"object {obj.name!r} uses DiffuseCoef(VertexColor) but its mesh has no vertex "
+                "colours",
+                file=material.file,
+                line=material.line,
+                field="DiffuseCoef",
+            )
+        return np.asarray(obj.mesh.colors, dtype=np.float64)
+    if source.kind == "texture":
+        points = at_uvs if at_uvs is not None else _require_uvs(obj, material, "DiffuseCoef")
+        tex = _texture(obj, material, source.name, "color", "DiffuseCoef")
+        return textures.albedo_from_texture(tex, points)
+    if source.kind == "variable":
+        rgb = obj.variables.get(source.name, source.value)
+        rgb = tuple(rgb) * 3 if len(rgb) == 1 else tuple(rgb)
+    else:
+        rgb = source.value
+    rgb = np.asarray(rgb, dtype=np.float64)
+    if rgb.shape != (3,) or np.any(rgb < 0) or not np.all(np.isfinite(rgb)):
+        raise InputError(
+            f"DiffuseCoef of {obj.name!r} must be 3 finite values >= 0, got {rgb}",
+            file=material.file,
+            line=material.line,
+            field="DiffuseCoef",
+        )
+    return np.broadcast_to(rgb, (count if at_uvs is None else len(at_uvs), 3))
+
+
+def _layout(obj: SceneObject, material: PrtMaterial) -> TexelLayout:
+    mesh = obj.mesh
+    if mesh.uvs is not None:
+        vmap = np.arange(len(mesh.vertices))
+        uvs, faces, source = mesh.uvs, mesh.faces, "mesh"
+    elif obj.unwrap:
+        vmap, faces, uvs = texel.unwrap(mesh.vertices, mesh.faces)
+        source = "xatlas"
+        log.warning(
+            "%s: mesh %s has no UVs; unwrapped with xatlas for TexTargets (%d charts' vertices)",
+            obj.name,
+            mesh.source,
+            len(uvs),
+        )
+    else:
+        raise InputError(
+            f"object {obj.name!r} has TexTargets but its mesh has no UVs and unwrapping is off "
+            "(set unwrap = true in the scene file, or give the mesh texture coordinates)",
+            file=material.file,
+            line=material.line,
+            field="TexTargets",
+        )
+    try:
+        samples = texel.rasterize_uv(uvs, faces, obj.texel_resolution)
+    except InputError as exc:
+        raise InputError(f"object {obj.name!r}: {exc}", file=mesh.source, field="uvs") from exc
+    return TexelLayout(uvs, faces, vmap, samples, source)
+
+
+def _interpolated_normals(normals: np.ndarray, faces: np.ndarray, samples) -> np.ndarray:
+    mixed = texel.interpolate(normals, faces, samples)
+    length = np.linalg.norm(mixed, axis=1, keepdims=True)
+    return np.divide(mixed, length, out=np.zeros_like(mixed), where=length > 1e-12)
+
+
+def _require_uvs(obj: SceneObject, material: PrtMaterial, option: str) -> np.ndarray:
+    if obj.mesh.uvs is None:
+        raise InputError(
+            f"object {obj.name!r}: {option} names a texture but the mesh has no UVs",
+            file=material.file,
+            line=material.line,
+            field=option,
+        )
+    return obj.mesh.uvs
+
+
+def _texture(obj: SceneObject, material: PrtMaterial, name: str, kind: str, option: str):
+    path = textures.resolve_texture(name, obj.base_dir, obj.textures, source=material.file)
+    return textures.load_texture(path, kind=kind, name=name)
