@@ -29,7 +29,8 @@ def uv_plane(n=4, size=2.0):
 
 def test_unoccluded_texels_get_the_analytic_transfer_and_targets_round_trip(tmp_path):
     scene = sushi_prt.Scene()
-    header = 'PrtReceiver0 SHOrder(3) Spectral(1) TexTargets("t0", "t1", "t2", "t3", "t4", "t5", "t6") Dilation(2)'
+    names = ", ".join(f'"t{k}"' for k in range(7))
+    header = f"PrtReceiver0 SHOrder(3) Spectral(1) TexTargets({names}) Dilation(2)"
     scene.add_object("plane", mesh=uv_plane(), shader=header, texel_resolution=16)
     result = sushi_prt.bake(scene, out=tmp_path / "bake")
     ts = result.sets[("plane", 0)]
