@@ -42,16 +42,18 @@ def _progress_bar(enabled: bool):
     return update, bar.close
 
 
-def _bake(scene_path: Path, out: Path, seed: int, progress: bool) -> BakeResult:
+def _bake(scene_path: Path, out: Path, seed: int, progress: bool, reuse: bool = True) -> BakeResult:
     scene = Scene.load(scene_path)
     update, close = _progress_bar(progress)
     start = time.perf_counter()
     try:
-        result = bake(scene, out=out, seed=seed, progress=update)
+        result = bake(scene, out=out, seed=seed, progress=update, reuse=reuse)
     finally:
         close()
     seconds = time.perf_counter() - start
     rays = sum(ts.meta["stats"]["rays_traced"] for ts in result.sets.values())
+    if result.reused:
+        print(f"reused the unchanged simulations of PRT indices {result.reused} from {out}")
     print(
         f"baked {len(result.sets)} transfer sets of {scene.name!r} in {seconds:.2f} s "
         f"({rays / 1e6:.1f} M rays) -> {out}"
@@ -101,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     p_bake.add_argument("--out", type=Path, required=True, help="bake folder to write")
     p_bake.add_argument("--seed", type=int, default=0)
     p_bake.add_argument("--no-progress", action="store_true")
+    p_bake.add_argument(
+        "--no-reuse", action="store_true", help="simulate everything, ignoring an earlier bake"
+    )
 
     p_export = sub.add_parser("export", help="second pass: texel targets, runtime meshes")
     p_export.add_argument("scene", type=Path)
@@ -124,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         if args.command == "bake":
-            _bake(args.scene, args.out, args.seed, progress=not args.no_progress)
+            _bake(args.scene, args.out, args.seed, not args.no_progress, reuse=not args.no_reuse)
         elif args.command == "export":
             _export(args.scene, args.bake_dir, args.out or args.bake_dir / "export")
         elif args.command == "relight":

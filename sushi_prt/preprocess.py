@@ -12,7 +12,7 @@ simulation (:mod:`sushi_prt.simulate`), runs its units, turns the occluded estim
 transfer (:mod:`sushi_prt.transfer`), multiplies in the diffuse reflectance and returns a
 :class:`BakeResult`, saved with :mod:`sushi_prt.store` when ``out`` is given.
 
-Public names: :class:`BakeResult`, :func:`bake`, :func:`check_scene`.
+Public names: :class:`BakeResult`, :func:`bake`, :func:`check_scene`, :func:`simulation_key`.
 """
 
 from __future__ import annotations
@@ -31,10 +31,10 @@ from . import store, texel
 from .config.header import PrtMaterial, check_supported, ignored_options
 from .config.scene import Scene, SceneObject
 from .errors import InputError, SushiPrtError
-from .simulate import DEFAULT_CHUNK_POINTS, SimulationPlan, plan_simulation, simulate
+from .simulate import DEFAULT_CHUNK_POINTS, plan_simulation, simulate
 from .transfer import to_channels
 
-__all__ = ["BakeResult", "bake", "check_scene"]
+__all__ = ["BakeResult", "bake", "check_scene", "simulation_key"]
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +48,7 @@ class BakeResult:
         self.sets = {(ts.object, ts.prt_index): ts for ts in sets}
         self.meta = meta
         self.seconds: dict[tuple[str, int], float] = seconds or {}  # wall-clock (not saved)
+        self.reused: list[int] = []  # PRT indices taken from an earlier bake
 
     def transfer(self, name: str, index: int = 0) -> np.ndarray:
         """``(V, C, order**2) float32`` transfer of object ``name`` for PRT material ``index``."""
@@ -63,7 +64,8 @@ class BakeResult:
         return self.sets[(name, index)].meta["stats"]
 
     def save(self, out: str | os.PathLike) -> Path:
-        return store.save_sets(out, self.sets.values(), self.meta)
+        unchanged = {key for key in self.sets if key[1] in self.reused}
+        return store.save_sets(out, self.sets.values(), self.meta, unchanged)
 
     @classmethod
     def load(cls, out: str | os.PathLike) -> BakeResult:
@@ -98,6 +100,7 @@ def bake(
     seed: int = 0,
     progress: Progress | None = None,
     chunk_points: int = DEFAULT_CHUNK_POINTS,
+    reuse: bool = True,
 ) -> BakeResult:
     """Simulate every PRT material index of ``scene``; save into ``out`` when given.
 
@@ -105,13 +108,29 @@ def bake(
     ``chunk_points`` (points per simulation unit) is. ``progress(done, total)`` is called after
     each unit with counts of traced points. Wall-clock seconds per set are in
     ``result.seconds`` (kept out of the saved metadata so that bakes are reproducible).
+
+    With ``reuse`` (the default) and an earlier bake in ``out``, a simulation whose content
+    hash (:func:`simulation_key`) matches the saved one is not run again: its sets are taken
+    from the earlier bake (``result.reused`` lists those PRT indices). Changing a mesh,
+    transform, header, variable, texture or blocker changes the hash of exactly the simulations
+    the object takes part in.
     """
     check_scene(scene)
     if not isinstance(seed, int) or not 0 <= seed < 2**32:
         raise ValueError(f"seed must be an integer in [0, 2^32), got {seed!r}")
+    keys = {index: simulation_key(scene, index, seed) for index in scene.prt_indices()}
+    previous = _previous_sets(out) if reuse else {}
+    sets, reused = [], []
+    for index, key in keys.items():
+        names = [obj.name for obj in scene.members(index)[0]]
+        old = [previous.get((name, index)) for name in names]
+        if all(ts is not None and ts.meta.get("input_hash") == key for ts in old):
+            sets += old
+            reused.append(index)
     plans = [
         plan_simulation(scene, index, seed=seed, chunk_points=chunk_points)
-        for index in scene.prt_indices()
+        for index in keys
+        if index not in reused
     ]
     total = sum(
         len(unit.point_ids) * plan.bounces
@@ -129,7 +148,6 @@ def bake(
         if progress is not None:
             progress(done, total)
 
-    sets = []
     seconds = {}
     for plan in plans:
         start = time.perf_counter()
@@ -162,7 +180,7 @@ def bake(
                 "settings": _settings(material),
                 "blockers": [b.name for b in plan.blockers],
                 "receivers": [r.obj.name for r in plan.receivers],
-                "input_hash": _input_hash(plan, obj, material, seed),
+                "input_hash": keys[plan.prt_index],
                 "stats": stats,
             }
             log.info("%s / PRT %d: %s", obj.name, plan.prt_index, stats)
@@ -173,7 +191,9 @@ def bake(
             sets.append(
                 store.TransferSet(obj.name, plan.prt_index, transfer, meta, _layout_arrays(layout))
             )
+    sets.sort(key=lambda ts: (ts.prt_index, list(scene.objects).index(ts.object)))
     result = BakeResult(sets, {"seed": seed, "scene": scene.name, "versions": versions}, seconds)
+    result.reused = reused
     if out is not None:
         result.save(out)
     return result
@@ -208,19 +228,48 @@ def _settings(material: PrtMaterial) -> dict:
     }
 
 
-def _input_hash(plan: SimulationPlan, obj: SceneObject, material: PrtMaterial, seed: int) -> str:
-    """Content hash of everything that affects one transfer set: the schema, the seed, every
-    member's header line, variables, mesh and transform (their shapes' digests)."""
+def simulation_key(scene: Scene, prt_index: int, seed: int) -> str:
+    """Content hash of everything that affects the simulation of ``prt_index``: the schema and
+    code versions, the seed, and for every member its name, header line (every explicit
+    option), artist variables, mesh (geometry, normals, colours, UVs), transform, texel settings
+    and the bytes of every texture file its header names."""
+    from . import __version__
+    from .textures import resolve_texture
+
+    receivers, blockers = scene.members(prt_index)
     h = hashlib.sha256()
-    settings = [
-        (m.obj.name, m.material.header_text(), sorted(m.obj.variables.items()), m.obj.mesh.digest)
-        for m in plan.members
-    ]
-    h.update(json.dumps([store.SCHEMA_VERSION, seed, material.header_text(), settings]).encode())
-    h.update(plan.digest.encode())
-    h.update(obj.mesh.digest.encode())
-    h.update(np.ascontiguousarray(obj.world_from_object).tobytes())
+    h.update(json.dumps([store.SCHEMA_VERSION, __version__, seed, prt_index]).encode())
+    for obj in receivers + blockers:
+        material = obj.shader.material(prt_index)
+        entry = [
+            obj.name,
+            material.header_text(),
+            sorted(obj.variables.items()),
+            obj.mesh.digest,
+            obj.world_from_object.tolist(),
+            list(obj.texel_resolution) if material.tex_targets else None,
+            obj.unwrap if material.tex_targets else None,
+        ]
+        h.update(json.dumps(entry).encode())
+        names = [material.ws_normals]
+        if material.diffuse_coef.kind == "texture":
+            names.append(material.diffuse_coef.name)
+        for name in filter(None, names):
+            path = resolve_texture(name, obj.base_dir, obj.textures, source=material.file)
+            h.update(hashlib.sha256(path.read_bytes()).digest())
     return h.hexdigest()
+
+
+def _previous_sets(out: str | os.PathLike | None) -> dict[tuple[str, int], store.TransferSet]:
+    """The sets of an earlier bake in ``out`` (empty when there is none or it is unreadable)."""
+    if out is None or not (Path(out) / store.MANIFEST).is_file():
+        return {}
+    try:
+        sets, _ = store.load_sets(out)
+    except (InputError, OSError, ValueError, KeyError) as exc:
+        log.warning("%s: earlier bake not reusable (%s); simulating again", out, exc)
+        return {}
+    return {(ts.object, ts.prt_index): ts for ts in sets}
 
 
 def _check_finite(transfer: np.ndarray, obj: SceneObject, material: PrtMaterial) -> None:

@@ -67,11 +67,19 @@ def versions() -> dict[str, str]:
     return out
 
 
-def save_sets(out: str | os.PathLike, sets: Iterable[TransferSet], bake_meta: dict) -> Path:
-    """Write ``sets`` and the manifest into folder ``out``; returns the manifest path."""
+def save_sets(
+    out: str | os.PathLike, sets: Iterable[TransferSet], bake_meta: dict, unchanged=()
+) -> Path:
+    """Write ``sets`` and the manifest into folder ``out``; returns the manifest path.
+
+    Sets whose ``(object, prt_index)`` is in ``unchanged`` were read from this folder and are
+    not written again (only listed in the new manifest)."""
     out = Path(out)
     entries = []
     for ts in sets:
+        if (ts.object, ts.prt_index) in unchanged and (out / ts.file_name).is_file():
+            entries.append(_entry(ts))
+            continue
         if not np.all(np.isfinite(ts.transfer)):
             raise ValueError(f"refusing to save non-finite transfer of {ts.object}/{ts.prt_index}")
         meta_text = json.dumps(ts.meta, sort_keys=True)
@@ -83,19 +91,21 @@ def save_sets(out: str | os.PathLike, sets: Iterable[TransferSet], bake_meta: di
                 )
 
         atomic_write(out / ts.file_name, write)
-        entries.append(
-            {
-                "object": ts.object,
-                "prt_index": ts.prt_index,
-                "file": ts.file_name,
-                "shape": list(ts.transfer.shape),
-                "input_hash": ts.meta.get("input_hash"),
-            }
-        )
+        entries.append(_entry(ts))
     manifest = dict(bake_meta, schema_version=SCHEMA_VERSION, sets=entries)
     text = json.dumps(manifest, indent=2, sort_keys=True)
     atomic_write(out / MANIFEST, lambda tmp: Path(tmp).write_text(text))
     return out / MANIFEST
+
+
+def _entry(ts: TransferSet) -> dict:
+    return {
+        "object": ts.object,
+        "prt_index": ts.prt_index,
+        "file": ts.file_name,
+        "shape": list(ts.transfer.shape),
+        "input_hash": ts.meta.get("input_hash"),
+    }
 
 
 def load_sets(out: str | os.PathLike) -> tuple[list[TransferSet], dict]:
