@@ -250,6 +250,9 @@ def is_self_occlusion_free(vertices: np.ndarray, faces: np.ndarray) -> bool:
     if len(fn) * len(candidates) > _CONVEXITY_WORK_LIMIT:
         return False
     offsets = np.einsum("ij,ij->i", fn, origin)
+    probe = np.linspace(0, len(fn) - 1, min(len(fn), 64)).astype(np.int64)  # most fail fast
+    if (candidates @ fn[probe].T - offsets[probe]).max() > tolerance:
+        return False
     step = max(1, int(4e6 // max(len(candidates), 1)))
     for start in range(0, len(fn), step):
         heights = candidates @ fn[start : start + step].T - offsets[start : start + step]

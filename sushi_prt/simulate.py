@@ -273,7 +273,7 @@ def plan_simulation(
             kinds.append("vertex")
         if material.is_receiver and material.tex_targets:
             kinds.append("texel")
-        self_free = is_self_occlusion_free(shapes[k].vertices, shapes[k].faces)
+        self_free = bool(kinds) and is_self_occlusion_free(shapes[k].vertices, shapes[k].faces)
         others = np.delete(boxes, k, axis=0)
         sets = {}
         for kind in kinds:
