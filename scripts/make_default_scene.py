@@ -31,12 +31,20 @@ def grid(size_x: float, size_z: float, nx: int, nz: int) -> trimesh.Trimesh:
 
 
 def floor() -> trimesh.Trimesh:
+    """The floor, with UVs spanning [0, 1]² (it is baked per texel) and a checker albedo map."""
     mesh = grid(12.0, 12.0, 48, 48)
     x, z = mesh.vertices[:, 0], mesh.vertices[:, 2]
-    tile = ((np.floor(x / 1.5) + np.floor(z / 1.5)) % 2).astype(bool)
-    stone = np.where(tile[:, None], [200, 190, 170], [140, 135, 125])
-    mesh.visual.vertex_colors = np.hstack([stone, np.full((len(x), 1), 255)]).astype(np.uint8)
+    uv = np.stack([x / 12.0 + 0.5, 0.5 - z / 12.0], axis=1)
+    mesh.visual = trimesh.visual.TextureVisuals(uv=uv)
     return mesh
+
+
+def floor_albedo(size: int = 256) -> np.ndarray:
+    """8 x 8 stone tiles, linear RGB (written as an sRGB PNG)."""
+    cells = (np.arange(size) * 8) // size
+    tile = (cells[:, None] + cells[None, :]) % 2 == 0
+    light, dark = np.array([0.58, 0.52, 0.42]), np.array([0.26, 0.24, 0.21])
+    return np.where(tile[..., None], light, dark).astype(np.float32)
 
 
 def back_wall() -> trimesh.Trimesh:
@@ -136,9 +144,11 @@ def main() -> None:
     ]:
         mesh.export(meshes / f"{name}.ply", encoding="binary")
         print(f"{name}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces")
-    from sushi_prt.imageio import write_exr
+    from sushi_prt.imageio import write_exr, write_png
 
     write_exr(ROOT / "sky.exr", sky())
+    (ROOT / "textures").mkdir(exist_ok=True)
+    write_png(ROOT / "textures" / "floor_albedo.png", floor_albedo())
 
 
 if __name__ == "__main__":

@@ -1,8 +1,9 @@
 // Columns: exported with no blocker (the talk's "column exported with no blocker": the floor
-// does not shadow them, PRT material 1), and blockers of the floor's simulation (material 0).
+// does not shadow them, PRT material 1), and blockers of the floor's simulation (material 0),
+// where their stone colour tints the light they bounce onto the floor.
 /*PRT
 PrtReceiver1 SHOrder(4) Rays(512) DiffuseCoef(cStone)
-PrtBlocker0
+PrtBlocker0 DiffuseCoef(cStone)
 */
 
 float3 cStone <string UIWidget = "Color";> = {0.82, 0.8, 0.76};
