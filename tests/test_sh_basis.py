@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 import pytest
+from scipy import integrate, special
+from scipy.spatial import transform as spatial_transform
 
 from sushi_prt.sh import (
     SH_MAX_ORDER,
@@ -27,10 +29,6 @@ from sushi_prt.sh import (
     zonal_clamped_cosine,
     zonal_rotate,
 )
-
-special = pytest.importorskip("scipy.special")
-integrate = pytest.importorskip("scipy.integrate")
-spatial_transform = pytest.importorskip("scipy.spatial.transform")
 
 TOL = {
     "scipy_float64": 1e-12,  # max abs, eval_basis vs scipy, all orders <= 30
@@ -135,13 +133,13 @@ def scipy_reference(directions: np.ndarray) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def drjit_llvm():
-    """``(dr, Float, UInt32, Array3f)`` of Dr.Jit's llvm AD backend, or skip."""
+    """``(dr, Float, UInt32, Array3f)`` of Dr.Jit's llvm AD backend (which must exist)."""
     from sushi_prt.backend import configure_llvm
 
     configure_llvm()
-    dr = pytest.importorskip("drjit")
-    if not dr.has_backend(dr.JitBackend.LLVM):
-        pytest.skip("Dr.Jit llvm backend unavailable")
+    import drjit as dr
+
+    assert dr.has_backend(dr.JitBackend.LLVM), "Dr.Jit's llvm backend must be available"
     from drjit.llvm.ad import Array3f, Float, UInt32
 
     return dr, Float, UInt32, Array3f

@@ -38,8 +38,8 @@ def _grid(n, rng, jitter=0.3):
 
 @pytest.fixture(scope="module")
 def sphere_layout():
-    trimesh = pytest.importorskip("trimesh")
-    pytest.importorskip("xatlas")
+    import trimesh
+
     mesh = trimesh.creation.icosphere(3)
     vmap, faces2, uvs = texel.unwrap(mesh.vertices, mesh.faces)
     return mesh, vmap, faces2, uvs
@@ -271,7 +271,8 @@ def test_samples_image_round_trip():
 
 
 def _chebyshev_distance(valid):
-    ndimage = pytest.importorskip("scipy.ndimage")
+    from scipy import ndimage
+
     if not valid.any():
         return np.full(valid.shape, np.inf)
     return ndimage.distance_transform_cdt(~valid, metric="chessboard")

@@ -11,13 +11,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import annulus, grid_plane, icosphere
+from scipy import integrate, special
 
 import sushi_prt
 from sushi_prt import sh
 from sushi_prt.transfer import unoccluded_transfer
-
-special = pytest.importorskip("scipy.special")
-integrate = pytest.importorskip("scipy.integrate")
 
 TOL = {
     "analytic": 1e-6,  # float32 storage of exactly computed values
