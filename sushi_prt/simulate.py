@@ -431,26 +431,27 @@ def run_unit(unit: SimulationUnit) -> UnitResult:
     return UnitResult(values, integrator.rays_traced)
 
 
-_SURFACE_CACHE: dict[tuple, object] = {}
+_SURFACE_CACHE: list = []  # [(scene, previous, surface)]: the last pass's device buffers
 
 
 def _bounce_surface(scene, unit: SimulationUnit):
-    """The device buffers a bounce gathers from (shared by the chunks of one pass)."""
+    """The device buffers a bounce gathers from, shared by the chunks of one pass. The cache
+    holds the scene and the previous-pass array themselves and matches them by identity (an
+    ``id()`` key could be reused by a later pass's array once the earlier one is freed)."""
     from mitsuba_plugins.prt_transfer import BounceSurface
 
-    key = (id(scene), id(unit.previous))
-    if key not in _SURFACE_CACHE:
-        _SURFACE_CACHE.clear()
-        counts = [len(s.vertices) for s in unit.shapes]
-        vertex_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        face_counts = [len(s.faces) for s in unit.shapes]
-        face_start = np.concatenate([[0], np.cumsum(face_counts)[:-1]])
-        _SURFACE_CACHE[key] = BounceSurface(
-            scene,
-            [f"shape{k}" for k in range(len(unit.shapes))],
-            np.concatenate([s.vertices for s in unit.shapes]),
-            np.concatenate([s.faces + v0 for s, v0 in zip(unit.shapes, vertex_start, strict=True)]),
-            face_start,
-            unit.previous,
-        )
-    return _SURFACE_CACHE[key]
+    if _SURFACE_CACHE and _SURFACE_CACHE[0][0] is scene and _SURFACE_CACHE[0][1] is unit.previous:
+        return _SURFACE_CACHE[0][2]
+    counts = [len(s.vertices) for s in unit.shapes]
+    vertex_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    face_start = np.concatenate([[0], np.cumsum([len(s.faces) for s in unit.shapes])[:-1]])
+    surface = BounceSurface(
+        scene,
+        [f"shape{k}" for k in range(len(unit.shapes))],
+        np.concatenate([s.vertices for s in unit.shapes]),
+        np.concatenate([s.faces + v0 for s, v0 in zip(unit.shapes, vertex_start, strict=True)]),
+        face_start,
+        unit.previous,
+    )
+    _SURFACE_CACHE[:] = [(scene, unit.previous, surface)]
+    return surface
