@@ -4,7 +4,9 @@
 world-space meshes (receivers and blockers) with diffuse BSDFs of the same per-vertex
 reflectance, lit by a distant environment (a constant, or a lat-long image in Mitsuba's
 ``envmap`` convention — :func:`sushi_prt.sh.project_latlong` projects the same image), and
-evaluates the outgoing radiance at surface points with the ``path`` integrator. A PRT bake with
+evaluates the outgoing radiance at surface points with the ``path`` integrator. The meshes are
+flat-shaded: compare on meshes whose vertex normals are their face normals (split vertices at
+hard edges), where PRT's interpolated normals and the geometry agree. A PRT bake with
 ``Bounces(n)`` corresponds to ``max_depth = n + 1`` (Mitsuba counts the camera segment).
 
 Rays start just above each point (along its normal, by ``lift`` × the scene extent) and look
@@ -12,7 +14,8 @@ back at it, so the path tracer's first hit is the point itself; radiance is aver
 ``spp`` samples and returned with its standard error, so comparisons can be made within the
 reference's own noise.
 
-Public names: :func:`path_traced_radiance`, :class:`ReferenceRadiance`.
+Public names: :func:`path_traced_radiance`, :func:`path_traced_image`,
+:class:`ReferenceRadiance`.
 """
 
 from __future__ import annotations
@@ -21,11 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config.scene import Scene
+from .config.scene import Camera, Scene
 from .samples import albedo_of
 from .simulate import mitsuba_mesh, world_shape
 
-__all__ = ["ReferenceRadiance", "path_traced_radiance"]
+__all__ = ["ReferenceRadiance", "path_traced_image", "path_traced_radiance"]
 
 
 @dataclass(frozen=True)
@@ -58,43 +61,30 @@ def path_traced_radiance(
     mi = mitsuba()
     import drjit as dr
 
-    receivers, blockers = scene.members(prt_index)
-    scene_dict: dict = {"type": "scene", "integrator": {"type": "path", "max_depth": max_depth}}
-    extent = 0.0
-    for k, obj in enumerate(receivers + blockers):
-        shape = world_shape(obj)
-        extent = max(extent, float(np.ptp(shape.vertices, axis=0).max()))
-        bsdf = mi.load_dict(
-            {"type": "diffuse", "reflectance": {"type": "mesh_attribute", "name": "vertex_albedo"}}
-        )
-        mesh = mitsuba_mesh(mi, obj.name, shape.vertices, shape.faces, bsdf=bsdf)
-        albedo = albedo_of(obj, obj.shader.material(prt_index))
-        mesh.add_attribute(
-            "vertex_albedo", 3, mi.Float(np.ascontiguousarray(albedo, np.float32).ravel())
-        )
-        scene_dict[f"shape{k}"] = mesh
-    if np.isscalar(environment):
-        radiance = {"type": "rgb", "value": float(environment)}
-        scene_dict["sky"] = {"type": "constant", "radiance": radiance}
-    else:
-        image = np.ascontiguousarray(environment, dtype=np.float32)
-        scene_dict["sky"] = {"type": "envmap", "bitmap": mi.Bitmap(image)}
-    mscene = mi.load_dict(scene_dict)
-    integrator = mscene.integrator()
+    mscene, extent = _reference_scene(mi, scene, prt_index, environment, max_depth)
 
     points = np.asarray(points, dtype=np.float64)
     normals = np.asarray(normals, dtype=np.float64)
-    count = len(points)
+    _check_on_surface(mi, mscene, points, normals, lift * extent)
+    mean, stderr = _trace(
+        mi, dr, mscene, points + normals * (lift * extent), -normals, spp, seed, batch
+    )
+    return ReferenceRadiance(mean, stderr, spp, max_depth)
+
+
+def _trace(mi, dr, mscene, origins, directions, spp: int, seed: int, batch: int = 1 << 20):
+    """Mean and standard error ``(N, 3)`` of the scene integrator's radiance along rays."""
+    integrator = mscene.integrator()
+    count = len(origins)
     total = np.zeros((count, 3))
     square = np.zeros((count, 3))
-    _check_on_surface(mi, mscene, points, normals, lift * extent)
     per_batch = max(1, batch // max(count, 1))
     done = 0
     sampler = mi.load_dict({"type": "independent"})
     while done < spp:
         n = min(per_batch, spp - done)
-        origin = np.repeat(points + normals * (lift * extent), n, axis=0)
-        direction = -np.repeat(normals, n, axis=0)
+        origin = np.repeat(origins, n, axis=0)
+        direction = np.repeat(directions, n, axis=0)
         ray = mi.Ray3f(
             mi.Point3f(np.ascontiguousarray(origin.T, np.float32)),
             mi.Vector3f(np.ascontiguousarray(direction.T, np.float32)),
@@ -108,7 +98,7 @@ def path_traced_radiance(
         done += n
     mean = total / spp
     variance = np.maximum(square / spp - mean**2, 0.0)
-    return ReferenceRadiance(mean, np.sqrt(variance / spp), spp, max_depth)
+    return mean, np.sqrt(variance / spp)
 
 
 def _check_on_surface(mi, mscene, points, normals, lift: float) -> None:
@@ -124,3 +114,54 @@ def _check_on_surface(mi, mscene, points, normals, lift: float) -> None:
             f"{len(off)} query points are not on a front surface seen along their normal "
             f"(first: point {off[0]} at {points[off[0]]}); use points inside faces"
         )
+
+
+def _reference_scene(mi, scene: Scene, prt_index: int, environment, max_depth: int):
+    """The Mitsuba scene of ``prt_index``'s members with diffuse BSDFs of their per-vertex
+    albedo under ``environment``; returns it and the largest mesh extent."""
+    receivers, blockers = scene.members(prt_index)
+    scene_dict: dict = {"type": "scene", "integrator": {"type": "path", "max_depth": max_depth}}
+    extent = 0.0
+    for k, obj in enumerate(receivers + blockers):
+        shape = world_shape(obj)
+        extent = max(extent, float(np.ptp(shape.vertices, axis=0).max()))
+        bsdf = mi.load_dict(
+            {"type": "diffuse", "reflectance": {"type": "mesh_attribute", "name": "vertex_albedo"}}
+        )
+        mesh = mitsuba_mesh(mi, obj.name, shape.vertices, shape.faces, bsdf=bsdf)
+        albedo = np.ascontiguousarray(albedo_of(obj, obj.shader.material(prt_index)), np.float32)
+        mesh.add_attribute("vertex_albedo", 3, mi.Float(albedo.ravel()))
+        scene_dict[f"shape{k}"] = mesh
+    if np.isscalar(environment):
+        radiance = {"type": "rgb", "value": float(environment)}
+        scene_dict["sky"] = {"type": "constant", "radiance": radiance}
+    else:
+        image = np.ascontiguousarray(environment, dtype=np.float32)
+        scene_dict["sky"] = {"type": "envmap", "bitmap": mi.Bitmap(image)}
+    return mi.load_dict(scene_dict), extent
+
+
+def path_traced_image(
+    scene: Scene,
+    prt_index: int,
+    camera: Camera,
+    *,
+    environment: float | np.ndarray = 1.0,
+    max_depth: int = 2,
+    spp: int = 256,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Path-traced radiance through the centre of every pixel of ``camera``: ``(H, W, 3)`` mean
+    and standard error. The rays are those of :func:`sushi_prt.pixels.render_pixels` (the same
+    Mitsuba sensor at pixel centres, no pixel filter), so the images line up pixel for pixel."""
+    from .backend import mitsuba
+    from .pixels import camera_rays
+
+    mi = mitsuba()
+    import drjit as dr
+
+    mscene, _ = _reference_scene(mi, scene, prt_index, environment, max_depth)
+    origins, directions = camera_rays(mi, camera)
+    mean, stderr = _trace(mi, dr, mscene, origins, directions, spp, seed)
+    width, height = camera.resolution
+    return mean.reshape(height, width, 3), stderr.reshape(height, width, 3)

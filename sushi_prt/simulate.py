@@ -219,6 +219,7 @@ class SimulationPlan:
     bounces: int
     sh_order: int
     channels: int
+    extra: dict[str, SamplePlan] = field(default_factory=dict)  # e.g. camera-pixel samples
 
     @property
     def receivers(self) -> list[MemberPlan]:
@@ -252,10 +253,19 @@ def world_shape(obj: SceneObject) -> Shape:
 
 
 def plan_simulation(
-    scene: Scene, prt_index: int, seed: int = 0, chunk_points: int = DEFAULT_CHUNK_POINTS
+    scene: Scene,
+    prt_index: int,
+    seed: int = 0,
+    chunk_points: int = DEFAULT_CHUNK_POINTS,
+    extra: dict[str, SurfaceSamples] | None = None,
+    extra_rays: int | None = None,
 ) -> SimulationPlan:
     """Group the members of ``prt_index``, take their surface samples, find the samples that
-    need rays, and cut those into units. Raises input errors before any ray is traced."""
+    need rays, and cut those into units. Raises input errors before any ray is traced.
+
+    ``extra`` sample sets not tied to a member (e.g. the primary hits of camera pixels) are
+    simulated like a receiver with the simulation's order, channels and bounces, with
+    ``extra_rays`` rays (default: the largest receiver's)."""
     receivers, blockers = scene.members(prt_index)
     members = receivers + blockers
     shapes = tuple(world_shape(obj) for obj in members)
@@ -283,28 +293,58 @@ def plan_simulation(
             else:
                 traced = np.ones(len(samples), dtype=bool)
             traced &= np.linalg.norm(samples.normals, axis=1) > 0.5  # undefined: zero transfer
-            plan = SamplePlan(samples, traced)
-            ids = np.flatnonzero(traced)
-            for start in range(0, len(ids), chunk_points):
-                chunk = ids[start : start + chunk_points]
-                plan.rows.append(chunk)
-                plan.units.append(
-                    SimulationUnit(
-                        prt_index=prt_index,
-                        receiver=obj.name if kind == "vertex" else f"{obj.name}/texels",
-                        shapes=shapes,
-                        positions=samples.positions[chunk],
-                        normals=samples.normals[chunk],
-                        offsets=samples.offsets[chunk],
-                        point_ids=samples.ids[chunk],
-                        sh_order=sh_order if bounces > 1 else material.sh_order,
-                        rays=material.rays if material.is_receiver else blocker_rays,
-                        seed=seed,
-                    )
-                )
+            plan = _sample_plan(
+                samples,
+                traced,
+                prt_index,
+                obj.name if kind == "vertex" else f"{obj.name}/texels",
+                shapes,
+                sh_order if bounces > 1 else material.sh_order,
+                material.rays if material.is_receiver else blocker_rays,
+                seed,
+                chunk_points,
+            )
             sets[kind] = plan
         plans.append(MemberPlan(obj, material, sets))
-    return SimulationPlan(prt_index, shapes, plans, bounces, sh_order, channels)
+    plan = SimulationPlan(prt_index, shapes, plans, bounces, sh_order, channels)
+    for name, samples in (extra or {}).items():
+        traced = np.linalg.norm(samples.normals, axis=1) > 0.5
+        plan.extra[name] = _sample_plan(
+            samples,
+            traced,
+            prt_index,
+            name,
+            shapes,
+            sh_order,
+            extra_rays or blocker_rays,
+            seed,
+            chunk_points,
+        )
+    return plan
+
+
+def _sample_plan(samples, traced, prt_index, name, shapes, sh_order, rays, seed, chunk_points):
+    """A :class:`SamplePlan` of ``samples`` with direct-pass units for the ``traced`` ones."""
+    plan = SamplePlan(samples, traced)
+    ids = np.flatnonzero(traced)
+    for start in range(0, len(ids), chunk_points):
+        chunk = ids[start : start + chunk_points]
+        plan.rows.append(chunk)
+        plan.units.append(
+            SimulationUnit(
+                prt_index=prt_index,
+                receiver=name,
+                shapes=shapes,
+                positions=samples.positions[chunk],
+                normals=samples.normals[chunk],
+                offsets=samples.offsets[chunk],
+                point_ids=samples.ids[chunk],
+                sh_order=sh_order,
+                rays=rays,
+                seed=seed,
+            )
+        )
+    return plan
 
 
 Runner = Callable[[SimulationUnit], UnitResult]
@@ -316,7 +356,8 @@ def simulate(
 ) -> tuple[dict[str, list[np.ndarray]], dict[str, int]]:
     """Run every pass of ``plan``.
 
-    Returns, per receiver name, the transfer of each pass at its target samples
+    Returns, per receiver name (and per name of ``plan.extra``), the transfer of each pass at
+    its target samples
     ``[(N, C, n²) float64, ...]`` with ρ multiplied in (C and n² as
     :meth:`SimulationPlan.channels_of` / :meth:`~SimulationPlan.order_of` say), and per receiver
     the number of rays its samples traced. ``run`` runs one unit (default: :func:`run_unit`).
@@ -324,24 +365,29 @@ def simulate(
     run = run or run_unit
     rays: dict[str, int] = {m.obj.name: 0 for m in plan.members}
 
-    def execute(member: MemberPlan, unit: SimulationUnit) -> np.ndarray:
+    def execute(member: MemberPlan | None, unit: SimulationUnit) -> np.ndarray:
         result = run(unit)
-        rays[member.obj.name] += result.rays_traced
+        name = unit.receiver if member is None else member.obj.name
+        rays[name] = rays.get(name, 0) + result.rays_traced
         if progress is not None:
             progress(len(unit.point_ids))
         return result.values
 
+    extra = [(None, name, sp) for name, sp in plan.extra.items()]
+    work = [(m, kind, sp) for m in plan.members for kind, sp in m.sets.items()] + extra
+
     passes: dict[tuple[str, str], list[np.ndarray]] = {}
-    for member in plan.members:
-        order, channels = plan.order_of(member), plan.channels_of(member)
-        for kind, sample_plan in member.sets.items():
-            samples = sample_plan.samples
-            occluded = np.zeros((len(samples), order * order))
-            for unit, rows in sample_plan.chunks():
-                occluded[rows] = execute(member, unit)
-            visibility = shadowed_transfer(samples.normals, occluded, order)
-            albedo = albedo_channels(samples.albedo, channels)
-            passes[(member.obj.name, kind)] = [apply_albedo(visibility, albedo)]
+    for member, kind, sample_plan in work:
+        order = plan.sh_order if member is None else plan.order_of(member)
+        channels = plan.channels if member is None else plan.channels_of(member)
+        key = ("", kind) if member is None else (member.obj.name, kind)
+        samples = sample_plan.samples
+        occluded = np.zeros((len(samples), order * order))
+        for unit, rows in sample_plan.chunks():
+            occluded[rows] = execute(member, unit)
+        visibility = shadowed_transfer(samples.normals, occluded, order)
+        albedo = albedo_channels(samples.albedo, channels)
+        passes[key] = [apply_albedo(visibility, albedo)]
 
     for bounce in range(2, plan.bounces + 1):
         previous = np.concatenate(
@@ -350,16 +396,17 @@ def simulate(
                 for m in plan.members
             ]
         ).astype(np.float32)
-        for member in plan.members:
-            for kind, sample_plan in member.sets.items():
-                albedo = albedo_channels(sample_plan.samples.albedo, plan.channels)
-                gathered = np.zeros(passes[(member.obj.name, kind)][-1].shape)
-                for unit, rows in sample_plan.chunks():
-                    values = execute(member, unit.with_pass(bounce, previous))
-                    gathered[rows] = values.reshape(len(unit.point_ids), plan.channels, -1)
-                passes[(member.obj.name, kind)].append(albedo[:, :, None] * gathered)
+        for member, kind, sample_plan in work:
+            key = ("", kind) if member is None else (member.obj.name, kind)
+            albedo = albedo_channels(sample_plan.samples.albedo, plan.channels)
+            gathered = np.zeros(passes[key][-1].shape)
+            for unit, rows in sample_plan.chunks():
+                values = execute(member, unit.with_pass(bounce, previous))
+                gathered[rows] = values.reshape(len(unit.point_ids), plan.channels, -1)
+            passes[key].append(albedo[:, :, None] * gathered)
 
     outputs = {m.obj.name: passes[(m.obj.name, m.target)] for m in plan.receivers}
+    outputs.update({name: passes[("", name)] for name in plan.extra})
     return outputs, {m.obj.name: rays[m.obj.name] for m in plan.receivers}
 
 

@@ -1,0 +1,151 @@
+"""Per-pixel PRT: transfer computed at the primary hit of every camera pixel, shaded with L·T.
+
+For one PRT material index, the camera's primary rays (Mitsuba's own ``perspective`` sensor, so
+the image is pixel-aligned with a Mitsuba render of the same camera) are intersected with the
+simulation's shapes; each hit on a receiver becomes a surface sample (position, interpolated
+vertex normal, interpolated albedo, ray lift) and is simulated exactly like a receiver's vertex
+— direct pass and bounces, with the simulation's settings (:func:`sushi_prt.simulate.simulate`,
+``extra`` samples). The result separates the transfer's own error from interpolation error:
+render per-vertex or per-texel results through the same camera to see the latter.
+
+Public names: :class:`PixelImage`, :func:`camera_rays`, :func:`pixel_samples`,
+:func:`render_pixels`, :func:`sensor_dict`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config.scene import Camera, Scene
+from .samples import SurfaceSamples, vertex_samples
+from .simulate import _mitsuba_scene, plan_simulation, simulate, world_shape
+from .transfer import exit_radiance
+
+__all__ = ["PixelImage", "camera_rays", "pixel_samples", "render_pixels", "sensor_dict"]
+
+
+@dataclass(frozen=True, eq=False)
+class PixelImage:
+    """``radiance (H, W, 3)`` linear RGB, ``valid (H, W)``: the pixel sees a receiver;
+    ``object_index (H, W)``: index into the scene's objects of the hit (-1: none)."""
+
+    radiance: np.ndarray
+    valid: np.ndarray
+    object_index: np.ndarray
+
+
+def sensor_dict(mi, camera: Camera, spp: int = 1) -> dict:
+    """Mitsuba ``perspective`` sensor of ``camera`` (horizontal field of view)."""
+    width, height = camera.resolution
+    return {
+        "type": "perspective",
+        "fov": camera.fov,
+        "fov_axis": "x",
+        "to_world": mi.ScalarTransform4f().look_at(
+            origin=list(camera.origin), target=list(camera.target), up=list(camera.up)
+        ),
+        "film": {"type": "hdrfilm", "width": width, "height": height, "rfilter": {"type": "box"}},
+        "sampler": {"type": "independent", "sample_count": spp},
+    }
+
+
+def camera_rays(mi, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """World-space rays through every pixel centre, row-major from the top left:
+    ``origins, directions (H·W, 3)``, from Mitsuba's own perspective sensor."""
+    sensor = mi.load_dict(sensor_dict(mi, camera))
+    width, height = camera.resolution
+    y, x = np.mgrid[0:height, 0:width]
+    film = mi.Point2f(
+        ((x.ravel() + 0.5) / width).astype(np.float32),
+        ((y.ravel() + 0.5) / height).astype(np.float32),
+    )
+    ray, _ = sensor.sample_ray(0.0, 0.5, film, mi.Point2f(0.5, 0.5))
+    origins = np.stack([np.asarray(ray.o[k], dtype=np.float64) for k in range(3)], axis=1)
+    directions = np.stack([np.asarray(ray.d[k], dtype=np.float64) for k in range(3)], axis=1)
+    return origins, directions
+
+
+def pixel_samples(scene: Scene, prt_index: int, camera: Camera) -> tuple[SurfaceSamples, dict]:
+    """Surface samples at the primary hits of pixel centres on receivers of ``prt_index``.
+
+    Returns the samples (ids = y·W + x) and ``{"valid": (H, W), "object_index": (H, W)}``.
+    """
+    from .backend import mitsuba
+
+    mi = mitsuba()
+    receivers, blockers = scene.members(prt_index)
+    members = receivers + blockers
+    shapes = tuple(world_shape(obj) for obj in members)
+    mscene = _mitsuba_scene(shapes)
+    sensor = mi.load_dict(sensor_dict(mi, camera))
+    width, height = camera.resolution
+    y, x = np.mgrid[0:height, 0:width]
+    film = mi.Point2f(
+        ((x.ravel() + 0.5) / width).astype(np.float32),
+        ((y.ravel() + 0.5) / height).astype(np.float32),
+    )
+    ray, _ = sensor.sample_ray(0.0, 0.5, film, mi.Point2f(0.5, 0.5))
+    hit = mscene.ray_intersect_preliminary(ray)
+    order = np.array([int(s.id().removeprefix("shape")) for s in mscene.shapes()])
+    valid = np.asarray(hit.is_valid(), dtype=bool)
+    shape_index = np.where(valid, np.asarray(hit.shape_index), 0)
+    member = np.where(valid, order[shape_index], -1)
+    is_receiver = np.zeros(len(members) + 1, dtype=bool)
+    is_receiver[: len(receivers)] = True
+    valid &= is_receiver[member]
+    prim = np.asarray(hit.prim_index)
+    b1, b2 = np.asarray(hit.prim_uv.x), np.asarray(hit.prim_uv.y)
+    bary = np.stack([1.0 - b1 - b2, b1, b2], axis=1)
+
+    rows = np.flatnonzero(valid)
+    positions = np.zeros((len(rows), 3))
+    normals = np.zeros((len(rows), 3))
+    albedo = np.zeros((len(rows), 3))
+    offsets = np.zeros(len(rows))
+    for k, obj in enumerate(receivers):
+        mine = member[rows] == k
+        if not mine.any():
+            continue
+        at = rows[mine]
+        vs = vertex_samples(obj, obj.shader.receiver(prt_index))
+        corners = obj.mesh.faces[prim[at]]  # (n, 3) vertex indices
+        w = bary[at][:, :, None]
+        positions[mine] = (vs.positions[corners] * w).sum(axis=1)
+        mixed = (vs.normals[corners] * w).sum(axis=1)
+        normals[mine] = mixed / np.maximum(np.linalg.norm(mixed, axis=1, keepdims=True), 1e-300)
+        albedo[mine] = (np.asarray(vs.albedo)[corners] * w).sum(axis=1)
+        offsets[mine] = (vs.offsets[corners] * w[:, :, 0]).sum(axis=1)
+    object_names = list(scene.objects)
+    object_index = np.full(height * width, -1)
+    object_index[valid] = [object_names.index(members[m].name) for m in member[valid]]
+    samples = SurfaceSamples("pixel", positions, normals, albedo, offsets, rows.astype(np.uint32))
+    return samples, {
+        "valid": valid.reshape(height, width),
+        "object_index": object_index.reshape(height, width),
+    }
+
+
+def render_pixels(
+    scene: Scene,
+    prt_index: int,
+    lighting: np.ndarray,
+    camera: Camera | None = None,
+    rays: int | None = None,
+    seed: int = 0,
+) -> PixelImage:
+    """The per-pixel PRT image of ``prt_index`` under ``lighting (3, m²)`` SH radiance.
+
+    Uses the simulation's settings (largest SH order and bounces of its receivers; RGB when one
+    is Spectral(1)); ``rays`` per pixel (default: the largest receiver's).
+    """
+    camera = camera or scene.camera or Camera()
+    samples, maps = pixel_samples(scene, prt_index, camera)
+    plan = plan_simulation(scene, prt_index, seed=seed, extra={"pixels": samples}, extra_rays=rays)
+    passes, _ = simulate(plan)
+    transfer = sum(passes["pixels"])
+    width, height = camera.resolution
+    image = np.zeros((height * width, 3))
+    image[samples.ids] = exit_radiance(transfer, lighting)
+    return PixelImage(image.reshape(height, width, 3), maps["valid"], maps["object_index"])
