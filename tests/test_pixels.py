@@ -1,0 +1,62 @@
+"""Per-pixel PRT against a path-traced image of the same camera and the same distant lighting."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import grid_plane
+
+import sushi_prt
+from sushi_prt.config.scene import Camera
+from sushi_prt.pixels import render_pixels
+from sushi_prt.reference import path_traced_image
+
+TOL = {"bias": 0.01}  # relative RMS beyond the reference's own noise (measured: 0.1–0.4 %)
+
+CAMERA = Camera(origin=(2.5, 2.0, 3.0), target=(0.0, 0.3, 0.0), fov=50.0, resolution=(48, 36))
+
+
+def hard_edged_box(size=1.0, n=6):
+    """A box of six separately tessellated sides (split vertices at the edges, so the vertex
+    normals PRT interpolates are the face normals the flat-shaded path tracer sees)."""
+    v, f = grid_plane(size, n, y=size / 2)
+    sides = []
+    for axis, angle in [(0, 0), (0, 90), (0, 180), (0, 270), (2, 90), (2, 270)]:
+        c, s = np.cos(np.radians(angle)), np.sin(np.radians(angle))
+        r = np.eye(3)
+        i, j = [(1, 2), (2, 0), (0, 1)][axis]
+        r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+        sides.append(v @ r.T)
+    vertices = np.concatenate(sides) + [0.0, size / 2, 0.0]
+    faces = np.concatenate([f + k * len(v) for k in range(6)])
+    return vertices, faces
+
+
+def scene_with(bounces: int) -> sushi_prt.Scene:
+    scene = sushi_prt.Scene()
+    header = f"SHOrder(3) Rays(1024) Bounces({bounces}) Spectral(1)"
+    scene.add_object(
+        "floor", mesh=grid_plane(4.0, 24), shader=f"PrtReceiver0 {header} DiffuseCoef(0.8)"
+    )
+    scene.add_object(
+        "box", mesh=hard_edged_box(), shader=f"PrtReceiver0 {header} DiffuseCoef(0.8, 0.15, 0.1)"
+    )
+    return scene
+
+
+@pytest.mark.parametrize("bounces", [1, 2, 3])
+def test_per_pixel_prt_matches_the_path_traced_image(bounces):
+    scene = scene_with(bounces)
+    lighting = np.zeros((3, 9))
+    lighting[:, 0] = np.sqrt(4 * np.pi)  # constant sky of radiance 1
+    prt = render_pixels(scene, 0, lighting, CAMERA)
+    ref, err = path_traced_image(scene, 0, CAMERA, max_depth=bounces + 1, spp=1024)
+    v = prt.valid
+    assert v.sum() > 0.5 * v.size
+    scale = np.sqrt(np.mean(ref[v] ** 2))
+    rmse = np.sqrt(np.mean((prt.radiance[v] - ref[v]) ** 2)) / scale
+    noise = np.sqrt(np.mean(err[v] ** 2)) / scale
+    assert rmse <= np.hypot(noise, TOL["bias"]), (
+        f"Bounces({bounces}): relative RMSE {rmse:.4f}, reference noise {noise:.4f}"
+    )
+    assert np.all(np.isfinite(prt.radiance))
