@@ -104,8 +104,9 @@ class ShEmitter(mi.Emitter):
             )
         self.scale = _float_property(props, "scale", 1.0, lo=0.0)
         radius = _float_property(props, "radius", DEFAULT_RADIUS, lo=0.0, open_lo=True)
-        self.world_from_object = _rotation_property(props, "to_world")
-        self.object_from_world = self.world_from_object.inverse()
+        rotation = _rotation_property(props, "to_world")  # (3, 3) float64
+        self.world_from_object = _linear_transform(rotation)
+        self.object_from_world = _linear_transform(rotation.T)
         self.order = int(round(math.sqrt(coeffs.shape[1])))
         self.coefficients = coeffs  # (3, order**2) float64, unscaled
         self.bsphere = mi.ScalarBoundingSphere3f(mi.ScalarPoint3f(0.0), radius)
@@ -177,8 +178,12 @@ class ShEmitter(mi.Emitter):
         return dr.select(active, value, 0.0)
 
     def _radiance(self, d_world, active=True):
-        d = dr.normalize(mi.Transform4f(self.object_from_world) @ mi.Vector3f(d_world))
-        return self._reconstruct(d, self.negative == "clamp", active)
+        d = dr.normalize(self.object_from_world @ mi.Vector3f(d_world))
+        return self._reconstruct(d, self.negative != "allow", active)  # "error": clamps rounding
+
+    def _pdf_world(self, d_world, active=True):
+        d = dr.normalize(self.object_from_world @ mi.Vector3f(d_world))
+        return self._pdf_object(d, active)
 
     def _pdf_object(self, d_object, active=True):
         """Density (per sr) of :meth:`sample_direction` at an object-frame unit direction."""
@@ -216,8 +221,7 @@ class ShEmitter(mi.Emitter):
         return ds, weight
 
     def pdf_direction(self, it, ds, active=True):
-        d = dr.normalize(mi.Transform4f(self.object_from_world) @ mi.Vector3f(ds.d))
-        return self._pdf_object(d, active)
+        return self._pdf_world(ds.d, active)
 
     def sample_ray(self, time, sample1, sample2, sample3, active=True):
         # direction the light comes from (table), then a point on the disk facing it
@@ -247,7 +251,7 @@ class ShEmitter(mi.Emitter):
     def _sample_world(self, sample, active=True):
         """Table sample: world direction and its pdf (per sr).
 
-        The pdf is recomputed from the direction (:meth:`_pdf_object`) rather than taken from
+        The pdf is recomputed from the direction (as :meth:`pdf_direction` does) rather than from
         the picked cell, so that it equals :meth:`pdf_direction` bit for bit even when float
         rounding puts a direction on the neighbouring cell's side of an edge.
         """
@@ -255,8 +259,8 @@ class ShEmitter(mi.Emitter):
         u = (mi.Float(cell.x) + local.x) * (1.0 / GRID_COLS)
         v = (mi.Float(cell.y) + local.y) * (1.0 / GRID_ROWS)
         d_object = _grid_direction(mi.Point2f(u, v))
-        d = dr.normalize(mi.Transform4f(self.world_from_object) @ d_object)
-        return d, self._pdf_object(d_object, active)
+        d = dr.normalize(self.world_from_object @ d_object)
+        return d, self._pdf_world(d, active)
 
 
 def sh_emitter_dict(
@@ -352,7 +356,14 @@ def _rotation_property(props, name: str):
             f"{PLUGIN_NAME}: parameter {name!r} must be a rotation (no scale, shear or "
             f"reflection), got\n{m}"
         )
-    return transform
+    return linear
+
+
+def _linear_transform(linear: np.ndarray):
+    """``mi.Transform4f`` of a 3x3 matrix (no translation: directions only)."""
+    m = np.eye(4, dtype=np.float32)
+    m[:3, :3] = linear
+    return mi.Transform4f(m)
 
 
 def register() -> None:

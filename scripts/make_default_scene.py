@@ -54,20 +54,23 @@ def back_wall() -> trimesh.Trimesh:
     return mesh
 
 
-def refined(mesh: trimesh.Trimesh, max_edge: float = 0.12) -> trimesh.Trimesh:
-    """Split triangles until no edge is longer than ``max_edge`` (per-vertex transfer needs
-    vertices across flat faces, not only at their corners)."""
-    vertices, faces = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge)
+def hard_edged(mesh: trimesh.Trimesh, max_edge: float = 0.12) -> trimesh.Trimesh:
+    """``mesh`` with its vertices split at hard edges (faces meeting at more than 30°) and its
+    triangles split until no edge is longer than ``max_edge``. Per-vertex transfer needs
+    vertices across flat faces, and its interpolated normals must be the face normals at hard
+    edges, as a flat-shaded reference sees them."""
+    smooth = trimesh.graph.smooth_shade(mesh, angle=np.radians(30.0))
+    vertices, faces = trimesh.remesh.subdivide_to_size(smooth.vertices, smooth.faces, max_edge)
     return trimesh.Trimesh(vertices, faces, process=False)
 
 
 def boxes(*specs) -> trimesh.Trimesh:
-    """Union (concatenation) of axis-aligned boxes given as (size, centre), refined."""
+    """Union (concatenation) of axis-aligned boxes given as (size, centre), hard-edged."""
     parts = []
     for size, centre in specs:
         box = trimesh.creation.box(extents=size)
         box.apply_translation(centre)
-        parts.append(refined(box))
+        parts.append(hard_edged(box))
     return trimesh.util.concatenate(parts)
 
 
@@ -75,7 +78,7 @@ def column() -> trimesh.Trimesh:
     shaft = trimesh.creation.cylinder(radius=0.28, height=3.6, sections=32)  # along z
     shaft.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))
     shaft.apply_translation([0, 0.2 + 1.8, 0])
-    shaft = refined(shaft, 0.15)
+    shaft = hard_edged(shaft, 0.15)
     base = boxes(((0.8, 0.2, 0.8), (0, 0.1, 0)), ((0.8, 0.2, 0.8), (0, 3.9, 0)))
     return trimesh.util.concatenate([shaft, base])
 

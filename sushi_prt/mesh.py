@@ -8,9 +8,18 @@ how PLY and OBJ files keep their vertex order.
 8-bit vertex colours are taken as sRGB-encoded and decoded to linear with colour-science; float
 colours are taken as linear.
 
+Degenerate input (repairs, exercised by ``tests/test_stress.py``): non-finite positions are an
+:class:`~sushi_prt.errors.InputError` naming the vertex. A triangle is *degenerate* when
+``|2 * area| <= 1e-12 * (longest edge)**2`` (:func:`degenerate_faces`: repeated indices,
+coincident or collinear corners, including collinear up to float rounding); degenerate triangles
+stay in the mesh (they cast no shadow) but give no normal to their vertices and are left out of
+the convexity test, so rounding noise in their cross product cannot tilt or flip a vertex
+normal. A vertex no proper triangle touches (unreferenced, or only on degenerate triangles) has
+a zero normal, and zero transfer (:func:`sushi_prt.transfer.unoccluded_transfer`).
+
 Public names: :class:`MeshData`, :func:`load_mesh`, :func:`vertex_normals`,
-:func:`transform_points`, :func:`transform_normals`, :func:`is_self_occlusion_free`,
-:func:`can_occlude`.
+:func:`degenerate_faces`, :func:`transform_points`, :func:`transform_normals`,
+:func:`is_self_occlusion_free`, :func:`can_occlude`.
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ from .errors import InputError
 __all__ = [
     "MeshData",
     "can_occlude",
+    "degenerate_faces",
     "is_self_occlusion_free",
     "load_mesh",
     "mean_edge_length",
@@ -42,6 +52,9 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 _CONVEXITY_WORK_LIMIT = 2e8
+# A triangle with |2 area| <= this fraction of its longest edge squared is degenerate (the
+# criterion sushi_prt.texel uses in texture space): a sliver of aspect ratio 1e-12.
+_DEGENERATE_RATIO = 1e-12
 
 
 @dataclass(frozen=True, eq=False)
@@ -180,15 +193,28 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.cross(b - a, c - a)
 
 
+def degenerate_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``(F,) bool``: triangles with ``|2 * area| <= 1e-12 * (longest edge)**2`` (module
+    docstring), whose cross product is zero or rounding noise with no direction."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    twice_area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    longest = np.max(
+        [np.einsum("ij,ij->i", e, e) for e in (b - a, c - b, a - c)], axis=0, initial=0.0
+    )
+    return twice_area <= _DEGENERATE_RATIO * longest
+
+
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Angle-weighted vertex normals ``(V, 3)``, unit length; zero for unreferenced vertices.
+    """Angle-weighted vertex normals ``(V, 3)``, unit length; zero for vertices no proper
+    (non-degenerate, :func:`degenerate_faces`) triangle touches.
 
     Angle weighting keeps each normal inside the cone of its faces' normals, so a convex mesh
     never shadows itself along directions above its vertex normals.
     """
     fn = face_normals(vertices, faces)
     length = np.linalg.norm(fn, axis=1, keepdims=True)
-    fn = np.divide(fn, length, out=np.zeros_like(fn), where=length > 0)
+    proper = (length[:, 0] > 0) & ~degenerate_faces(vertices, faces)
+    fn = np.divide(fn, length, out=np.zeros_like(fn), where=proper[:, None])
     normals = np.zeros_like(vertices)
     for k in range(3):
         e1 = vertices[faces[:, (k + 1) % 3]] - vertices[faces[:, k]]
@@ -237,12 +263,16 @@ def is_self_occlusion_free(vertices: np.ndarray, faces: np.ndarray) -> bool:
     Holds exactly when every vertex lies on or behind the plane of every front face (a convex
     solid with outward faces, or a planar patch). Checked against the convex hull's vertices;
     a mesh too large for the bound is reported as possibly self-occluding (rays are traced).
+    Degenerate triangles are left out (they have no plane); a mesh with no other triangle
+    cannot occlude and is free.
     """
     if len(faces) == 0:
         return True
     fn = face_normals(vertices, faces)
     length = np.linalg.norm(fn, axis=1)
-    keep = length > 0
+    keep = (length > 0) & ~degenerate_faces(vertices, faces)
+    if not keep.any():
+        return True
     fn, origin = fn[keep] / length[keep, None], vertices[faces[keep, 0]]
     extent = float(np.ptp(vertices, axis=0).max()) or 1.0
     tolerance = 1e-6 * extent

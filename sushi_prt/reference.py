@@ -1,13 +1,15 @@
 """Ground truth from Mitsuba's own path tracer under the same distant lighting.
 
 :func:`path_traced_radiance` builds, for one PRT material index, a Mitsuba scene of the same
-world-space meshes (receivers and blockers) with diffuse BSDFs of the same per-vertex
-reflectance, lit by a distant environment (a constant, or a lat-long image in Mitsuba's
-``envmap`` convention — :func:`sushi_prt.sh.project_latlong` projects the same image), and
-evaluates the outgoing radiance at surface points with the ``path`` integrator. The meshes are
-flat-shaded: compare on meshes whose vertex normals are their face normals (split vertices at
-hard edges), where PRT's interpolated normals and the geometry agree. A PRT bake with
-``Bounces(n)`` corresponds to ``max_depth = n + 1`` (Mitsuba counts the camera segment).
+world-space meshes (receivers and blockers, flat-shaded) with diffuse BSDFs of the same
+per-vertex reflectance, lit by a distant environment — a constant, a lat-long image in Mitsuba's
+``envmap`` convention (:func:`sushi_prt.sh.project_latlong` projects the same image; this keeps
+the full frequency content, so SH truncation error shows), or :class:`SHSky` coefficients (the
+``sh_emitter`` plugin: exactly the band-limited lighting PRT integrates) — and evaluates the
+outgoing radiance at surface points with the ``path`` integrator. Vertex normals averaged
+across hard edges disagree with the flat geometry there: give meshes split vertices at hard
+edges for comparisons. A PRT bake with ``Bounces(n)`` corresponds to ``max_depth = n + 1``
+(Mitsuba counts the camera segment).
 
 Rays start just above each point (along its normal, by ``lift`` × the scene extent) and look
 back at it, so the path tracer's first hit is the point itself; radiance is averaged over
@@ -28,7 +30,16 @@ from .config.scene import Camera, Scene
 from .samples import albedo_of
 from .simulate import mitsuba_mesh, world_shape
 
-__all__ = ["ReferenceRadiance", "path_traced_image", "path_traced_radiance"]
+__all__ = ["ReferenceRadiance", "SHSky", "path_traced_image", "path_traced_radiance"]
+
+
+@dataclass(frozen=True, eq=False)
+class SHSky:
+    """Distant lighting given by SH radiance coefficients ``coeffs (3, n²)``: the path tracer
+    sees exactly this band-limited signal (the ``sh_emitter`` plugin); it must be
+    non-negative (window it with :func:`sushi_prt.sh.dering` first)."""
+
+    coeffs: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -47,7 +58,7 @@ def path_traced_radiance(
     points: np.ndarray,
     normals: np.ndarray,
     *,
-    environment: float | np.ndarray = 1.0,
+    environment: float | np.ndarray | SHSky = 1.0,
     max_depth: int = 2,
     spp: int = 1024,
     seed: int = 0,
@@ -72,8 +83,29 @@ def path_traced_radiance(
     return ReferenceRadiance(mean, stderr, spp, max_depth)
 
 
-def _trace(mi, dr, mscene, origins, directions, spp: int, seed: int, batch: int = 1 << 20):
-    """Mean and standard error ``(N, 3)`` of the scene integrator's radiance along rays."""
+def _trace(
+    mi,
+    dr,
+    mscene,
+    origins,
+    directions,
+    spp: int,
+    seed: int,
+    batch: int = 1 << 20,
+    jitter: float = 0.0,
+):
+    """Mean and standard error ``(N, 3)`` of the scene integrator's radiance along rays.
+
+    ``jitter`` > 0 moves each sample's origin by up to that much across its ray and tilts it by
+    up to 1e-3 rad, so a query aimed exactly at a mesh vertex or edge, or exactly along an axis
+    (Embree's coherent mode, which the path integrator uses for its first segment, was seen
+    missing such rays), spreads over a tiny disc and cone instead."""
+    rng = np.random.default_rng(seed)
+    tangent = np.cross(
+        directions, np.where(np.abs(directions[:, :1]) > 0.9, [0.0, 1.0, 0.0], [1.0, 0.0, 0.0])
+    )
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    bitangent = np.cross(directions, tangent)
     integrator = mscene.integrator()
     count = len(origins)
     total = np.zeros((count, 3))
@@ -83,8 +115,19 @@ def _trace(mi, dr, mscene, origins, directions, spp: int, seed: int, batch: int 
     sampler = mi.load_dict({"type": "independent"})
     while done < spp:
         n = min(per_batch, spp - done)
-        origin = np.repeat(origins, n, axis=0)
-        direction = np.repeat(directions, n, axis=0)
+        # sample-major: neighbouring lanes hold different points, so no 16-ray packet is made
+        # of near-identical rays (Embree's coherent traversal was seen missing such packets)
+        origin = np.tile(origins, (n, 1))
+        direction = np.tile(directions, (n, 1))
+        if jitter > 0:
+            offset = rng.uniform(-1.0, 1.0, size=(len(origin), 2))
+            across = offset[:, :1] * np.tile(tangent, (n, 1))
+            across += offset[:, 1:] * np.tile(bitangent, (n, 1))
+            origin = origin + jitter * across
+            # tilt too: Embree's coherent traversal (Mitsuba's camera-ray path) lets exactly
+            # axis-aligned rays slip through a mesh (seen: a ray straight down onto a plane)
+            direction = direction + 1e-3 * across
+            direction /= np.linalg.norm(direction, axis=1, keepdims=True)
         ray = mi.Ray3f(
             mi.Point3f(np.ascontiguousarray(origin.T, np.float32)),
             mi.Vector3f(np.ascontiguousarray(direction.T, np.float32)),
@@ -92,9 +135,9 @@ def _trace(mi, dr, mscene, origins, directions, spp: int, seed: int, batch: int 
         sampler.seed(seed + done, count * n)
         value, _, _ = integrator.sample(mscene, sampler, ray)
         dr.eval(value)
-        rgb = np.stack([np.asarray(value[c]) for c in range(3)], axis=1).reshape(count, n, 3)
-        total += rgb.sum(axis=1)
-        square += (rgb.astype(np.float64) ** 2).sum(axis=1)
+        rgb = np.stack([np.asarray(value[c]) for c in range(3)], axis=1).reshape(n, count, 3)
+        total += rgb.sum(axis=0)
+        square += (rgb.astype(np.float64) ** 2).sum(axis=0)
         done += n
     mean = total / spp
     variance = np.maximum(square / spp - mean**2, 0.0)
@@ -117,8 +160,13 @@ def _check_on_surface(mi, mscene, points, normals, lift: float) -> None:
 
 
 def _reference_scene(mi, scene: Scene, prt_index: int, environment, max_depth: int):
-    """The Mitsuba scene of ``prt_index``'s members with diffuse BSDFs of their per-vertex
-    albedo under ``environment``; returns it and the largest mesh extent."""
+    """The Mitsuba scene of ``prt_index``'s members (flat-shaded) with diffuse BSDFs of their
+    per-vertex albedo, under ``environment`` (a constant, a lat-long image, or :class:`SHSky`
+    coefficients); returns it and the largest mesh extent.
+
+    The meshes carry no vertex normals: with them, Embree's coherent traversal (the path
+    integrator's first segment) was seen missing a plane for every ray aimed near one of its
+    vertices (``scene.ray_intersect(..., coherent=True)``), which no jitter cured."""
     receivers, blockers = scene.members(prt_index)
     scene_dict: dict = {"type": "scene", "integrator": {"type": "path", "max_depth": max_depth}}
     extent = 0.0
@@ -132,7 +180,11 @@ def _reference_scene(mi, scene: Scene, prt_index: int, environment, max_depth: i
         albedo = np.ascontiguousarray(albedo_of(obj, obj.shader.material(prt_index)), np.float32)
         mesh.add_attribute("vertex_albedo", 3, mi.Float(albedo.ravel()))
         scene_dict[f"shape{k}"] = mesh
-    if np.isscalar(environment):
+    if isinstance(environment, SHSky):
+        from mitsuba_plugins.sh_emitter import sh_emitter_dict
+
+        scene_dict["sky"] = sh_emitter_dict(environment.coeffs, negative="error")
+    elif np.isscalar(environment):
         radiance = {"type": "rgb", "value": float(environment)}
         scene_dict["sky"] = {"type": "constant", "radiance": radiance}
     else:
@@ -146,7 +198,7 @@ def path_traced_image(
     prt_index: int,
     camera: Camera,
     *,
-    environment: float | np.ndarray = 1.0,
+    environment: float | np.ndarray | SHSky = 1.0,
     max_depth: int = 2,
     spp: int = 256,
     seed: int = 0,

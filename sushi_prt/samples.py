@@ -11,6 +11,12 @@ Each sample carries a world position, a unit normal (geometric/interpolated, or 
 diffuse reflectance from ``DiffuseCoef`` (literal, artist variable, ``VertexColor``, or an albedo
 texture sampled through the UVs) and the ray-origin lift (a fraction of the local edge length).
 
+Degenerate input: a receiver whose mesh has no proper triangle (none, or all degenerate, see
+:func:`sushi_prt.mesh.degenerate_faces`) is an :class:`~sushi_prt.errors.InputError` (it has no
+surface to compute transfer on); a blocker like it is kept and casts no shadow. With
+``TexTargets``, UV triangles of zero area in texture space get no texels (a warning gives their
+count), and a layout with no texel at all is an :class:`~sushi_prt.errors.InputError`.
+
 Public names: :class:`SurfaceSamples`, :class:`TexelLayout`, :func:`vertex_samples`,
 :func:`texel_samples`, :func:`albedo_of`.
 """
@@ -26,7 +32,13 @@ from . import texel, textures
 from .config.header import PrtMaterial
 from .config.scene import SceneObject
 from .errors import InputError
-from .mesh import mean_edge_length, transform_normals, transform_points, vertex_normals
+from .mesh import (
+    degenerate_faces,
+    mean_edge_length,
+    transform_normals,
+    transform_points,
+    vertex_normals,
+)
 
 __all__ = ["SurfaceSamples", "TexelLayout", "albedo_of", "texel_samples", "vertex_samples"]
 
@@ -87,6 +99,7 @@ def world_normals(obj: SceneObject) -> np.ndarray:
 def vertex_samples(obj: SceneObject, material: PrtMaterial) -> SurfaceSamples:
     """The object's vertices in world space, in the mesh's own order."""
     mesh = obj.mesh
+    _require_surface(obj, material)
     positions = transform_points(obj.world_from_object, mesh.vertices)
     normals = world_normals(obj)
     if material.ws_normals is not None:
@@ -103,6 +116,7 @@ def vertex_samples(obj: SceneObject, material: PrtMaterial) -> SurfaceSamples:
 def texel_samples(obj: SceneObject, material: PrtMaterial) -> SurfaceSamples:
     """The texels of the object's UV layout at its ``texel_resolution`` (module docstring)."""
     mesh = obj.mesh
+    _require_surface(obj, material)
     layout = _layout(obj, material)
     samples, vmap, faces = layout.texels, layout.vmap, layout.faces
     world = transform_points(obj.world_from_object, mesh.vertices)
@@ -189,7 +203,37 @@ def _layout(obj: SceneObject, material: PrtMaterial) -> TexelLayout:
         samples = texel.rasterize_uv(uvs, faces, obj.texel_resolution)
     except InputError as exc:
         raise InputError(f"object {obj.name!r}: {exc}", file=mesh.source, field="uvs") from exc
+    flat = degenerate_faces(np.column_stack([uvs, np.zeros(len(uvs))]), faces)
+    if len(samples) == 0:
+        raise InputError(
+            f"object {obj.name!r} has TexTargets but no texel of its {samples.resolution[0]}x"
+            f"{samples.resolution[1]} layout is covered ({int(flat.sum())} of {len(faces)} UV "
+            "triangles have zero area in texture space)",
+            file=mesh.source,
+            field="uvs",
+        )
+    if flat.any():
+        log.warning(
+            "%s: %d of %d UV triangles of mesh %s have zero area in texture space and get no "
+            "texels",
+            obj.name,
+            int(flat.sum()),
+            len(faces),
+            mesh.source,
+        )
     return TexelLayout(uvs, faces, vmap, samples, source)
+
+
+def _require_surface(obj: SceneObject, material: PrtMaterial) -> None:
+    """A receiver needs at least one proper (non-degenerate) triangle."""
+    mesh = obj.mesh
+    if material.is_receiver and degenerate_faces(mesh.vertices, mesh.faces).all():
+        raise InputError(
+            f"receiver {obj.name!r} has no triangle of non-zero area ({len(mesh.faces)} faces, "
+            "none proper): there is no surface to compute transfer on",
+            file=mesh.source,
+            field="faces",
+        )
 
 
 def _interpolated_normals(normals: np.ndarray, faces: np.ndarray, samples) -> np.ndarray:

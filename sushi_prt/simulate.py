@@ -247,9 +247,12 @@ class SimulationPlan:
 
 
 def world_shape(obj: SceneObject) -> Shape:
-    return Shape(
-        obj.name, transform_points(obj.world_from_object, obj.mesh.vertices), obj.mesh.faces
-    )
+    """The object's mesh in world space; a mirroring transform (det < 0) reverses the faces'
+    winding, so front faces stay front faces (bounces only gather from the front)."""
+    faces = obj.mesh.faces
+    if np.linalg.det(obj.world_from_object[:3, :3]) < 0:
+        faces = faces[:, ::-1]
+    return Shape(obj.name, transform_points(obj.world_from_object, obj.mesh.vertices), faces)
 
 
 def plan_simulation(

@@ -53,3 +53,19 @@ def annulus(inner: float, outer: float, height: float, segments: int = 256):
         a, b = k * segments, (k + 1) * segments
         faces += [np.stack([a + i, a + j, b + j], 1), np.stack([a + i, b + j, b + i], 1)]
     return vertices, np.concatenate(faces)
+
+
+def hard_edged_box(size=1.0, n=6):
+    """A box of six separately tessellated sides (split vertices at the edges, so the vertex
+    normals PRT interpolates are the face normals the flat-shaded path tracer sees)."""
+    v, f = grid_plane(size, n, y=size / 2)
+    sides = []
+    for axis, angle in [(0, 0), (0, 90), (0, 180), (0, 270), (2, 90), (2, 270)]:
+        c, s = np.cos(np.radians(angle)), np.sin(np.radians(angle))
+        r = np.eye(3)
+        i, j = [(1, 2), (2, 0), (0, 1)][axis]
+        r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+        sides.append(v @ r.T)
+    vertices = np.concatenate(sides) + [0.0, size / 2, 0.0]
+    faces = np.concatenate([f + k * len(v) for k in range(6)])
+    return vertices, faces

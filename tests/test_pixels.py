@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import grid_plane
+from conftest import grid_plane, hard_edged_box
 
 import sushi_prt
 from sushi_prt.config.scene import Camera
@@ -14,22 +14,6 @@ from sushi_prt.reference import path_traced_image
 TOL = {"bias": 0.01}  # relative RMS beyond the reference's own noise (measured: 0.1–0.4 %)
 
 CAMERA = Camera(origin=(2.5, 2.0, 3.0), target=(0.0, 0.3, 0.0), fov=50.0, resolution=(48, 36))
-
-
-def hard_edged_box(size=1.0, n=6):
-    """A box of six separately tessellated sides (split vertices at the edges, so the vertex
-    normals PRT interpolates are the face normals the flat-shaded path tracer sees)."""
-    v, f = grid_plane(size, n, y=size / 2)
-    sides = []
-    for axis, angle in [(0, 0), (0, 90), (0, 180), (0, 270), (2, 90), (2, 270)]:
-        c, s = np.cos(np.radians(angle)), np.sin(np.radians(angle))
-        r = np.eye(3)
-        i, j = [(1, 2), (2, 0), (0, 1)][axis]
-        r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
-        sides.append(v @ r.T)
-    vertices = np.concatenate(sides) + [0.0, size / 2, 0.0]
-    faces = np.concatenate([f + k * len(v) for k in range(6)])
-    return vertices, faces
 
 
 def scene_with(bounces: int) -> sushi_prt.Scene:

@@ -424,7 +424,9 @@ def transform_matrix(transform: np.ndarray | dict | None) -> np.ndarray:
         )
     if not np.allclose(matrix[3], [0, 0, 0, 1]):
         raise SceneError("transform must be affine (last row 0 0 0 1)", field="transform")
-    if abs(np.linalg.det(matrix[:3, :3])) < 1e-12:
+    linear = matrix[:3, :3]
+    scale = float(np.prod(np.linalg.norm(linear, axis=0)))
+    if scale == 0.0 or abs(np.linalg.det(linear)) < 1e-9 * scale:  # relative: any uniform scale
         raise SceneError("transform is singular", field="transform")
     return matrix
 

@@ -1,0 +1,323 @@
+"""Error reports: PRT against Mitsuba's path tracer under the same distant lighting.
+
+For each PRT material index of a scene (or the ones asked for), with the light group that lights
+it projected into SH, :func:`make_report` renders through one camera, pixel for pixel:
+
+- the path-traced reference under exactly the band-limited lighting PRT integrates (the
+  ``sh_emitter`` plugin), twice with independent seeds, so the reference's
+  own Monte Carlo noise is measured and shown instead of being mistaken for bias. A light group
+  whose reconstruction goes negative (SH ringing of a sun) cannot be path traced as it is: the
+  report deringes it (:func:`sushi_prt.sh.dering`) for both sides and says so;
+- the per-pixel PRT image (transfer at each pixel's primary hit, :mod:`sushi_prt.pixels`);
+- the baked per-vertex / per-texel result interpolated at the same hits, so interpolation error
+  is visible separately from transfer error;
+
+and writes ``<out>/report.html`` (side-by-side tonemapped images, false-colour error maps,
+metrics, the bake settings, versions and seeds, plots), the images as EXR, and
+``<out>/summary.json``. Metrics over the pixels that see a receiver: relative RMSE, mean relative
+error, max error, ΔE2000 (colour-science, on display-referred sRGB), per object.
+
+Public names: :func:`make_report`, :func:`image_metrics`.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_write
+from .config.scene import Camera, Scene
+from .imageio import write_exr, write_png
+from .pixels import render_pixels
+from .preprocess import BakeResult, bake
+from .reference import SHSky, path_traced_image
+from .relight import light_group_signals
+from .sh import dering, min_reconstruction
+from .store import versions
+
+__all__ = ["image_metrics", "make_report"]
+
+log = logging.getLogger(__name__)
+
+
+def image_metrics(test: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> dict:
+    """Error of ``test`` against ``ref`` ``(H, W, 3)`` over ``mask (H, W)``."""
+    import colour
+
+    a, b = test[mask], ref[mask]
+    if len(a) == 0:
+        return {"pixels": 0}
+    scale = float(np.sqrt(np.mean(b**2))) or 1.0
+    err = np.abs(a - b)
+    lum_ref = b.mean(axis=1)
+    rel = err.mean(axis=1) / np.maximum(lum_ref, 1e-3 * scale)
+
+    def lab(rgb):
+        srgb = np.clip(rgb, 0.0, 1.0)
+        return colour.XYZ_to_Lab(colour.sRGB_to_XYZ(srgb, apply_cctf_decoding=False))
+
+    delta_e = colour.delta_E(lab(a), lab(b), method="CIE 2000")
+    return {
+        "pixels": int(len(a)),
+        "relative_rmse": float(np.sqrt(np.mean((a - b) ** 2)) / scale),
+        "mean_relative_error": float(np.mean(rel)),
+        "max_abs_error": float(err.max()),
+        "delta_e2000_mean": float(np.mean(delta_e)),
+        "delta_e2000_max": float(np.max(delta_e)),
+    }
+
+
+def _tonemap(image: np.ndarray, exposure: float) -> np.ndarray:
+    return np.clip(image * exposure, 0.0, 1.0)
+
+
+def _false_colour(error: np.ndarray, mask: np.ndarray, limit: float) -> np.ndarray:
+    import matplotlib
+
+    cmap = matplotlib.colormaps["inferno"]
+    value = np.clip(error / max(limit, 1e-12), 0.0, 1.0)
+    rgb = cmap(value)[..., :3]
+    rgb[~mask] = 0.0
+    return rgb.astype(np.float32)
+
+
+def make_report(
+    scene: Scene,
+    out: str | os.PathLike,
+    *,
+    result: BakeResult | None = None,
+    camera: Camera | None = None,
+    indices: list[int] | None = None,
+    spp: int = 512,
+    rays: int | None = None,
+    seed: int = 0,
+) -> dict:
+    """Render and compare (module docstring); returns the summary written to ``summary.json``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    camera = camera or scene.camera or Camera()
+    result = result or bake(scene, seed=seed)
+    groups = {i: g for g in scene.light_groups for i in g.prt_indices}
+    indices = indices if indices is not None else [i for i in scene.prt_indices() if i in groups]
+    summary: dict = {
+        "scene": scene.name,
+        "versions": versions(),
+        "seed": seed,
+        "spp": spp,
+        "camera": {
+            "origin": camera.origin,
+            "target": camera.target,
+            "fov": camera.fov,
+            "resolution": camera.resolution,
+        },
+        "indices": {},
+    }
+    sections = []
+    for index in indices:
+        receivers, _ = scene.members(index)
+        materials = [r.shader.receiver(index) for r in receivers]
+        order = max(m.sh_order for m in materials)
+        bounces = max(m.bounces for m in materials)
+        raw = light_group_signals(groups[index], order)
+        negative = float(min(min_reconstruction(raw)))
+        # both sides must see the same lighting: a reconstruction that goes negative cannot be
+        # path traced, so it is deringed (the weakest sinc window that keeps it >= 0)
+        signal, cutoff = dering(raw) if negative < 0 else (raw, float("inf"))
+        sky = SHSky(signal)
+        ref_a, _ = path_traced_image(
+            scene, index, camera, environment=sky, max_depth=bounces + 1, spp=spp, seed=seed
+        )
+        ref_b, _ = path_traced_image(
+            scene, index, camera, environment=sky, max_depth=bounces + 1, spp=spp, seed=seed + 7919
+        )
+        reference = 0.5 * (ref_a + ref_b)
+        prt = render_pixels(scene, index, signal, camera, rays=rays, seed=seed)
+        baked = _baked_image(scene, result, index, signal, camera)
+        mask = prt.valid
+        noise = image_metrics(ref_a, ref_b, mask)
+        noise_rmse = noise.get("relative_rmse", 0.0) / 2.0  # of the mean of two renders
+        metrics = {
+            "per_pixel": image_metrics(prt.radiance, reference, mask),
+            "baked": image_metrics(baked, reference, mask),
+            "reference_noise_relative_rmse": noise_rmse,
+            "sky_min_radiance": negative,
+            "dering_cutoff": cutoff,
+            "per_object": {},
+        }
+        names = list(scene.objects)
+        for k in np.unique(prt.object_index[mask]):
+            sel = mask & (prt.object_index == k)
+            metrics["per_object"][names[k]] = {
+                "per_pixel": image_metrics(prt.radiance, reference, sel),
+                "baked": image_metrics(baked, reference, sel),
+            }
+        exposure = 1.0 / max(float(np.percentile(reference[mask], 99)) if mask.any() else 1.0, 1e-6)
+        limit = 0.1 * float(np.sqrt(np.mean(reference[mask] ** 2))) if mask.any() else 1.0
+        files = {}
+        for tag, image in (("reference", reference), ("prt", prt.radiance), ("baked", baked)):
+            write_exr(out / f"prt{index}_{tag}.exr", image.astype(np.float32))
+            write_png(out / f"prt{index}_{tag}.png", _tonemap(image, exposure))
+            files[tag] = f"prt{index}_{tag}.png"
+        for tag, image in (("prt", prt.radiance), ("baked", baked)):
+            error = np.abs(image - reference).mean(axis=2)
+            write_png(out / f"prt{index}_{tag}_error.png", _false_colour(error, mask, limit))
+            files[f"{tag}_error"] = f"prt{index}_{tag}_error.png"
+        figure, axes = plt.subplots(figsize=(5, 3))
+        for tag, image in (
+            ("per-pixel PRT", prt.radiance),
+            ("baked", baked),
+            ("reference noise", ref_a),
+        ):
+            other = ref_b if tag == "reference noise" else reference
+            rel = (np.abs(image - other).mean(axis=2) / np.maximum(other.mean(axis=2), 1e-6))[mask]
+            axes.hist(np.clip(rel, 0, 0.2), bins=50, histtype="step", label=tag)
+        axes.set_xlabel("relative error per pixel (clipped at 0.2)")
+        axes.set_ylabel("pixels")
+        axes.legend()
+        figure.tight_layout()
+        figure.savefig(out / f"prt{index}_histogram.png", dpi=100)
+        plt.close(figure)
+        files["histogram"] = f"prt{index}_histogram.png"
+        summary["indices"][str(index)] = {
+            "receivers": [r.name for r in receivers],
+            "settings": [m.header_text() for m in materials],
+            "bounces": bounces,
+            "sh_order": order,
+            "light_group": groups[index].name,
+            "metrics": metrics,
+            "files": files,
+        }
+        sections.append(_section(index, summary["indices"][str(index)], limit))
+    text = json.dumps(summary, indent=2, sort_keys=True)
+    atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(text))
+    page = _page(scene.name, summary, sections)
+    atomic_write(out / "report.html", lambda tmp: Path(tmp).write_text(page))
+    return summary
+
+
+def _baked_image(scene, result, index, signal, camera) -> np.ndarray:
+    """The baked per-vertex / per-texel radiance interpolated at each pixel's primary hit."""
+    from .export import texel_samples_of
+    from .texel import samples_to_image
+    from .textures import Texture, sample_bilinear
+    from .transfer import exit_radiance
+
+    width, height = camera.resolution
+    image = np.zeros((height * width, 3))
+    for obj in scene.members(index)[0]:
+        ts = result.sets[(obj.name, index)]
+        radiance = exit_radiance(ts.transfer, signal)
+        if ts.layout is None:
+            values, mine = _at_hits(scene, index, camera, obj, radiance)
+        else:
+            baked = samples_to_image(radiance, texel_samples_of(ts)).astype(np.float32)
+            uv, mine = _at_hits(
+                scene, index, camera, obj, ts.layout["layout_uvs"], faces=ts.layout["layout_faces"]
+            )
+            values = np.zeros((len(uv), 3))
+            values[mine] = sample_bilinear(Texture(image=baked, name="baked"), uv[mine])
+        image[mine] = values[mine]
+    return image.reshape(height, width, 3)
+
+
+def _at_hits(scene, index, camera, obj, values, faces=None) -> tuple[np.ndarray, np.ndarray]:
+    """Per-vertex ``values (V, K)`` interpolated at every pixel's primary hit on ``obj``
+    (through ``faces``, default the mesh's): ``(H·W, K)`` and the mask of those pixels."""
+    from .backend import mitsuba
+    from .pixels import camera_rays
+    from .simulate import _mitsuba_scene, world_shape
+
+    mi = mitsuba()
+    receivers, blockers = scene.members(index)
+    members = receivers + blockers
+    mscene = _mitsuba_scene(tuple(world_shape(o) for o in members))
+    origins, directions = camera_rays(mi, camera)
+    ray = mi.Ray3f(
+        mi.Point3f(np.ascontiguousarray(origins.T, np.float32)),
+        mi.Vector3f(np.ascontiguousarray(directions.T, np.float32)),
+    )
+    hit = mscene.ray_intersect_preliminary(ray)
+    ids = np.array([int(s.id().removeprefix("shape")) for s in mscene.shapes()])
+    valid = np.asarray(hit.is_valid(), dtype=bool)
+    member = np.where(valid, ids[np.where(valid, np.asarray(hit.shape_index), 0)], -1)
+    mine = member == members.index(obj)
+    prim = np.asarray(hit.prim_index)[mine]
+    b1, b2 = np.asarray(hit.prim_uv.x)[mine], np.asarray(hit.prim_uv.y)[mine]
+    w = np.stack([1.0 - b1 - b2, b1, b2], axis=1)[:, :, None]
+    corners = (obj.mesh.faces if faces is None else faces)[prim]
+    out = np.zeros((len(origins), values.shape[1]))
+    out[mine] = (values[corners] * w).sum(axis=1)
+    return out, mine
+
+
+def _section(index: int, entry: dict, limit: float) -> str:
+    m = entry["metrics"]
+    window = ""
+    if m["sky_min_radiance"] < 0:
+        window = (
+            f" (deringed with cutoff {m['dering_cutoff']:.3g}, so that both sides see the same "
+            "non-negative lighting)"
+        )
+
+    def row(name, d):
+        if not d.get("pixels"):
+            return f"<tr><td>{html.escape(name)}</td><td colspan=5>no pixels</td></tr>"
+        return (
+            f"<tr><td>{html.escape(name)}</td><td>{d['relative_rmse']:.4f}</td>"
+            f"<td>{d['mean_relative_error']:.4f}</td><td>{d['max_abs_error']:.4f}</td>"
+            f"<td>{d['delta_e2000_mean']:.3f}</td><td>{d['delta_e2000_max']:.3f}</td></tr>"
+        )
+
+    rows = [row("per-pixel PRT", m["per_pixel"]), row("baked (interpolated)", m["baked"])]
+    for name, d in m["per_object"].items():
+        rows.append(row(f"{name}: per-pixel", d["per_pixel"]))
+        rows.append(row(f"{name}: baked", d["baked"]))
+    files = entry["files"]
+    images = "".join(
+        f'<figure><img src="{files[k]}"><figcaption>{label}</figcaption></figure>'
+        for k, label in [
+            ("reference", "path tracer (mean of two seeds)"),
+            ("prt", "per-pixel PRT"),
+            ("baked", "baked, interpolated"),
+            ("prt_error", "|PRT − reference|"),
+            ("baked_error", "|baked − reference|"),
+            ("histogram", "error histogram"),
+        ]
+    )
+    settings = "<br>".join(html.escape(s) for s in entry["settings"])
+    return f"""
+<h2>PRT material {index} — light group {html.escape(entry["light_group"])}</h2>
+<p>Receivers: {html.escape(", ".join(entry["receivers"]))}; SH order {entry["sh_order"]},
+{entry["bounces"]} bounce(s). Settings:<br><code>{settings}</code></p>
+<p>Reference noise (relative RMSE of the mean of two renders):
+{m["reference_noise_relative_rmse"]:.4f}. Lowest radiance of the SH sky: {m["sky_min_radiance"]:.4f}
+{window}.
+Error maps scale: black 0, white ≥ {limit:.4g}.</p>
+<div class="row">{images}</div>
+<table><tr><th></th><th>relative RMSE</th><th>mean relative error</th><th>max |error|</th>
+<th>ΔE2000 mean</th><th>ΔE2000 max</th></tr>{"".join(rows)}</table>
+"""
+
+
+def _page(name: str, summary: dict, sections: list[str]) -> str:
+    versions_text = ", ".join(f"{k} {v}" for k, v in summary["versions"].items())
+    return f"""<!doctype html>
+<html><head><meta charset="utf-8"><title>sushi-prt report: {html.escape(name)}</title>
+<style>body{{font-family:sans-serif;margin:2em}} figure{{display:inline-block;margin:4px}}
+img{{image-rendering:pixelated;width:320px}} table{{border-collapse:collapse}}
+td,th{{border:1px solid #ccc;padding:2px 6px;text-align:right}}</style></head><body>
+<h1>sushi-prt report: {html.escape(name)}</h1>
+<p>{html.escape(versions_text)}; seed {summary["seed"]}; reference {summary["spp"]} spp × 2.</p>
+{"".join(sections)}
+</body></html>
+"""
