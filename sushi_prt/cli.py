@@ -5,6 +5,7 @@ Subcommands::
     sushi-prt bake SCENE.toml --out DIR [--seed N]      first pass: simulate and save transfer
     sushi-prt export SCENE.toml DIR [--out DIR2]        second pass: texel targets, runtime meshes
     sushi-prt relight SCENE.toml DIR [--out DIR2]       light the bake, write PLYs and preview.png
+    sushi-prt report SCENE.toml --out DIR [--bake B]    PRT vs Mitsuba's path tracer, HTML report
     sushi-prt demo [--out DIR]                          bake, export and relight the default scene
 
 Errors of the input (header, scene, mesh) print one located message and exit with status 2;
@@ -83,6 +84,22 @@ def _export(scene_path: Path, bake_dir: Path, out: Path) -> None:
         )
 
 
+def _report(scene_path: Path, out: Path, bake_dir: Path | None, spp: int, seed: int) -> None:
+    from .report import make_report
+
+    scene = Scene.load(scene_path)
+    result = BakeResult.load(bake_dir) if bake_dir else None
+    summary = make_report(scene, out, result=result, spp=spp, seed=seed)
+    for index, entry in summary["indices"].items():
+        m = entry["metrics"]
+        print(
+            f"  PRT {index}: relative RMSE per-pixel {m['per_pixel'].get('relative_rmse', 0):.4f}, "
+            f"baked {m['baked'].get('relative_rmse', 0):.4f}; "
+            f"reference noise {m['reference_noise_relative_rmse']:.4f}"
+        )
+    print(f"report -> {out / 'report.html'}")
+
+
 def _relight(scene_path: Path, bake_dir: Path, out: Path) -> None:
     from .relight import relight, write_outputs
 
@@ -117,6 +134,13 @@ def main(argv: list[str] | None = None) -> int:
     p_relight.add_argument("bake_dir", type=Path)
     p_relight.add_argument("--out", type=Path, default=None, help="default: BAKE_DIR/relit")
 
+    p_report = sub.add_parser("report", help="PRT against Mitsuba's path tracer: HTML report")
+    p_report.add_argument("scene", type=Path)
+    p_report.add_argument("--out", type=Path, required=True, help="report folder")
+    p_report.add_argument("--bake", type=Path, default=None, help="a bake folder (default: bake)")
+    p_report.add_argument("--spp", type=int, default=512, help="reference samples per pixel")
+    p_report.add_argument("--seed", type=int, default=0)
+
     p_demo = sub.add_parser("demo", help="bake and relight the bundled default scene")
     p_demo.add_argument("--out", type=Path, default=Path("build/hall"))
     p_demo.add_argument("--seed", type=int, default=0)
@@ -132,6 +156,8 @@ def main(argv: list[str] | None = None) -> int:
             _bake(args.scene, args.out, args.seed, not args.no_progress, reuse=not args.no_reuse)
         elif args.command == "export":
             _export(args.scene, args.bake_dir, args.out or args.bake_dir / "export")
+        elif args.command == "report":
+            _report(args.scene, args.out, args.bake, args.spp, args.seed)
         elif args.command == "relight":
             _relight(args.scene, args.bake_dir, args.out or args.bake_dir / "relit")
         else:
