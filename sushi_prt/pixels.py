@@ -8,8 +8,9 @@ vertex normal, interpolated albedo, ray lift) and is simulated exactly like a re
 ``extra`` samples). The result separates the transfer's own error from interpolation error:
 render per-vertex or per-texel results through the same camera to see the latter.
 
-Public names: :class:`PixelImage`, :func:`camera_rays`, :func:`pixel_samples`,
-:func:`render_pixels`, :func:`sensor_dict`.
+Public names: :class:`PixelImage`, :class:`PrimaryHits`, :func:`camera_rays`,
+:func:`mitsuba_rays`, :func:`primary_hits`, :func:`pixel_samples`, :func:`render_pixels`,
+:func:`sensor_dict`.
 """
 
 from __future__ import annotations
@@ -23,7 +24,16 @@ from .samples import SurfaceSamples, vertex_samples
 from .simulate import _mitsuba_scene, plan_simulation, simulate, world_shape
 from .transfer import exit_radiance
 
-__all__ = ["PixelImage", "camera_rays", "pixel_samples", "render_pixels", "sensor_dict"]
+__all__ = [
+    "PixelImage",
+    "PrimaryHits",
+    "camera_rays",
+    "mitsuba_rays",
+    "pixel_samples",
+    "primary_hits",
+    "render_pixels",
+    "sensor_dict",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,37 +77,51 @@ def camera_rays(mi, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
     return origins, directions
 
 
+@dataclass(frozen=True, eq=False)
+class PrimaryHits:
+    """What each pixel centre's ray hits first among a PRT index's members (receivers, then
+    blockers): ``member (H·W,)`` (-1: nothing), ``prim (H·W,)`` the face, ``barycentric
+    (H·W, 3)`` the weights of its three vertices."""
+
+    member: np.ndarray
+    prim: np.ndarray
+    barycentric: np.ndarray
+
+
+def mitsuba_rays(mi, origins: np.ndarray, directions: np.ndarray):
+    """``mi.Ray3f`` from numpy ``origins, directions (N, 3)``."""
+    return mi.Ray3f(
+        mi.Point3f(np.ascontiguousarray(np.asarray(origins).T, np.float32)),
+        mi.Vector3f(np.ascontiguousarray(np.asarray(directions).T, np.float32)),
+    )
+
+
+def primary_hits(scene: Scene, prt_index: int, camera: Camera) -> PrimaryHits:
+    """First hits of the pixel-centre rays of ``camera`` on the members of ``prt_index``."""
+    from .backend import mitsuba
+
+    mi = mitsuba()
+    receivers, blockers = scene.members(prt_index)
+    mscene = _mitsuba_scene(tuple(world_shape(obj) for obj in receivers + blockers))
+    hit = mscene.ray_intersect_preliminary(mitsuba_rays(mi, *camera_rays(mi, camera)))
+    order = np.array([int(s.id().removeprefix("shape")) for s in mscene.shapes()])
+    valid = np.asarray(hit.is_valid(), dtype=bool)
+    member = np.where(valid, order[np.where(valid, np.asarray(hit.shape_index), 0)], -1)
+    b1, b2 = np.asarray(hit.prim_uv.x), np.asarray(hit.prim_uv.y)
+    return PrimaryHits(member, np.asarray(hit.prim_index), np.stack([1.0 - b1 - b2, b1, b2], 1))
+
+
 def pixel_samples(scene: Scene, prt_index: int, camera: Camera) -> tuple[SurfaceSamples, dict]:
     """Surface samples at the primary hits of pixel centres on receivers of ``prt_index``.
 
     Returns the samples (ids = y·W + x) and ``{"valid": (H, W), "object_index": (H, W)}``.
     """
-    from .backend import mitsuba
-
-    mi = mitsuba()
     receivers, blockers = scene.members(prt_index)
     members = receivers + blockers
-    shapes = tuple(world_shape(obj) for obj in members)
-    mscene = _mitsuba_scene(shapes)
-    sensor = mi.load_dict(sensor_dict(mi, camera))
     width, height = camera.resolution
-    y, x = np.mgrid[0:height, 0:width]
-    film = mi.Point2f(
-        ((x.ravel() + 0.5) / width).astype(np.float32),
-        ((y.ravel() + 0.5) / height).astype(np.float32),
-    )
-    ray, _ = sensor.sample_ray(0.0, 0.5, film, mi.Point2f(0.5, 0.5))
-    hit = mscene.ray_intersect_preliminary(ray)
-    order = np.array([int(s.id().removeprefix("shape")) for s in mscene.shapes()])
-    valid = np.asarray(hit.is_valid(), dtype=bool)
-    shape_index = np.where(valid, np.asarray(hit.shape_index), 0)
-    member = np.where(valid, order[shape_index], -1)
-    is_receiver = np.zeros(len(members) + 1, dtype=bool)
-    is_receiver[: len(receivers)] = True
-    valid &= is_receiver[member]
-    prim = np.asarray(hit.prim_index)
-    b1, b2 = np.asarray(hit.prim_uv.x), np.asarray(hit.prim_uv.y)
-    bary = np.stack([1.0 - b1 - b2, b1, b2], axis=1)
+    hits = primary_hits(scene, prt_index, camera)
+    member, prim, bary = hits.member, hits.prim, hits.barycentric
+    valid = (member >= 0) & (member < len(receivers))
 
     rows = np.flatnonzero(valid)
     positions = np.zeros((len(rows), 3))

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config.scene import Camera, Scene
+from .pixels import camera_rays, mitsuba_rays
 from .samples import albedo_of
 from .simulate import mitsuba_mesh, world_shape
 
@@ -128,10 +129,7 @@ def _trace(
             # axis-aligned rays slip through a mesh (seen: a ray straight down onto a plane)
             direction = direction + 1e-3 * across
             direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-        ray = mi.Ray3f(
-            mi.Point3f(np.ascontiguousarray(origin.T, np.float32)),
-            mi.Vector3f(np.ascontiguousarray(direction.T, np.float32)),
-        )
+        ray = mitsuba_rays(mi, origin, direction)
         sampler.seed(seed + done, count * n)
         value, _, _ = integrator.sample(mscene, sampler, ray)
         dr.eval(value)
@@ -146,10 +144,7 @@ def _trace(
 
 def _check_on_surface(mi, mscene, points, normals, lift: float) -> None:
     """Each query ray must hit the scene right at its point (not miss past a mesh border)."""
-    ray = mi.Ray3f(
-        mi.Point3f(np.ascontiguousarray((points + normals * lift).T, np.float32)),
-        mi.Vector3f(np.ascontiguousarray(-normals.T, np.float32)),
-    )
+    ray = mitsuba_rays(mi, points + normals * lift, -normals)
     t = np.asarray(mscene.ray_intersect_preliminary(ray).t)
     off = np.flatnonzero(~(t < 3.0 * lift))
     if len(off):
@@ -207,7 +202,6 @@ def path_traced_image(
     and standard error. The rays are those of :func:`sushi_prt.pixels.render_pixels` (the same
     Mitsuba sensor at pixel centres, no pixel filter), so the images line up pixel for pixel."""
     from .backend import mitsuba
-    from .pixels import camera_rays
 
     mi = mitsuba()
     import drjit as dr

@@ -181,22 +181,13 @@ def render_preview(
     Each object becomes an emitter of its relit radiance (per-vertex colours, or its radiance
     image through the layout's UVs) displayed by the ``prt_transfer`` integrator."""
     from .backend import mitsuba
+    from .pixels import sensor_dict
     from .simulate import mitsuba_mesh
 
     mi = mitsuba()
     camera = camera or scene.camera or Camera()
     desc = {"type": "scene", "integrator": {"type": "prt_transfer"}}
-    width, height = camera.resolution
-    desc["sensor"] = {
-        "type": "perspective",
-        "fov": camera.fov,
-        "fov_axis": "x",
-        "to_world": mi.ScalarTransform4f().look_at(
-            origin=list(camera.origin), target=list(camera.target), up=list(camera.up)
-        ),
-        "film": {"type": "hdrfilm", "width": width, "height": height, "rfilter": {"type": "box"}},
-        "sampler": {"type": "independent", "sample_count": spp},
-    }
+    desc["sensor"] = sensor_dict(mi, camera, spp)
     for k, (name, lit) in enumerate(relit.items()):
         obj = scene.objects[name]
         world = transform_points(obj.world_from_object, obj.mesh.vertices)

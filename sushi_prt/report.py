@@ -33,7 +33,7 @@ import numpy as np
 from .atomic import atomic_write
 from .config.scene import Camera, Scene
 from .imageio import write_exr, write_png
-from .pixels import render_pixels
+from .pixels import primary_hits, render_pixels
 from .preprocess import BakeResult, bake
 from .reference import SHSky, path_traced_image
 from .relight import light_group_signals
@@ -233,30 +233,12 @@ def _baked_image(scene, result, index, signal, camera) -> np.ndarray:
 def _at_hits(scene, index, camera, obj, values, faces=None) -> tuple[np.ndarray, np.ndarray]:
     """Per-vertex ``values (V, K)`` interpolated at every pixel's primary hit on ``obj``
     (through ``faces``, default the mesh's): ``(H·W, K)`` and the mask of those pixels."""
-    from .backend import mitsuba
-    from .pixels import camera_rays
-    from .simulate import _mitsuba_scene, world_shape
-
-    mi = mitsuba()
     receivers, blockers = scene.members(index)
-    members = receivers + blockers
-    mscene = _mitsuba_scene(tuple(world_shape(o) for o in members))
-    origins, directions = camera_rays(mi, camera)
-    ray = mi.Ray3f(
-        mi.Point3f(np.ascontiguousarray(origins.T, np.float32)),
-        mi.Vector3f(np.ascontiguousarray(directions.T, np.float32)),
-    )
-    hit = mscene.ray_intersect_preliminary(ray)
-    ids = np.array([int(s.id().removeprefix("shape")) for s in mscene.shapes()])
-    valid = np.asarray(hit.is_valid(), dtype=bool)
-    member = np.where(valid, ids[np.where(valid, np.asarray(hit.shape_index), 0)], -1)
-    mine = member == members.index(obj)
-    prim = np.asarray(hit.prim_index)[mine]
-    b1, b2 = np.asarray(hit.prim_uv.x)[mine], np.asarray(hit.prim_uv.y)[mine]
-    w = np.stack([1.0 - b1 - b2, b1, b2], axis=1)[:, :, None]
-    corners = (obj.mesh.faces if faces is None else faces)[prim]
-    out = np.zeros((len(origins), values.shape[1]))
-    out[mine] = (values[corners] * w).sum(axis=1)
+    hits = primary_hits(scene, index, camera)
+    mine = hits.member == (receivers + blockers).index(obj)
+    corners = (obj.mesh.faces if faces is None else faces)[hits.prim[mine]]
+    out = np.zeros((len(hits.member), values.shape[1]))
+    out[mine] = (values[corners] * hits.barycentric[mine][:, :, None]).sum(axis=1)
     return out, mine
 
 
