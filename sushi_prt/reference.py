@@ -28,7 +28,7 @@ import numpy as np
 
 from .config.scene import Camera, Scene
 from .pixels import camera_rays, mitsuba_rays
-from .samples import albedo_of
+from .samples import albedo_of, world_normals
 from .simulate import mitsuba_mesh, world_shape
 
 __all__ = ["ReferenceRadiance", "SHSky", "path_traced_image", "path_traced_radiance"]
@@ -154,14 +154,13 @@ def _check_on_surface(mi, mscene, points, normals, lift: float) -> None:
         )
 
 
-def _reference_scene(mi, scene: Scene, prt_index: int, environment, max_depth: int):
-    """The Mitsuba scene of ``prt_index``'s members (flat-shaded) with diffuse BSDFs of their
-    per-vertex albedo, under ``environment`` (a constant, a lat-long image, or :class:`SHSky`
-    coefficients); returns it and the largest mesh extent.
-
-    The meshes carry no vertex normals: with them, Embree's coherent traversal (the path
-    integrator's first segment) was seen missing a plane for every ray aimed near one of its
-    vertices (``scene.ray_intersect(..., coherent=True)``), which no jitter cured."""
+def _reference_scene(
+    mi, scene: Scene, prt_index: int, environment, max_depth: int, smooth: bool = False
+):
+    """The Mitsuba scene of ``prt_index``'s members with diffuse BSDFs of their per-vertex
+    albedo, under ``environment`` (a constant, a lat-long image, or :class:`SHSky`
+    coefficients); flat-shaded, or with ``smooth`` PRT's own vertex normals as shading normals.
+    Returns it and the largest mesh extent."""
     receivers, blockers = scene.members(prt_index)
     scene_dict: dict = {"type": "scene", "integrator": {"type": "path", "max_depth": max_depth}}
     extent = 0.0
@@ -171,7 +170,8 @@ def _reference_scene(mi, scene: Scene, prt_index: int, environment, max_depth: i
         bsdf = mi.load_dict(
             {"type": "diffuse", "reflectance": {"type": "mesh_attribute", "name": "vertex_albedo"}}
         )
-        mesh = mitsuba_mesh(mi, obj.name, shape.vertices, shape.faces, bsdf=bsdf)
+        normals = world_normals(obj) if smooth else None
+        mesh = mitsuba_mesh(mi, obj.name, shape.vertices, shape.faces, normals=normals, bsdf=bsdf)
         albedo = np.ascontiguousarray(albedo_of(obj, obj.shader.material(prt_index)), np.float32)
         mesh.add_attribute("vertex_albedo", 3, mi.Float(albedo.ravel()))
         scene_dict[f"shape{k}"] = mesh
@@ -197,16 +197,19 @@ def path_traced_image(
     max_depth: int = 2,
     spp: int = 256,
     seed: int = 0,
+    smooth: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Path-traced radiance through the centre of every pixel of ``camera``: ``(H, W, 3)`` mean
     and standard error. The rays are those of :func:`sushi_prt.pixels.render_pixels` (the same
-    Mitsuba sensor at pixel centres, no pixel filter), so the images line up pixel for pixel."""
+    Mitsuba sensor at pixel centres, no pixel filter), so the images line up pixel for pixel.
+    ``smooth`` shades with PRT's interpolated vertex normals (as per-pixel PRT does) instead of
+    the flat faces."""
     from .backend import mitsuba
 
     mi = mitsuba()
     import drjit as dr
 
-    mscene, _ = _reference_scene(mi, scene, prt_index, environment, max_depth)
+    mscene, _ = _reference_scene(mi, scene, prt_index, environment, max_depth, smooth)
     origins, directions = camera_rays(mi, camera)
     mean, stderr = _trace(mi, dr, mscene, origins, directions, spp, seed)
     width, height = camera.resolution

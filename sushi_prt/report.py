@@ -134,12 +134,10 @@ def make_report(
         # path traced, so it is deringed (the weakest sinc window that keeps it >= 0)
         signal, cutoff = dering(raw) if negative < 0 else (raw, float("inf"))
         sky = SHSky(signal)
-        ref_a, _ = path_traced_image(
-            scene, index, camera, environment=sky, max_depth=bounces + 1, spp=spp, seed=seed
-        )
-        ref_b, _ = path_traced_image(
-            scene, index, camera, environment=sky, max_depth=bounces + 1, spp=spp, seed=seed + 7919
-        )
+        # smooth: the reference shades with the vertex normals per-pixel PRT interpolates
+        common = {"environment": sky, "max_depth": bounces + 1, "spp": spp, "smooth": True}
+        ref_a, _ = path_traced_image(scene, index, camera, seed=seed, **common)
+        ref_b, _ = path_traced_image(scene, index, camera, seed=seed + 7919, **common)
         reference = 0.5 * (ref_a + ref_b)
         prt = render_pixels(scene, index, signal, camera, rays=rays, seed=seed)
         baked = _baked_image(scene, result, index, signal, camera)
