@@ -23,6 +23,12 @@
      - int
      - 256
      - Bound on the accumulator memory of one kernel launch; points are chunked to fit.
+   * - ``sampling``
+     - string
+     - ``lattice``
+     - ``lattice``: the estimator above. ``uniform``: the plain Monte Carlo baseline that
+       benchmarks compare against — independent uniform hemisphere directions, no control
+       variate (what common PRT bakers do).
 
 The simulation entry point is :meth:`PrtTransferIntegrator.occluded_projection`: for points
 ``x_p`` with normals ``n_p`` it returns the Monte Carlo estimate of
@@ -74,6 +80,12 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         self.rays = _int_property(props, "rays", 1024, lo=1)
         self.seed = _int_property(props, "seed", 0, lo=0, hi=2**32 - 1)
         self.launch_budget_mb = _int_property(props, "launch_budget_mb", 256, lo=1)
+        self.sampling = props.get("sampling", "lattice")
+        if self.sampling not in ("lattice", "uniform"):
+            raise ValueError(
+                f"{PLUGIN_NAME}: parameter 'sampling' must be 'lattice' or 'uniform', "
+                f"got {self.sampling!r}"
+            )
         self.rays_traced = 0  # statistics: rays traced by occluded_projection so far
 
     # ---- simulation ----------------------------------------------------------------------
@@ -118,6 +130,10 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
             )
             out[start:stop] = np.stack([np.asarray(s) for s in sums], axis=1) / self.rays
             self.rays_traced += (stop - start) * self.rays
+        if self.sampling == "uniform":  # the kernel estimated the visible part: no control variate
+            from sushi_prt.transfer import unoccluded_transfer
+
+            out = (unoccluded_transfer(normals, self.sh_order) - out).astype(np.float32)
         return out
 
     def _lane_inputs(self, positions, normals, point_ids, offsets, key: int) -> tuple:
@@ -135,7 +151,8 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
     def _launch(self, scene, position, normal, point_id, lift, n_rays, key):
         n2 = self.sh_order**2
         # ---- per-lane set-up: 16 lanes per point -------------------------------------------
-        lanes = _Lanes(position, normal, point_id, lift, n_rays, key)
+        uniform = self.sampling == "uniform"
+        lanes = _Lanes(position, normal, point_id, lift, n_rays, key, uniform)
         n_iter = (n_rays + (LANES_PER_POINT - 1)) // LANES_PER_POINT
 
         # ---- loop state ---------------------------------------------------------------------
@@ -146,7 +163,11 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         while dr.hint(i < n_iter, label="prt_transfer"):
             ray, active = lanes.ray(i)
             occluded = scene.ray_test(ray, active)
-            weight = dr.select(occluded, 1.0, 0.0)
+            if dr.hint(uniform, mode="scalar"):  # baseline: visible rays, weight 2 cos θ
+                cos_theta = dr.dot(ray.d, lanes.frame.n)
+                weight = dr.select(active & ~occluded, 2.0 * cos_theta, 0.0)
+            else:
+                weight = dr.select(occluded, 1.0, 0.0)
             basis = _sh_basis(ray.d, self.sh_order)
             for j in range(n2):
                 acc[j], comp[j] = _kahan_add(acc[j], comp[j], basis[j] * weight)
@@ -284,7 +305,9 @@ class BounceSurface:
 class _Lanes:
     """Per-lane state of a launch (16 lanes per point) and the ray of each loop iteration."""
 
-    def __init__(self, position, normal, point_id, lift, n_rays, key):
+    def __init__(self, position, normal, point_id, lift, n_rays, key, uniform=False):
+        self.uniform = uniform
+        self.key = key
         lane = dr.arange(mi.UInt32, dr.width(point_id) * LANES_PER_POINT)
         point = lane // LANES_PER_POINT
         self.sub = lane % LANES_PER_POINT
@@ -297,11 +320,20 @@ class _Lanes:
         self.origin = x + self.frame.n * offset
         self.n_rays = n_rays
         self.inv_n = dr.rcp(mi.Float(n_rays))
+        self.pid = pid
 
     def ray(self, i):
         """Ray k = 16 i + lane of each lane's point, and whether k < rays."""
         k = i * LANES_PER_POINT + self.sub
         active = k < self.n_rays
+        if self.uniform:  # the baseline: independent uniform directions over the hemisphere
+            seed = self.pid * 0x9E3779B1 + self.key
+            cos_theta = mi.sample_tea_float32(seed, k, 6)
+            phi = dr.two_pi * mi.sample_tea_float32(seed ^ 0x85EBCA6B, k, 6)
+            sin_theta = dr.safe_sqrt(1.0 - cos_theta * cos_theta)
+            sin_phi, cos_phi = dr.sincos(phi)
+            local = mi.Vector3f(cos_phi * sin_theta, sin_phi * sin_theta, cos_theta)
+            return mi.Ray3f(self.origin, self.frame.to_world(local)), active
         # rank-1 lattice point, shifted per point, mapped to the cosine-weighted hemisphere
         u = dr.fma(mi.Float(k) + 0.5, self.inv_n, self.shift_u)
         u = u - dr.floor(u)

@@ -462,11 +462,19 @@ def mitsuba_mesh(
     return mesh
 
 
-def make_integrator(sh_order: int, rays: int, seed: int):
+def make_integrator(sh_order: int, rays: int, seed: int, sampling: str = "lattice"):
     from .backend import mitsuba
 
     mi = mitsuba()
-    return mi.load_dict({"type": "prt_transfer", "sh_order": sh_order, "rays": rays, "seed": seed})
+    return mi.load_dict(
+        {
+            "type": "prt_transfer",
+            "sh_order": sh_order,
+            "rays": rays,
+            "seed": seed,
+            "sampling": sampling,
+        }
+    )
 
 
 def run_unit(unit: SimulationUnit) -> UnitResult:

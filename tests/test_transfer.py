@@ -274,3 +274,24 @@ def test_orders_beyond_dr_sh_eval_agree_with_lower_orders():
     t12 = sushi_prt.bake(torus_scene("PrtReceiver0 SHOrder(12) Rays(128)")).transfer("torus", 0)
     err = np.abs(t12[..., :100] - t10).max()
     assert err < 1e-6, f"order 12 vs order 10 leading coefficients: max difference {err:.2e}"
+
+
+def test_uniform_baseline_is_unbiased_and_noisier(mi):
+    """The benchmarks' plain Monte Carlo baseline converges to the same transfer; at equal rays
+    the lattice + control variate estimator has a much smaller error."""
+    from sushi_prt.simulate import _mitsuba_scene, make_integrator, plan_simulation
+
+    plan = plan_simulation(torus_scene("PrtReceiver0 SHOrder(3) Rays(64)"), 0)
+    unit = plan.receivers[0].sets["vertex"].units[0]
+    scene = _mitsuba_scene(plan.shapes)
+    args = (scene, unit.positions, unit.normals, unit.point_ids, unit.offsets, unit.stream)
+
+    def occluded(rays, sampling):
+        return make_integrator(3, rays, 0, sampling).occluded_projection(*args).astype(np.float64)
+
+    truth = occluded(1 << 16, "lattice")
+    far = np.abs(occluded(1 << 16, "uniform") - truth).max()
+    assert far < 1.5e-2, f"uniform baseline at 65536 rays differs by {far:.2e}"
+    ours = np.sqrt(np.mean((occluded(1024, "lattice") - truth) ** 2))
+    base = np.sqrt(np.mean((occluded(1024, "uniform") - truth) ** 2))
+    assert ours * 3 < base, f"RMS error at 1024 rays: lattice {ours:.2e}, uniform {base:.2e}"
