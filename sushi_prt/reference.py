@@ -65,9 +65,14 @@ def path_traced_radiance(
     seed: int = 0,
     lift: float = 1e-4,
     batch: int = 1 << 20,
+    off_surface: str = "raise",
 ) -> ReferenceRadiance:
     """Radiance leaving ``points (P, 3)`` along their ``normals (P, 3)`` (world space) in the
-    simulation of ``prt_index``, by Mitsuba's ``path`` integrator (module docstring)."""
+    simulation of ``prt_index``, by Mitsuba's ``path`` integrator (module docstring).
+
+    A query ray that does not hit its own point first (a point on a mesh border, or exactly on
+    a vertex where the ray can slip between triangles) raises, or with ``off_surface="nan"``
+    gives NaN radiance for that point."""
     from .backend import mitsuba
 
     mi = mitsuba()
@@ -77,10 +82,17 @@ def path_traced_radiance(
 
     points = np.asarray(points, dtype=np.float64)
     normals = np.asarray(normals, dtype=np.float64)
-    _check_on_surface(mi, mscene, points, normals, lift * extent)
+    off = _off_surface(mi, mscene, points, normals, lift * extent)
+    if len(off) and off_surface != "nan":
+        raise ValueError(
+            f"{len(off)} query points are not on a front surface seen along their normal "
+            f"(first: point {off[0]} at {points[off[0]]}); use points inside faces"
+        )
     mean, stderr = _trace(
         mi, dr, mscene, points + normals * (lift * extent), -normals, spp, seed, batch
     )
+    mean[off] = np.nan
+    stderr[off] = np.nan
     return ReferenceRadiance(mean, stderr, spp, max_depth)
 
 
@@ -142,16 +154,11 @@ def _trace(
     return mean, np.sqrt(variance / spp)
 
 
-def _check_on_surface(mi, mscene, points, normals, lift: float) -> None:
-    """Each query ray must hit the scene right at its point (not miss past a mesh border)."""
+def _off_surface(mi, mscene, points, normals, lift: float) -> np.ndarray:
+    """Indices of query points whose ray does not hit the scene right at the point."""
     ray = mitsuba_rays(mi, points + normals * lift, -normals)
     t = np.asarray(mscene.ray_intersect_preliminary(ray).t)
-    off = np.flatnonzero(~(t < 3.0 * lift))
-    if len(off):
-        raise ValueError(
-            f"{len(off)} query points are not on a front surface seen along their normal "
-            f"(first: point {off[0]} at {points[off[0]]}); use points inside faces"
-        )
+    return np.flatnonzero(~(t < 3.0 * lift))
 
 
 def _reference_scene(
