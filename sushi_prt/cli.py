@@ -84,12 +84,14 @@ def _export(scene_path: Path, bake_dir: Path, out: Path) -> None:
         )
 
 
-def _report(scene_path: Path, out: Path, bake_dir: Path | None, spp: int, seed: int) -> None:
+def _report(
+    scene_path: Path, out: Path, bake_dir: Path | None, spp: int, rays: int | None, seed: int
+) -> None:
     from .report import make_report
 
     scene = Scene.load(scene_path)
     result = BakeResult.load(bake_dir) if bake_dir else None
-    summary = make_report(scene, out, result=result, spp=spp, seed=seed)
+    summary = make_report(scene, out, result=result, spp=spp, rays=rays, seed=seed)
     for index, entry in summary["indices"].items():
         m = entry["metrics"]
         print(
@@ -139,6 +141,12 @@ def main(argv: list[str] | None = None) -> int:
     p_report.add_argument("--out", type=Path, required=True, help="report folder")
     p_report.add_argument("--bake", type=Path, default=None, help="a bake folder (default: bake)")
     p_report.add_argument("--spp", type=int, default=512, help="reference samples per pixel")
+    p_report.add_argument(
+        "--rays",
+        type=int,
+        default=None,
+        help="rays per pixel of the per-pixel PRT image (default: the largest receiver's Rays)",
+    )
     p_report.add_argument("--seed", type=int, default=0)
 
     p_demo = sub.add_parser("demo", help="bake and relight the bundled default scene")
@@ -157,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "export":
             _export(args.scene, args.bake_dir, args.out or args.bake_dir / "export")
         elif args.command == "report":
-            _report(args.scene, args.out, args.bake, args.spp, args.seed)
+            _report(args.scene, args.out, args.bake, args.spp, args.rays, args.seed)
         elif args.command == "relight":
             _relight(args.scene, args.bake_dir, args.out or args.bake_dir / "relit")
         else:
