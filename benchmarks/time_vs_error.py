@@ -12,7 +12,8 @@ one (the statue inside an open-topped box). For each, Rays is swept from 64 to 4
   directions, no control variate — what common PRT bakers do),
 
 timing the transfer kernel (median of ``--repeats``) and measuring the RMS error of the transfer
-against a converged estimate (2^15 lattice rays per vertex). From the two curves it reports the
+against a converged estimate (2^15 lattice rays per vertex); at 1024 rays it also sweeps the
+SH order (3, 6, 10) on the default statue. From the two curves it reports the
 baseline's error at the time sushi-prt takes with 1024 rays (log-log interpolation) and the
 ratio (target >= 4). It also measures, on the default statue, how long Mitsuba's path tracer
 needs for the per-vertex radiance under a constant sky to reach the error of a 1024-ray bake
@@ -64,13 +65,13 @@ def boxed_statue():
     return scene, 0, "statue"
 
 
-def kernel_curve(scene, index, name, sampling, repeats):
+def kernel_curve(scene, index, name, sampling, repeats, order=None, rays_list=RAYS):
     plan = plan_simulation(scene, index)
     member = next(m for m in plan.receivers if m.obj.name == name)
     samples = member.sets["vertex"]
     (unit,) = samples.units
     mscene = _mitsuba_scene(plan.shapes)
-    order = member.material.sh_order
+    order = order or member.material.sh_order
     args = (mscene, unit.positions, unit.normals, unit.point_ids, unit.offsets, unit.stream)
 
     def transfer(rays, how):
@@ -81,7 +82,7 @@ def kernel_curve(scene, index, name, sampling, repeats):
 
     _, truth = transfer(CONVERGED, "lattice")
     rows = []
-    for rays in RAYS:
+    for rays in rays_list:
         transfer(rays, sampling)  # compile
         times, errors = [], []
         for _ in range(repeats):
@@ -216,6 +217,13 @@ def main() -> None:
         ax.set_ylabel("RMS transfer error")
         ax.legend()
     figure.tight_layout()
+    orders = {}
+    scene, index, name = default_statue()
+    for order in (3, 6, 10):
+        ours, _, _ = kernel_curve(scene, index, name, "lattice", args.repeats, order, [1024])
+        base, _, _ = kernel_curve(scene, index, name, "uniform", args.repeats, order, [1024])
+        orders[order] = {"sushi_prt": ours[0], "uniform_mc": base[0]}
+    report["sh_orders_at_1024_rays"] = orders
     RESULTS.mkdir(exist_ok=True)
     figure.savefig(RESULTS / "time_vs_error.png", dpi=100)
     report["relight"] = relight_rate(args.repeats * 3)
@@ -236,6 +244,15 @@ def main() -> None:
                 f"{label:<16} path tracer time to the bake's error / bake time: "
                 f"{entry['path_tracer_over_bake']:.1f}x"
             )
+    print(
+        f"{'SH order':>8} {'ours s':>8} {'ours err':>9} {'base s':>8} {'base err':>9}  (1024 rays)"
+    )
+    for order, entry in orders.items():
+        a, b = entry["sushi_prt"], entry["uniform_mc"]
+        print(
+            f"{order:>8} {a['seconds']:>8.3f} {a['rms_error']:>9.2e} {b['seconds']:>8.3f} "
+            f"{b['rms_error']:>9.2e}"
+        )
     r = report["relight"]
     print(
         f"relighting the default scene ({r['points']} points): "
