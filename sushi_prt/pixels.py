@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config.scene import Camera, Scene
-from .samples import SurfaceSamples, vertex_samples
+from .samples import SurfaceSamples, albedo_of, vertex_samples
 from .simulate import _mitsuba_scene, plan_simulation, simulate, world_shape
 from .transfer import exit_radiance
 
@@ -139,7 +139,12 @@ def pixel_samples(scene: Scene, prt_index: int, camera: Camera) -> tuple[Surface
         positions[mine] = (vs.positions[corners] * w).sum(axis=1)
         mixed = (vs.normals[corners] * w).sum(axis=1)
         normals[mine] = mixed / np.maximum(np.linalg.norm(mixed, axis=1, keepdims=True), 1e-300)
-        albedo[mine] = (np.asarray(vs.albedo)[corners] * w).sum(axis=1)
+        material = obj.shader.receiver(prt_index)
+        if material.diffuse_coef.kind == "texture":  # the albedo map at the hit's UV
+            uvs = (obj.mesh.uvs[corners] * w).sum(axis=1)
+            albedo[mine] = albedo_of(obj, material, at_uvs=uvs)
+        else:
+            albedo[mine] = (np.asarray(vs.albedo)[corners] * w).sum(axis=1)
         offsets[mine] = (vs.offsets[corners] * w[:, :, 0]).sum(axis=1)
     object_names = list(scene.objects)
     object_index = np.full(height * width, -1)

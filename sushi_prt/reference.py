@@ -28,7 +28,7 @@ import numpy as np
 
 from .config.scene import Camera, Scene
 from .pixels import camera_rays, mitsuba_rays
-from .samples import albedo_of, world_normals
+from .samples import albedo_of, albedo_texture, world_normals
 from .simulate import mitsuba_mesh, world_shape
 
 __all__ = ["ReferenceRadiance", "SHSky", "path_traced_image", "path_traced_radiance"]
@@ -174,13 +174,33 @@ def _reference_scene(
     for k, obj in enumerate(receivers + blockers):
         shape = world_shape(obj)
         extent = max(extent, float(np.ptp(shape.vertices, axis=0).max()))
-        bsdf = mi.load_dict(
-            {"type": "diffuse", "reflectance": {"type": "mesh_attribute", "name": "vertex_albedo"}}
-        )
+        material = obj.shader.material(prt_index)
         normals = world_normals(obj) if smooth else None
-        mesh = mitsuba_mesh(mi, obj.name, shape.vertices, shape.faces, normals=normals, bsdf=bsdf)
-        albedo = np.ascontiguousarray(albedo_of(obj, obj.shader.material(prt_index)), np.float32)
-        mesh.add_attribute("vertex_albedo", 3, mi.Float(albedo.ravel()))
+        if material.diffuse_coef.kind == "texture":  # the same albedo map, through the UVs
+            image = albedo_texture(obj, material).image[..., :3]
+            bitmap = {
+                "type": "bitmap",
+                "bitmap": mi.Bitmap(np.ascontiguousarray(image)),
+                "raw": True,
+            }
+            bsdf = mi.load_dict({"type": "diffuse", "reflectance": bitmap})
+            mesh = mitsuba_mesh(
+                mi,
+                obj.name,
+                shape.vertices,
+                shape.faces,
+                normals=normals,
+                texcoords=obj.mesh.uvs * [1.0, -1.0] + [0.0, 1.0],
+                bsdf=bsdf,
+            )
+        else:
+            reflectance = {"type": "mesh_attribute", "name": "vertex_albedo"}
+            bsdf = mi.load_dict({"type": "diffuse", "reflectance": reflectance})
+            mesh = mitsuba_mesh(
+                mi, obj.name, shape.vertices, shape.faces, normals=normals, bsdf=bsdf
+            )
+            albedo = np.ascontiguousarray(albedo_of(obj, material), np.float32)
+            mesh.add_attribute("vertex_albedo", 3, mi.Float(albedo.ravel()))
         scene_dict[f"shape{k}"] = mesh
     if isinstance(environment, SHSky):
         from mitsuba_plugins.sh_emitter import sh_emitter_dict

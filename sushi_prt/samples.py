@@ -40,7 +40,14 @@ from .mesh import (
     vertex_normals,
 )
 
-__all__ = ["SurfaceSamples", "TexelLayout", "albedo_of", "texel_samples", "vertex_samples"]
+__all__ = [
+    "SurfaceSamples",
+    "TexelLayout",
+    "albedo_of",
+    "albedo_texture",
+    "texel_samples",
+    "vertex_samples",
+]
 
 log = logging.getLogger(__name__)
 
@@ -251,6 +258,11 @@ def _require_uvs(obj: SceneObject, material: PrtMaterial, option: str) -> np.nda
             field=option,
         )
     return obj.mesh.uvs
+
+
+def albedo_texture(obj: SceneObject, material: PrtMaterial) -> textures.Texture:
+    """The albedo map a ``DiffuseCoef("name")`` material names, loaded (linear)."""
+    return _texture(obj, material, material.diffuse_coef.name, "color", "DiffuseCoef")
 
 
 def _texture(obj: SceneObject, material: PrtMaterial, name: str, kind: str, option: str):
