@@ -1,0 +1,450 @@
+"""Dipole subsurface scattering (Jensen, Marschner, Levoy, Hanrahan 2001) for PRT transfer.
+
+The classical dipole diffusion approximation: a translucent, homogeneous, semi-infinite medium
+turns light entering at ``x_i`` into light leaving at ``x_o`` with the diffuse reflectance profile
+``R_d(r)``, ``r = |x_o - x_i|``. For PRT the irradiance transfer ``t_E(x_i)`` (SH coefficients of
+the incoming light weighted by Fresnel transmittance and the cosine, see
+:func:`fresnel_transmittance`) is baked at dense surface samples, then scattered to the exit
+points with :func:`scatter_sum`::
+
+    t_o(x_o) = sum_i R_d(|x_o - x_i|) A_i t_E(x_i)
+
+per colour channel. The outgoing radiance is ``F_t(eta, w_o) / pi * t_o``; that last factor is the
+caller's.
+
+Units. Coefficients are per millimetre, as in the published table (:data:`MATERIALS`); ``R_d`` is
+per mm², distances are mm and areas mm², so ``R_d * A`` is dimensionless. Geometry given in scene
+units is converted with the ``mm_per_unit`` length scale (like the length scale of D3DX's
+``ID3DXPRTEngine::SetSamplingInfo``/``ComputeSS``): lengths are multiplied by ``mm_per_unit`` and
+areas by ``mm_per_unit**2`` before anything else. Channel order is R, G, B.
+
+Arrays: distances ``r (N,)`` (any shape works) give ``R_d (N, 3)``; samples ``positions (N, 3)``,
+``areas (N,)``, irradiance transfer ``(N, C, K)`` with ``C = 3`` channels and ``K`` SH coefficients
+per channel (index ``l*l + l + m``, not touched here); exit transfer ``(M, 3, K)``.
+
+Normalisation. ``R_d`` integrates to the total diffuse reflectance,
+``int_0^inf R_d(r) 2 pi r dr = R_d,total`` (:meth:`DipoleMaterial.diffuse_reflectance`). So for a
+large flat slab lit by a uniform irradiance ``E = 1``, sampled densely with area weights ``A_i``,
+``scatter_sum`` at a point far from the edges gives ``sum_i R_d A_i ~ R_d,total``: the exit
+transfer is the fraction of the irradiance that re-emerges, and ``scatter_sum`` is a quadrature of
+that integral (the sample at ``x_o`` itself contributes ``R_d(0) A_o``; samples must be dense
+compared with ``z_r = 1/sigma_t'``, where the profile peaks, for the quadrature to hold).
+
+Public names: :class:`DipoleMaterial`, :data:`MATERIALS`, :func:`material`, :func:`rd`,
+:func:`fresnel_transmittance`, :func:`tail_reflectance`, :func:`cutoff_radius`,
+:func:`scatter_sum`.
+
+References: H. W. Jensen, S. R. Marschner, M. Levoy, P. Hanrahan, "A Practical Model for
+Subsurface Light Transport", SIGGRAPH 2001 (formulas and Figure 5's coefficients); H. W. Jensen,
+J. Buhler, "A Rapid Hierarchical Rendering Technique for Translucent Materials", SIGGRAPH 2002.
+"""
+
+from __future__ import annotations
+
+import difflib
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq
+from scipy.spatial import cKDTree
+
+__all__ = [
+    "MATERIALS",
+    "DipoleMaterial",
+    "cutoff_radius",
+    "fresnel_transmittance",
+    "material",
+    "rd",
+    "scatter_sum",
+    "tail_reflectance",
+]
+
+log = logging.getLogger(__name__)
+
+_BLOCK_PAIRS = 1 << 21  # (receiver, sample) pairs per dense block, bounds temporary memory
+_CELL_PER_CUTOFF = 0.5  # receivers are grouped in cubes of this many cut-off radii
+
+
+@dataclass(frozen=True, eq=False)
+class DipoleMaterial:
+    """Reduced scattering and absorption coefficients of a translucent material.
+
+    ===================  ==========  ==============================================
+    Field                Shape       Meaning
+    ===================  ==========  ==============================================
+    ``sigma_s_prime``    (3,)        reduced scattering coefficient σs' (mm⁻¹), > 0
+    ``sigma_a``          (3,)        absorption coefficient σa (mm⁻¹), >= 0
+    ``eta``              scalar      relative index of refraction (medium / outside), > 0
+    ===================  ==========  ==============================================
+
+    Arrays are stored as read-only float64. Derived quantities (per channel, shape (3,)) follow
+    Jensen et al. 2001; equality is identity (``eq=False``), as arrays do not compare to a bool.
+    """
+
+    sigma_s_prime: np.ndarray
+    sigma_a: np.ndarray
+    eta: float
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_s_prime", "sigma_a"):
+            value = np.array(getattr(self, name), dtype=np.float64)
+            if value.shape != (3,):
+                raise ValueError(f"DipoleMaterial.{name}: expected shape (3,), got {value.shape}")
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"DipoleMaterial.{name}: non-finite value {value}")
+            value.flags.writeable = False
+            object.__setattr__(self, name, value)
+        if np.any(self.sigma_s_prime <= 0):
+            raise ValueError(f"DipoleMaterial.sigma_s_prime: must be > 0, got {self.sigma_s_prime}")
+        if np.any(self.sigma_a < 0):
+            raise ValueError(f"DipoleMaterial.sigma_a: must be >= 0, got {self.sigma_a}")
+        eta = float(self.eta)
+        if not (np.isfinite(eta) and eta > 0):
+            raise ValueError(f"DipoleMaterial.eta: must be finite and > 0, got {self.eta}")
+        object.__setattr__(self, "eta", eta)
+
+    @property
+    def sigma_t_prime(self) -> np.ndarray:
+        """Reduced extinction coefficient σt' = σa + σs' (mm⁻¹), (3,)."""
+        return self.sigma_a + self.sigma_s_prime
+
+    @property
+    def alpha_prime(self) -> np.ndarray:
+        """Reduced albedo α' = σs' / σt', (3,)."""
+        return self.sigma_s_prime / self.sigma_t_prime
+
+    @property
+    def sigma_tr(self) -> np.ndarray:
+        """Effective transport coefficient σtr = √(3 σa σt') (mm⁻¹), (3,); 1/σtr is the
+        diffusion length."""
+        return np.sqrt(3.0 * self.sigma_a * self.sigma_t_prime)
+
+    @property
+    def f_dr(self) -> float:
+        """Diffuse Fresnel reflectance F_dr(η) (Egan and Hilgeman's polynomial fit)."""
+        eta = self.eta
+        return -1.440 / eta**2 + 0.710 / eta + 0.668 + 0.0636 * eta
+
+    @property
+    def A(self) -> float:  # noqa: N802 -- the paper's name
+        """Boundary mismatch term A = (1 + F_dr) / (1 − F_dr)."""
+        return (1.0 + self.f_dr) / (1.0 - self.f_dr)
+
+    @property
+    def z_r(self) -> np.ndarray:
+        """Depth of the real point source below the surface, 1/σt' (mm), (3,)."""
+        return 1.0 / self.sigma_t_prime
+
+    @property
+    def z_v(self) -> np.ndarray:
+        """Height of the virtual (negative) source above the surface, z_r (1 + 4A/3) (mm), (3,)."""
+        return self.z_r * (1.0 + 4.0 * self.A / 3.0)
+
+    def diffuse_reflectance(self) -> np.ndarray:
+        """Total diffuse reflectance R_d,total = ∫ R_d(r) 2πr dr per channel, (3,), closed form
+        (α'/2)(1 + e^{−(4/3) A √(3(1−α'))}) e^{−√(3(1−α'))}."""
+        alpha = self.alpha_prime
+        s = np.sqrt(3.0 * (1.0 - alpha))
+        return 0.5 * alpha * (1.0 + np.exp(-4.0 / 3.0 * self.A * s)) * np.exp(-s)
+
+
+def _m(sigma_s_prime, sigma_a, eta) -> DipoleMaterial:
+    return DipoleMaterial(np.array(sigma_s_prime), np.array(sigma_a), eta)
+
+
+#: Jensen et al. 2001, Figure 5: measured σs', σa (mm⁻¹, R G B) and η. Keys are lower-case.
+MATERIALS: dict[str, DipoleMaterial] = {
+    "apple": _m([2.29, 2.39, 1.97], [0.0030, 0.0034, 0.046], 1.3),
+    "chicken1": _m([0.15, 0.21, 0.38], [0.015, 0.077, 0.19], 1.3),
+    "chicken2": _m([0.19, 0.25, 0.32], [0.018, 0.088, 0.20], 1.3),
+    "cream": _m([7.38, 5.47, 3.15], [0.0002, 0.0028, 0.0163], 1.3),
+    "ketchup": _m([0.18, 0.07, 0.03], [0.061, 0.97, 1.45], 1.3),
+    "marble": _m([2.19, 2.62, 3.00], [0.0021, 0.0041, 0.0071], 1.5),
+    "potato": _m([0.68, 0.70, 0.55], [0.0024, 0.0090, 0.12], 1.3),
+    "skimmilk": _m([0.70, 1.22, 1.90], [0.0014, 0.0025, 0.0142], 1.3),
+    "skin1": _m([0.74, 0.88, 1.01], [0.032, 0.17, 0.48], 1.3),
+    "skin2": _m([1.09, 1.59, 1.79], [0.013, 0.070, 0.145], 1.3),
+    "spectralon": _m([11.6, 20.4, 14.9], [0.0, 0.0, 0.0], 1.3),
+    "wholemilk": _m([2.55, 3.21, 3.77], [0.0011, 0.0024, 0.014], 1.3),
+}
+
+
+def material(name: str) -> DipoleMaterial:
+    """The measured material ``name`` from :data:`MATERIALS` (case-insensitive).
+
+    Raises ``KeyError`` naming the known materials and the nearest match.
+    """
+    key = str(name).strip().lower()
+    if key in MATERIALS:
+        return MATERIALS[key]
+    names = sorted(MATERIALS)
+    close = difflib.get_close_matches(key, names, n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    raise KeyError(f"unknown dipole material {name!r}{hint} Known: {', '.join(names)}")
+
+
+def rd(material: DipoleMaterial, r, mm_per_unit: float = 1.0) -> np.ndarray:
+    """Dipole diffuse reflectance profile R_d(r) per channel (mm⁻²).
+
+    ``r``: distances, shape (N,) (any shape S), in scene units times ``mm_per_unit`` (mm by
+    default); must be >= 0, non-finite values give NaN. Returns shape (N, 3) (S + (3,)) float64.
+    """
+    r = np.asarray(r, dtype=np.float64) * float(mm_per_unit)
+    if np.any(r < 0):
+        raise ValueError("rd: distances r must be >= 0")
+    return np.moveaxis(_rd_r2(material, r * r), 0, -1)
+
+
+def fresnel_transmittance(cos_theta, eta: float) -> np.ndarray:
+    """Unpolarised Fresnel transmittance 1 − F_r(θ) at a smooth boundary into a medium of relative
+    index ``eta`` (medium / outside).
+
+    The exact dielectric Fresnel equations (average of s and p reflectance), not Schlick's
+    approximation: the dipole's F_dr fit is an integral of the same exact reflectance, so using it
+    for both the incoming term F_t(η, ω_i) and the outgoing F_t(η, ω_o) keeps them consistent. By
+    reciprocity the value is the same seen from either side for the matching pair of angles; here
+    ``cos_theta`` is the cosine on the side of the outside medium. Values <= 0 (light from below
+    the surface) give 0; values are clipped to 1 above; NaN stays NaN. ``eta < 1`` gives total
+    internal reflection (0) past the critical angle. Shape of ``cos_theta`` is kept.
+    """
+    eta = float(eta)
+    if not (np.isfinite(eta) and eta > 0):
+        raise ValueError(f"fresnel_transmittance: eta must be finite and > 0, got {eta}")
+    cos_i = np.asarray(cos_theta, dtype=np.float64)
+    nan = np.isnan(cos_i)
+    c = np.clip(np.nan_to_num(cos_i, nan=1.0), 0.0, 1.0)
+    sin_t2 = (1.0 - c * c) / (eta * eta)
+    tir = sin_t2 >= 1.0
+    cos_t = np.sqrt(np.maximum(1.0 - sin_t2, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r_s = (c - eta * cos_t) / (c + eta * cos_t)
+        r_p = (eta * c - cos_t) / (eta * c + cos_t)
+        reflect = 0.5 * (r_s * r_s + r_p * r_p)
+    reflect = np.where(tir | (c <= 0.0), 1.0, reflect)
+    out = 1.0 - reflect
+    return np.where(nan, np.nan, out)
+
+
+def tail_reflectance(material: DipoleMaterial, r, mm_per_unit: float = 1.0) -> np.ndarray:
+    """The share of R_d,total that leaves beyond distance ``r``: ∫_r^∞ R_d(s) 2πs ds per channel.
+
+    Closed form: with d dd = s ds each dipole term integrates to z e^{−σtr d} / d, so the tail is
+    (α'/2) [z_r e^{−σtr d_r} / d_r + z_v e^{−σtr d_v} / d_v]; at r = 0 it is R_d,total. ``r``
+    shape S (mm after ``mm_per_unit``, >= 0) gives S + (3,).
+    """
+    r = np.asarray(r, dtype=np.float64) * float(mm_per_unit)
+    if np.any(r < 0):
+        raise ValueError("tail_reflectance: distances r must be >= 0")
+    return np.moveaxis(np.stack([_tail_channel(material, c, r * r) for c in range(3)]), 0, -1)
+
+
+def cutoff_radius(
+    material: DipoleMaterial, tolerance: float = 1e-4, criterion: str = "value"
+) -> float:
+    """Distance (mm) beyond which the dipole is negligible in every channel.
+
+    ``criterion="value"`` (default): R_d(r) < ``tolerance`` · R_d(0). ``criterion="energy"``: the
+    tail beyond r (:func:`tail_reflectance`) < ``tolerance`` · R_d,total. Both decrease
+    monotonically in r, so this is the largest of the per-channel roots (the slowest-decaying
+    channel decides).
+
+    The value criterion bounds the profile, not its energy, and R_d(0) ~ 1/z_r² is a sharp peak:
+    at 1e-4 the share of R_d,total left out beyond the radius is 0.3 % (skin1 red) to 3 % (cream
+    red) and 7 % (spectralon, no absorption). Use ``criterion="energy"`` to bound that share.
+    """
+    tolerance = float(tolerance)
+    if not (0.0 < tolerance < 1.0):
+        raise ValueError(f"cutoff_radius: tolerance must be in (0, 1), got {tolerance}")
+    if criterion == "value":
+        profile = _rd_channel
+    elif criterion == "energy":
+        profile = _tail_channel
+    else:
+        raise ValueError(f"cutoff_radius: criterion must be 'value' or 'energy', got {criterion!r}")
+    radius = 0.0
+    for c in range(3):
+        level = np.log(tolerance * profile(material, c, 0.0))
+
+        def excess(r: float, c=c, level=level) -> float:
+            return float(np.log(profile(material, c, r * r)) - level)
+
+        hi = float(material.z_v[c])
+        while excess(hi) > 0.0:
+            hi *= 2.0
+        radius = max(radius, brentq(excess, 0.0, hi, xtol=1e-12, rtol=1e-10))
+    return radius
+
+
+def scatter_sum(
+    positions,
+    areas,
+    irradiance,
+    material: DipoleMaterial,
+    cutoff: float | None = None,
+    exact: bool = False,
+    *,
+    receivers=None,
+    mm_per_unit: float = 1.0,
+) -> np.ndarray:
+    """Exit transfer t_o(x_o) = Σ_i R_d(|x_o − x_i|) A_i E(x_i), per channel and coefficient.
+
+    ===============  ==================  ==================================================
+    Argument         Shape               Meaning
+    ===============  ==================  ==================================================
+    ``positions``    (N, 3)              irradiance sample points x_i (scene units)
+    ``areas``        (N,)                surface area A_i each sample stands for (units²)
+    ``irradiance``   (N, C, K)           irradiance transfer E(x_i), C = 3 channels, K coeffs
+    ``material``     DipoleMaterial      the medium (coefficients per mm)
+    ``cutoff``       float or None       sum only over |x_o − x_i| < cutoff (mm); default
+                                         :func:`cutoff_radius` (1e-4 of R_d(0))
+    ``exact``        bool (False)        full O(N·M) sum in chunks, no cut-off
+    ``receivers``    (M, 3) or None      exit points x_o (scene units); default the samples
+    ``mm_per_unit``  float (1.0)         length scale: millimetres per scene unit
+    ===============  ==================  ==================================================
+
+    Returns ``(M, 3, K)`` float64 (M = N without ``receivers``). The sum over samples is a
+    quadrature of ∫ R_d(|x_o − x|) E(x) dA(x), normalised so that a uniform E = 1 on a large flat
+    slab gives R_d,total (see the module docstring). With a cut-off the samples are found with a
+    k-d tree (scipy.spatial.cKDTree): receivers are grouped in cubes of half the cut-off and each
+    cube gathers the samples within cut-off + its radius, then sums a dense masked block, so no
+    all-pairs work is done. Self-pairs (x_o = x_i) are included with R_d(0).
+    """
+    scale = float(mm_per_unit)
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"scatter_sum: mm_per_unit must be finite and > 0, got {mm_per_unit}")
+    points = np.asarray(positions, dtype=np.float64) * scale
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"scatter_sum: positions must be (N, 3), got {points.shape}")
+    n = len(points)
+    weights = np.asarray(areas, dtype=np.float64) * scale**2
+    if weights.shape != (n,):
+        raise ValueError(f"scatter_sum: areas must be ({n},), got {weights.shape}")
+    values = np.asarray(irradiance, dtype=np.float64)
+    if values.ndim != 3 or values.shape[:2] != (n, 3):
+        raise ValueError(f"scatter_sum: irradiance must be ({n}, 3, K), got {values.shape}")
+    if receivers is None:
+        targets = points
+    else:
+        targets = np.asarray(receivers, dtype=np.float64) * scale
+        if targets.ndim != 2 or targets.shape[1] != 3:
+            raise ValueError(f"scatter_sum: receivers must be (M, 3), got {targets.shape}")
+    if not (np.all(np.isfinite(points)) and np.all(np.isfinite(targets))):
+        raise ValueError("scatter_sum: positions and receivers must be finite")
+    k = values.shape[2]
+    out = np.zeros((len(targets), 3, k))
+    if n == 0 or len(targets) == 0:
+        return out
+    # Area-weighted irradiance per channel, (3, N, K), contiguous for the block products.
+    weighted = np.ascontiguousarray(np.moveaxis(values * weights[:, None, None], 1, 0))
+
+    if exact:
+        rows = max(1, _BLOCK_PAIRS // n)
+        for start in range(0, len(targets), rows):
+            block = slice(start, start + rows)
+            out[block] = _block_sum(material, targets[block], points, weighted, None)
+        return out
+
+    if cutoff is None:
+        cutoff = cutoff_radius(material)
+    cutoff = float(cutoff)
+    if not (np.isfinite(cutoff) and cutoff > 0):
+        raise ValueError(f"scatter_sum: cutoff must be finite and > 0 (mm), got {cutoff}")
+    tree = cKDTree(points)
+    cell = _CELL_PER_CUTOFF * cutoff
+    keys = np.floor((targets - targets.min(axis=0)) / cell).astype(np.int64)
+    _, group, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    order = np.argsort(group.ravel(), kind="stable")
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    pairs = 0
+    for g in range(len(counts)):
+        members = order[starts[g] : starts[g + 1]]
+        centre = targets[members].mean(axis=0)
+        spread = np.sqrt(np.max(np.sum((targets[members] - centre) ** 2, axis=1)))
+        near = np.asarray(tree.query_ball_point(centre, cutoff + spread), dtype=np.int64)
+        if near.size == 0:
+            continue
+        rows = max(1, _BLOCK_PAIRS // near.size)
+        for start in range(0, members.size, rows):
+            chunk = members[start : start + rows]
+            out[chunk] = _block_sum(
+                material, targets[chunk], points[near], weighted[:, near], cutoff
+            )
+        pairs += members.size * near.size
+    log.debug(
+        "scatter_sum: %d receivers, %d samples, cutoff %.4g mm, %d groups, %.3g pairs/receiver",
+        len(targets),
+        n,
+        cutoff,
+        len(counts),
+        pairs / len(targets),
+    )
+    return out
+
+
+def _block_sum(
+    material: DipoleMaterial,
+    targets: np.ndarray,
+    points: np.ndarray,
+    weighted: np.ndarray,
+    cutoff: float | None,
+) -> np.ndarray:
+    """Σ_i R_d(|x_o − x_i|) w_i for a dense block: targets (m, 3), points (n, 3),
+    weighted (3, n, K) → (m, 3, K). Pairs at distance >= cutoff are dropped."""
+    origin = targets.mean(axis=0)  # centre first: |q|² + |p|² − 2 q·p then loses little
+    q = targets - origin
+    p = points - origin
+    r2 = np.sum(q * q, axis=1)[:, None] + np.sum(p * p, axis=1)[None, :] - 2.0 * (q @ p.T)
+    np.maximum(r2, 0.0, out=r2)
+    keep = None if cutoff is None else r2 < cutoff * cutoff
+    out = np.empty((len(targets), 3, weighted.shape[2]))
+    for c in range(3):
+        kernel = _rd_channel(material, c, r2)
+        if keep is not None:
+            kernel *= keep
+        out[:, c, :] = kernel @ weighted[c]
+    return out
+
+
+def _rd_channel(material: DipoleMaterial, c: int, r2):
+    """R_d of channel ``c`` at squared distances ``r2`` (mm²), same shape."""
+    r2 = np.asarray(r2, dtype=np.float64)
+    shape = r2.shape
+    r2 = r2.reshape(-1)  # in-place ufuncs need arrays, not 0-d scalars
+    sigma_tr = material.sigma_tr[c]
+    total = None
+    for z in (material.z_r[c], material.z_v[c]):
+        d2 = r2 + z * z  # one pole term z (σtr d + 1) e^{−σtr d} / d³, in place
+        d = np.sqrt(d2)
+        term = np.multiply(d, -sigma_tr)
+        np.exp(term, out=term)
+        d *= sigma_tr
+        d += 1.0
+        term *= d
+        d -= 1.0
+        d *= d2  # σtr d³
+        if sigma_tr > 0:
+            term *= z * sigma_tr
+            term /= d
+        else:
+            term *= z
+            term /= d2 * np.sqrt(d2)
+        total = term if total is None else total + term
+    return (material.alpha_prime[c] / (4.0 * np.pi) * total).reshape(shape)
+
+
+def _tail_channel(material: DipoleMaterial, c: int, r2):
+    """∫_r^∞ R_d 2πs ds of channel ``c`` at squared distances ``r2`` (mm²), same shape."""
+    sigma_tr = material.sigma_tr[c]
+    z_r = material.z_r[c]
+    z_v = material.z_v[c]
+    d_r = np.sqrt(r2 + z_r * z_r)
+    d_v = np.sqrt(r2 + z_v * z_v)
+    real = z_r * np.exp(-sigma_tr * d_r) / d_r
+    virtual = z_v * np.exp(-sigma_tr * d_v) / d_v
+    return 0.5 * material.alpha_prime[c] * (real + virtual)
+
+
+def _rd_r2(material: DipoleMaterial, r2: np.ndarray) -> np.ndarray:
+    """R_d for all channels at squared distances ``r2`` (mm²): shape (3,) + r2.shape."""
+    return np.stack([_rd_channel(material, c, r2) for c in range(3)])
