@@ -128,7 +128,7 @@ def texel_samples(obj: SceneObject, material: PrtMaterial) -> SurfaceSamples:
     samples, vmap, faces = layout.texels, layout.vmap, layout.faces
     world = transform_points(obj.world_from_object, mesh.vertices)
     positions = texel.interpolate(world[vmap], faces, samples)
-    normals = _interpolated_normals(world_normals(obj)[vmap], faces, samples)
+    normals = texel.interpolate_normals(world_normals(obj)[vmap], faces, samples, vanishing="zero")
     if material.ws_normals is not None:
         tex = _texture(obj, material, material.ws_normals, "normal", "WSNormals")
         coverage = None
@@ -241,12 +241,6 @@ def _require_surface(obj: SceneObject, material: PrtMaterial) -> None:
             file=mesh.source,
             field="faces",
         )
-
-
-def _interpolated_normals(normals: np.ndarray, faces: np.ndarray, samples) -> np.ndarray:
-    mixed = texel.interpolate(normals, faces, samples)
-    length = np.linalg.norm(mixed, axis=1, keepdims=True)
-    return np.divide(mixed, length, out=np.zeros_like(mixed), where=length > 1e-12)
 
 
 def _require_uvs(obj: SceneObject, material: PrtMaterial, option: str) -> np.ndarray:

@@ -260,15 +260,19 @@ def interpolate(values: ArrayLike, faces: ArrayLike, samples: TexelSamples) -> n
 
 
 def interpolate_normals(
-    normals: ArrayLike, faces: ArrayLike, samples: TexelSamples
+    normals: ArrayLike, faces: ArrayLike, samples: TexelSamples, vanishing: str = "raise"
 ) -> NDArray[np.float64]:
     """Interpolated per-vertex ``normals (V, 3)``, renormalised to unit length: ``(T, 3)``.
 
     Raises :class:`InputError` (``field="normals"``) where the interpolated normal vanishes
-    (opposite vertex normals), naming the first such texel.
+    (opposite vertex normals), naming the first such texel; with ``vanishing="zero"`` such
+    texels (length below 1e-12) get the zero vector instead, for callers that treat a zero
+    normal as "no transfer".
     """
     n = interpolate(np.asarray(normals, dtype=np.float64), faces, samples)
     length = np.linalg.norm(n, axis=-1, keepdims=True)
+    if vanishing == "zero":
+        return np.divide(n, length, out=np.zeros_like(n), where=length > 1e-12)
     bad = ~(length[:, 0] > 0.0) | ~np.isfinite(length[:, 0])
     if bad.any():
         t = int(np.flatnonzero(bad)[0])
