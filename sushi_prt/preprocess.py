@@ -44,11 +44,17 @@ Progress = Callable[[int, int], None]  # (points done, points total)
 class BakeResult:
     """Transfer sets of a bake, by (object name, PRT material index)."""
 
-    def __init__(self, sets: list[store.TransferSet], meta: dict, seconds: dict | None = None):
+    def __init__(
+        self,
+        sets: list[store.TransferSet],
+        meta: dict,
+        seconds: dict | None = None,
+        reused: list[int] | None = None,
+    ):
         self.sets = {(ts.object, ts.prt_index): ts for ts in sets}
         self.meta = meta
         self.seconds: dict[tuple[str, int], float] = seconds or {}  # wall-clock (not saved)
-        self.reused: list[int] = []  # PRT indices taken from an earlier bake
+        self.reused: list[int] = reused or []  # PRT indices taken from an earlier bake
 
     def transfer(self, name: str, index: int = 0) -> np.ndarray:
         """``(V, C, order**2) float32`` transfer of object ``name`` for PRT material ``index``."""
@@ -192,8 +198,8 @@ def bake(
                 store.TransferSet(obj.name, plan.prt_index, transfer, meta, _layout_arrays(layout))
             )
     sets.sort(key=lambda ts: (ts.prt_index, list(scene.objects).index(ts.object)))
-    result = BakeResult(sets, {"seed": seed, "scene": scene.name, "versions": versions}, seconds)
-    result.reused = reused
+    meta = {"seed": seed, "scene": scene.name, "versions": versions}
+    result = BakeResult(sets, meta, seconds, reused)
     if out is not None:
         result.save(out)
     return result
