@@ -3,14 +3,15 @@
 The classical dipole diffusion approximation: a translucent, homogeneous, semi-infinite medium
 turns light entering at ``x_i`` into light leaving at ``x_o`` with the diffuse reflectance profile
 ``R_d(r)``, ``r = |x_o - x_i|``. For PRT the irradiance transfer ``t_E(x_i)`` (SH coefficients of
-the incoming light weighted by Fresnel transmittance and the cosine, see
-:func:`fresnel_transmittance`) is baked at dense surface samples, then scattered to the exit
-points with :func:`scatter_sum`::
+the incoming light weighted by the Fresnel transmittance of the smooth boundary and the cosine,
+divided by π like all transfer: :mod:`sushi_prt.transfer`) is baked at the surface samples, then
+scattered to the exit points with :func:`scatter_sum`::
 
-    t_o(x_o) = sum_i R_d(|x_o - x_i|) A_i t_E(x_i)
+    T(x_o) = sum_i K(|x_o - x_i|, A_i) t_E(x_i)          K ~ R_d(r) A_i  (area_kernel)
 
-per colour channel. The outgoing radiance is ``F_t(eta, w_o) / pi * t_o``; that last factor is the
-caller's.
+per colour channel. The irradiance is E = π L·t_E and the radiant exitance B = Σ K E, so the
+outgoing radiance is L_o = F_t(η, n·ω_o) B / π = F_t(η, n·ω_o) (L·T): the outgoing Fresnel
+factor depends on the view and is applied where shading knows it (:mod:`sushi_prt.transfer`).
 
 Units. Coefficients are per millimetre, as in the published table (:data:`MATERIALS`); ``R_d`` is
 per mm², distances are mm and areas mm², so ``R_d * A`` is dimensionless. Geometry given in scene
@@ -23,16 +24,15 @@ Arrays: distances ``r (N,)`` (any shape works) give ``R_d (N, 3)``; samples ``po
 per channel (index ``l*l + l + m``, not touched here); exit transfer ``(M, 3, K)``.
 
 Normalisation. ``R_d`` integrates to the total diffuse reflectance,
-``int_0^inf R_d(r) 2 pi r dr = R_d,total`` (:meth:`DipoleMaterial.diffuse_reflectance`). So for a
-large flat slab lit by a uniform irradiance ``E = 1``, sampled densely with area weights ``A_i``,
-``scatter_sum`` at a point far from the edges gives ``sum_i R_d A_i ~ R_d,total``: the exit
-transfer is the fraction of the irradiance that re-emerges, and ``scatter_sum`` is a quadrature of
-that integral (the sample at ``x_o`` itself contributes ``R_d(0) A_o``; samples must be dense
-compared with ``z_r = 1/sigma_t'``, where the profile peaks, for the quadrature to hold).
+``int_0^inf R_d(r) 2 pi r dr = R_d,total`` (:meth:`DipoleMaterial.diffuse_reflectance`), and the
+weights K are R_d integrated over each sample's area (:func:`area_kernel`). So for a large flat
+slab under a uniform irradiance E = 1, ``scatter_sum`` at a point far from the edges gives
+``Σ_i K_i = R_d,total`` (within 2 % at any sample spacing, and to the quadrature's accuracy for
+dense samples): the exit transfer is the fraction of the irradiance that re-emerges.
 
 Public names: :class:`DipoleMaterial`, :data:`MATERIALS`, :func:`material`, :func:`rd`,
-:func:`fresnel_transmittance`, :func:`tail_reflectance`, :func:`cutoff_radius`,
-:func:`scatter_sum`.
+:func:`fresnel_transmittance`, :func:`tail_reflectance`, :func:`disc_reflectance`,
+:func:`area_kernel`, :func:`cutoff_radius`, :func:`scatter_sum`.
 
 References: H. W. Jensen, S. R. Marschner, M. Levoy, P. Hanrahan, "A Practical Model for
 Subsurface Light Transport", SIGGRAPH 2001 (formulas and Figure 5's coefficients); H. W. Jensen,
@@ -52,7 +52,9 @@ from scipy.spatial import cKDTree
 __all__ = [
     "MATERIALS",
     "DipoleMaterial",
+    "area_kernel",
     "cutoff_radius",
+    "disc_reflectance",
     "fresnel_transmittance",
     "material",
     "rd",
@@ -240,18 +242,18 @@ def tail_reflectance(material: DipoleMaterial, r, mm_per_unit: float = 1.0) -> n
 
 
 def cutoff_radius(
-    material: DipoleMaterial, tolerance: float = 1e-4, criterion: str = "value"
+    material: DipoleMaterial, tolerance: float = 1e-3, criterion: str = "energy"
 ) -> float:
     """Distance (mm) beyond which the dipole is negligible in every channel.
 
-    ``criterion="value"`` (default): R_d(r) < ``tolerance`` · R_d(0). ``criterion="energy"``: the
-    tail beyond r (:func:`tail_reflectance`) < ``tolerance`` · R_d,total. Both decrease
-    monotonically in r, so this is the largest of the per-channel roots (the slowest-decaying
-    channel decides).
+    ``criterion="energy"`` (default): the tail beyond r (:func:`tail_reflectance`) <
+    ``tolerance`` · R_d,total, so at most that share of the re-emerging light is left out.
+    ``criterion="value"``: R_d(r) < ``tolerance`` · R_d(0). Both decrease monotonically in r, so
+    this is the largest of the per-channel roots (the slowest-decaying channel decides).
 
     The value criterion bounds the profile, not its energy, and R_d(0) ~ 1/z_r² is a sharp peak:
     at 1e-4 the share of R_d,total left out beyond the radius is 0.3 % (skin1 red) to 3 % (cream
-    red) and 7 % (spectralon, no absorption). Use ``criterion="energy"`` to bound that share.
+    red) and 7 % (spectralon, no absorption); hence the energy default.
     """
     tolerance = float(tolerance)
     if not (0.0 < tolerance < 1.0):
@@ -297,7 +299,7 @@ def scatter_sum(
     ``irradiance``   (N, C, K)           irradiance transfer E(x_i), C = 3 channels, K coeffs
     ``material``     DipoleMaterial      the medium (coefficients per mm)
     ``cutoff``       float or None       sum only over |x_o − x_i| < cutoff (mm); default
-                                         :func:`cutoff_radius` (1e-4 of R_d(0))
+                                         :func:`cutoff_radius` (tail < 1e-3 R_d,total)
     ``exact``        bool (False)        full O(N·M) sum in chunks, no cut-off
     ``receivers``    (M, 3) or None      exit points x_o (scene units); default the samples
     ``mm_per_unit``  float (1.0)         length scale: millimetres per scene unit
@@ -308,7 +310,14 @@ def scatter_sum(
     slab gives R_d,total (see the module docstring). With a cut-off the samples are found with a
     k-d tree (scipy.spatial.cKDTree): receivers are grouped in cubes of half the cut-off and each
     cube gathers the samples within cut-off + its radius, then sums a dense masked block, so no
-    all-pairs work is done. Self-pairs (x_o = x_i) are included with R_d(0).
+    all-pairs work is done.
+
+    The weights are :func:`area_kernel`, R_d integrated over each sample's area (not the point
+    rule R_d(r) A_i): R_d peaks within z_r of the source, far below the spacing of ordinary
+    meshes, where the point rule overshoots without bound (marble at 10 mm spacing: ×40 on a
+    slab). With it a uniformly lit slab comes out within 2 % of R_d,total at any spacing, from
+    far below the diffusion length 1/σtr (the quadrature) to far above it (the local limit, a
+    diffuse surface of albedo R_d,total); see ``tests/test_dipole.py``.
     """
     scale = float(mm_per_unit)
     if not (np.isfinite(scale) and scale > 0):
@@ -335,14 +344,18 @@ def scatter_sum(
     out = np.zeros((len(targets), 3, k))
     if n == 0 or len(targets) == 0:
         return out
-    # Area-weighted irradiance per channel, (3, N, K), contiguous for the block products.
-    weighted = np.ascontiguousarray(np.moveaxis(values * weights[:, None, None], 1, 0))
+    # Irradiance per channel, (3, N, K), contiguous for the block products; the areas enter
+    # through the kernel as disc radii.
+    weighted = np.ascontiguousarray(np.moveaxis(values, 1, 0))
+    if np.any(weights < 0) or not np.all(np.isfinite(weights)):
+        raise ValueError("scatter_sum: areas must be finite and >= 0")
+    rho = np.sqrt(weights / np.pi)
 
     if exact:
         rows = max(1, _BLOCK_PAIRS // n)
         for start in range(0, len(targets), rows):
             block = slice(start, start + rows)
-            out[block] = _block_sum(material, targets[block], points, weighted, None)
+            out[block] = _block_sum(material, targets[block], points, rho, weighted, None)
         return out
 
     if cutoff is None:
@@ -368,7 +381,7 @@ def scatter_sum(
         for start in range(0, members.size, rows):
             chunk = members[start : start + rows]
             out[chunk] = _block_sum(
-                material, targets[chunk], points[near], weighted[:, near], cutoff
+                material, targets[chunk], points[near], rho[near], weighted[:, near], cutoff
             )
         pairs += members.size * near.size
     log.debug(
@@ -382,24 +395,74 @@ def scatter_sum(
     return out
 
 
+def disc_reflectance(material: DipoleMaterial, radius, mm_per_unit: float = 1.0) -> np.ndarray:
+    """∫_0^ρ R_d(r) 2πr dr = R_d,total − tail(ρ): the light re-emerging within ``radius`` ρ of
+    the entry point, per channel. ``radius`` shape S (mm after ``mm_per_unit``) gives S + (3,)."""
+    return material.diffuse_reflectance() - tail_reflectance(material, radius, mm_per_unit)
+
+
+def area_kernel(material: DipoleMaterial, r, areas, mm_per_unit: float = 1.0) -> np.ndarray:
+    """R_d integrated over the area A of a sample at distance r: the weight of one (exit point,
+    sample) pair, per channel. This is the normalisation of :func:`scatter_sum`.
+
+    The sample stands for a disc of radius ρ = √(A/π); the weight is A times the mean of R_d
+    over the annulus of width 2ρ around the exit point that holds the disc, which the closed form
+    D(s) = ∫_0^s R_d 2πr dr (:func:`disc_reflectance`) gives exactly::
+
+        r > ρ:  K = ρ (D(r + ρ) − D(r − ρ)) / (4 r)        → R_d(r) A   for r ≫ ρ
+        r ≤ ρ:  K = ρ² D(r + ρ) / (r + ρ)²                 → D(ρ)       at r = 0
+
+    (continuous at r = ρ). ``r`` and ``areas`` broadcast to a shape S (scene units and units²,
+    times ``mm_per_unit`` and its square); returns S + (3,) float64.
+    """
+    scale = float(mm_per_unit)
+    r = np.asarray(r, dtype=np.float64) * scale
+    areas = np.asarray(areas, dtype=np.float64) * scale**2
+    if np.any(r < 0) or np.any(areas < 0):
+        raise ValueError("area_kernel: distances and areas must be >= 0")
+    r, areas = np.broadcast_arrays(r, areas)
+    return np.moveaxis(
+        np.stack([_kernel_channel(material, c, r, np.sqrt(areas / np.pi)) for c in range(3)]),
+        0,
+        -1,
+    )
+
+
+def _kernel_channel(material: DipoleMaterial, c: int, r, rho):
+    """:func:`area_kernel` of channel ``c`` at distances ``r`` (mm) for disc radii ``rho``."""
+    far = r > rho
+    inner = np.where(far, r - rho, 0.0)
+    outer = r + rho
+    # D(outer) − D(inner) = tail(inner) − tail(outer): no cancellation against R_d,total.
+    ring = _tail_channel(material, c, inner * inner) - _tail_channel(material, c, outer * outer)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        annulus = rho * ring / (4.0 * r)
+        disc = rho * rho * ring / (outer * outer)
+    out = np.where(far, annulus, disc)
+    return np.where(outer > 0, out, 0.0)  # a sample of no area at the exit point weighs nothing
+
+
 def _block_sum(
     material: DipoleMaterial,
     targets: np.ndarray,
     points: np.ndarray,
+    rho: np.ndarray,
     weighted: np.ndarray,
     cutoff: float | None,
 ) -> np.ndarray:
-    """Σ_i R_d(|x_o − x_i|) w_i for a dense block: targets (m, 3), points (n, 3),
-    weighted (3, n, K) → (m, 3, K). Pairs at distance >= cutoff are dropped."""
+    """Σ_i K(|x_o − x_i|, ρ_i) E_i for a dense block: targets (m, 3), points (n, 3), disc radii
+    rho (n,), irradiance weighted (3, n, K) → (m, 3, K). Pairs at distance >= cutoff are
+    dropped."""
     origin = targets.mean(axis=0)  # centre first: |q|² + |p|² − 2 q·p then loses little
     q = targets - origin
     p = points - origin
     r2 = np.sum(q * q, axis=1)[:, None] + np.sum(p * p, axis=1)[None, :] - 2.0 * (q @ p.T)
     np.maximum(r2, 0.0, out=r2)
     keep = None if cutoff is None else r2 < cutoff * cutoff
+    r = np.sqrt(r2)
     out = np.empty((len(targets), 3, weighted.shape[2]))
     for c in range(3):
-        kernel = _rd_channel(material, c, r2)
+        kernel = _kernel_channel(material, c, r, rho[None, :])
         if keep is not None:
             kernel *= keep
         out[:, c, :] = kernel @ weighted[c]

@@ -121,11 +121,11 @@ def test_rd_shapes_units_and_domain():
 
 def test_cutoff_radius_definitions():
     m = dipole.material("marble")
-    r_value = dipole.cutoff_radius(m)
+    r_value = dipole.cutoff_radius(m, 1e-4, criterion="value")
     ratio = dipole.rd(m, [r_value])[0] / dipole.rd(m, [0.0])[0]
     np.testing.assert_allclose(ratio.max(), 1e-4, rtol=1e-8)
     assert np.all(ratio <= 1e-4 * (1 + 1e-8))
-    r_energy = dipole.cutoff_radius(m, 1e-3, criterion="energy")
+    r_energy = dipole.cutoff_radius(m)  # default: energy, 1e-3
     share = dipole.tail_reflectance(m, r_energy) / m.diffuse_reflectance()
     np.testing.assert_allclose(share.max(), 1e-3, rtol=1e-8)
     print(f"marble: value cutoff {r_value:.3f} mm, energy(1e-3) cutoff {r_energy:.3f} mm")
@@ -173,18 +173,19 @@ def test_cutoff_sum_vs_exact_on_a_sphere():
     rng = np.random.default_rng(1)
     irradiance = rng.uniform(size=(len(points), 3, 4))
     exact = dipole.scatter_sum(points, areas, irradiance, m, exact=True)
-    default = dipole.scatter_sum(points, areas, irradiance, m)
+    r_value = dipole.cutoff_radius(m, 1e-4, criterion="value")
+    default = dipole.scatter_sum(points, areas, irradiance, m, r_value)
     r_energy = dipole.cutoff_radius(m, 1e-4, criterion="energy")
     energy = dipole.scatter_sum(points, areas, irradiance, m, r_energy)
     err_default = relative_error(default, exact)
     err_energy = relative_error(energy, exact)
     print(
-        f"30 mm sphere, skin1: relative error vs exact: default cut-off "
-        f"{dipole.cutoff_radius(m):.2f} mm {err_default:.3e}, energy cut-off {r_energy:.2f} mm "
+        f"30 mm sphere, skin1: relative error vs exact: value cut-off "
+        f"{r_value:.2f} mm {err_default:.3e}, energy cut-off {r_energy:.2f} mm "
         f"{err_energy:.3e} (tolerance {TOL['cutoff_sum']})"
     )
     assert err_energy <= TOL["cutoff_sum"], err_energy
-    assert np.all(default <= exact + 1e-12)  # positive terms: truncation only removes energy
+    assert np.all(default <= exact * (1 + 1e-8))  # positive terms: truncation only removes energy
 
 
 def test_scatter_sum_shapes_units_and_checks():
@@ -201,7 +202,7 @@ def test_scatter_sum_shapes_units_and_checks():
         dipole.scatter_sum(points, areas, irradiance[:, :, 3:4], m), out[:, :, 3:4], rtol=1e-12
     )
     some = dipole.scatter_sum(points, areas, irradiance, m, receivers=points[:7])
-    np.testing.assert_allclose(some, out[:7], rtol=1e-12)
+    np.testing.assert_allclose(some, out[:7], rtol=1e-8)  # r² rounds differently
     with pytest.raises(ValueError):
         dipole.scatter_sum(points, areas, irradiance[:, :1], m)
     with pytest.raises(ValueError):
@@ -251,3 +252,57 @@ def test_fresnel_transmittance():
         assert abs(f_avg - f_dr) <= TOL["f_dr_fit"], (f_avg, f_dr)
     # Total internal reflection for eta < 1 past the critical angle.
     assert dipole.fresnel_transmittance(0.1, 1 / 1.5) == 0.0
+
+
+def test_disc_reflectance_limits():
+    m = dipole.material("skin1")
+    np.testing.assert_allclose(dipole.disc_reflectance(m, 0.0), 0.0, atol=1e-15)
+    np.testing.assert_allclose(dipole.disc_reflectance(m, 1e4), m.diffuse_reflectance(), rtol=1e-12)
+    # Small discs: ∫ R_d 2πr dr ≈ R_d(0) π ρ².
+    rho = 1e-3 * float(m.z_r.min())
+    np.testing.assert_allclose(
+        dipole.disc_reflectance(m, rho), dipole.rd(m, [0.0])[0] * np.pi * rho**2, rtol=1e-4
+    )
+
+
+@pytest.mark.parametrize("spacing_per_length", [0.05, 0.2, 0.5, 1.0, 3.0, 30.0])
+def test_slab_any_sampling_density(spacing_per_length):
+    """The area kernel keeps a uniformly lit slab within 2 % of R_d,total at any spacing, from
+    far below the diffusion length (the quadrature) to far above it (the local limit); the
+    point rule R_d(r) A overshoots without bound as samples get coarse."""
+    m = dipole.material("marble")
+    spacing = spacing_per_length / float(m.sigma_tr.min())
+    cutoff = dipole.cutoff_radius(m, 1e-2)
+    half = int(np.ceil(1.05 * cutoff / spacing)) + 1
+    xs = spacing * np.arange(-half, half + 1)
+    x, y = np.meshgrid(xs, xs, indexing="ij")
+    points = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    areas = np.full(len(points), spacing * spacing)
+    centre = np.zeros((1, 3))
+    ones = np.ones((len(points), 3, 1))
+    got = dipole.scatter_sum(points, areas, ones, m, cutoff, receivers=centre)[0, :, 0]
+    near = np.linalg.norm(points, axis=1) < cutoff
+    point_rule = (dipole.rd(m, np.linalg.norm(points[near], axis=1)) * areas[near, None]).sum(0)
+    want = dipole.disc_reflectance(m, cutoff)  # the slab's light within the cut-off
+    print(f"spacing {spacing:.3g} mm: kernel {got}, point rule {point_rule}, want {want}")
+    np.testing.assert_allclose(got, want, rtol=0.02)
+    if spacing_per_length >= 1.0:
+        assert np.all(point_rule > 2.0 * want), point_rule
+
+
+def test_area_kernel_limits():
+    m = dipole.material("skin1")
+    area = 0.01
+    rho = np.sqrt(area / np.pi)
+    far = np.array([50 * rho, 200 * rho])
+    np.testing.assert_allclose(
+        dipole.area_kernel(m, far, area), dipole.rd(m, far) * area, rtol=2e-3
+    )
+    np.testing.assert_allclose(dipole.area_kernel(m, 0.0, area), dipole.disc_reflectance(m, rho))
+    below, above = dipole.area_kernel(m, [rho * (1 - 1e-9), rho * (1 + 1e-9)], area)
+    np.testing.assert_allclose(below, above, rtol=1e-6)  # continuous at r = ρ
+    np.testing.assert_allclose(dipole.area_kernel(m, [0.0, 1.0], 0.0), 0.0)
+    # Units: 1 scene unit = 10 mm.
+    np.testing.assert_allclose(
+        dipole.area_kernel(m, 0.05, 1e-4, mm_per_unit=10.0), dipole.area_kernel(m, 0.5, 0.01)
+    )
