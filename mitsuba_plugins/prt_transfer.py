@@ -23,6 +23,12 @@
      - int
      - 256
      - Bound on the accumulator memory of one kernel launch; points are chunked to fit.
+   * - ``eta``
+     - float
+     - 0
+     - Relative index of refraction of a smooth boundary the light enters through (SSS
+       receivers): each ray is weighted by the Fresnel transmittance F_t(η, n·s). 0: no
+       boundary (weight 1).
    * - ``sampling``
      - string
      - ``lattice``
@@ -34,6 +40,8 @@ The simulation entry point is :meth:`PrtTransferIntegrator.occluded_projection`:
 ``x_p`` with normals ``n_p`` it returns the Monte Carlo estimate of
 
     o_pi = (1/π) ∫ Y_i(s) (1 − V_p(s)) max(n_p·s, 0) ds        (P, sh_order**2)
+
+(with ``eta`` > 0 the integrand carries the Fresnel transmittance F_t(η, n_p·s) as well)
 
 i.e. the occluded part of the unoccluded transfer. The caller subtracts it from the analytic
 unoccluded transfer (a control variate, see :mod:`sushi_prt.transfer`): points whose rays all
@@ -80,12 +88,21 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         self.rays = _int_property(props, "rays", 1024, lo=1)
         self.seed = _int_property(props, "seed", 0, lo=0, hi=2**32 - 1)
         self.launch_budget_mb = _int_property(props, "launch_budget_mb", 256, lo=1)
+        self.eta = props.get("eta", 0.0)
+        if not isinstance(self.eta, (int, float)) or not (self.eta == 0 or 0 < self.eta < 1e3):
+            raise ValueError(
+                f"{PLUGIN_NAME}: parameter 'eta' must be 0 (no boundary) or a relative index of "
+                f"refraction > 0, got {self.eta!r}"
+            )
+        self.eta = float(self.eta)
         self.sampling = props.get("sampling", "lattice")
         if self.sampling not in ("lattice", "uniform"):
             raise ValueError(
                 f"{PLUGIN_NAME}: parameter 'sampling' must be 'lattice' or 'uniform', "
                 f"got {self.sampling!r}"
             )
+        if self.sampling == "uniform" and self.eta > 0:
+            raise ValueError(f"{PLUGIN_NAME}: the uniform baseline has no Fresnel weighting")
         self.rays_traced = 0  # statistics: rays traced by occluded_projection so far
 
     # ---- simulation ----------------------------------------------------------------------
@@ -127,6 +144,7 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
                 *self._lane_inputs(
                     positions[span], normals[span], point_ids[span], offsets[span], key
                 ),
+                self._eta_input(),
             )
             out[start:stop] = np.stack([np.asarray(s) for s in sums], axis=1) / self.rays
             self.rays_traced += (stop - start) * self.rays
@@ -147,9 +165,14 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
             dr.opaque(mi.UInt32, key),
         )
 
+    def _eta_input(self):
+        """The boundary's index as an opaque variable (one kernel for every η)."""
+        return dr.opaque(mi.Float, self.eta if self.eta > 0 else 1.0)
+
     @dr.syntax
-    def _launch(self, scene, position, normal, point_id, lift, n_rays, key):
+    def _launch(self, scene, position, normal, point_id, lift, n_rays, key, eta):
         n2 = self.sh_order**2
+        fresnel = self.eta > 0
         # ---- per-lane set-up: 16 lanes per point -------------------------------------------
         uniform = self.sampling == "uniform"
         lanes = _Lanes(position, normal, point_id, lift, n_rays, key, uniform)
@@ -168,6 +191,8 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
                 weight = dr.select(active & ~occluded, 2.0 * cos_theta, 0.0)
             else:
                 weight = dr.select(occluded, 1.0, 0.0)
+            if dr.hint(fresnel, mode="scalar"):  # light enters through a smooth boundary
+                weight *= 1.0 - mi.fresnel(dr.dot(ray.d, lanes.frame.n), eta)[0]
             basis = _sh_basis(ray.d, self.sh_order)
             for j in range(n2):
                 acc[j], comp[j] = _kahan_add(acc[j], comp[j], basis[j] * weight)
@@ -190,7 +215,7 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
     ) -> np.ndarray:
         """One interreflection bounce gathered at points: ``(P, K) float32``,
 
-            g_p = (1/π) ∫ T_prev(h(x_p, s)) max(n_p·s, 0) ds
+            g_p = (1/π) ∫ T_prev(h(x_p, s)) max(n_p·s, 0) ds      (× F_t(η, n_p·s) with ``eta``)
 
         estimated with the same cosine-weighted sequences as :meth:`occluded_projection` (another
         ``stream`` per bounce): each ray that hits the front of a triangle contributes the
@@ -206,14 +231,15 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
             inputs = self._lane_inputs(
                 positions[span], normals[span], point_ids[span], offsets[span], key
             )
-            sums = self._launch_gather(scene, *inputs, surface)
+            sums = self._launch_gather(scene, *inputs, self._eta_input(), surface)
             out[span] = np.stack([np.asarray(x) for x in sums], axis=1) / self.rays
             self.rays_traced += (span.stop - start) * self.rays
         return out
 
     @dr.syntax
-    def _launch_gather(self, scene, position, normal, point_id, lift, n_rays, key, surface):
+    def _launch_gather(self, scene, position, normal, point_id, lift, n_rays, key, eta, surface):
         width = surface.width
+        fresnel = self.eta > 0
         lanes = _Lanes(position, normal, point_id, lift, n_rays, key)
         n_iter = (n_rays + (LANES_PER_POINT - 1)) // LANES_PER_POINT
 
@@ -239,6 +265,9 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
             # ---- previous pass interpolated with the hit's barycentrics -------------------
             b1, b2 = pi.prim_uv.x, pi.prim_uv.y
             b0 = 1.0 - b1 - b2
+            if dr.hint(fresnel, mode="scalar"):  # the gatherer is behind a smooth boundary
+                entry = 1.0 - mi.fresnel(dr.dot(ray.d, lanes.frame.n), eta)[0]
+                b0, b1, b2 = b0 * entry, b1 * entry, b2 * entry
             base0, base1, base2 = v0 * width, v1 * width, v2 * width
             for j in range(width):
                 t0 = dr.gather(mi.Float, surface.previous, base0 + j, active_hit)

@@ -453,18 +453,21 @@ def _block_sum(
     """Σ_i K(|x_o − x_i|, ρ_i) E_i for a dense block: targets (m, 3), points (n, 3), disc radii
     rho (n,), irradiance weighted (3, n, K) → (m, 3, K). Pairs at distance >= cutoff are
     dropped."""
-    origin = targets.mean(axis=0)  # centre first: |q|² + |p|² − 2 q·p then loses little
-    q = targets - origin
-    p = points - origin
-    r2 = np.sum(q * q, axis=1)[:, None] + np.sum(p * p, axis=1)[None, :] - 2.0 * (q @ p.T)
-    np.maximum(r2, 0.0, out=r2)
-    keep = None if cutoff is None else r2 < cutoff * cutoff
-    r = np.sqrt(r2)
+    # Differences, not |q|² + |p|² − 2 q·p: the kernel has a slope at r = 0, so r must be
+    # exact for coincident points (the expansion leaves r ~ √ε |x| there).
+    r = np.zeros((len(targets), len(points)))
+    for axis in range(3):
+        d = targets[:, axis, None] - points[None, :, axis]
+        r += d * d
+    np.sqrt(r, out=r)
+    rows, cols = np.nonzero(r < cutoff) if cutoff is not None else (None, None)
     out = np.empty((len(targets), 3, weighted.shape[2]))
     for c in range(3):
-        kernel = _kernel_channel(material, c, r, rho[None, :])
-        if keep is not None:
-            kernel *= keep
+        if cutoff is None:
+            kernel = _kernel_channel(material, c, r, rho[None, :])
+        else:  # evaluate only the pairs inside the cut-off (about half of the block)
+            kernel = np.zeros_like(r)
+            kernel[rows, cols] = _kernel_channel(material, c, r[rows, cols], rho[cols])
         out[:, c, :] = kernel @ weighted[c]
     return out
 

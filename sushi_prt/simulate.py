@@ -30,11 +30,19 @@ from functools import cached_property
 
 import numpy as np
 
+from . import subsurface as sss
 from .config.header import PrtMaterial
 from .config.scene import Scene, SceneObject
+from .dipole import DipoleMaterial
+from .errors import NotSupportedYetError
 from .mesh import can_occlude, is_self_occlusion_free, transform_points
 from .samples import SurfaceSamples, texel_samples, vertex_samples
-from .transfer import albedo_channels, apply_albedo, shadowed_transfer
+from .transfer import (
+    albedo_channels,
+    diffuse_transmittance,
+    shadowed_transfer,
+    to_channels,
+)
 
 __all__ = [
     "MemberPlan",
@@ -95,6 +103,7 @@ class SimulationUnit:
     seed: int
     bounce: int = 1
     previous: np.ndarray | None = None
+    eta: float = 0.0  # > 0: rays are weighted by the Fresnel transmittance (SSS receivers)
 
     @property
     def stream(self) -> int:
@@ -112,6 +121,7 @@ class SimulationUnit:
             "normals": self.normals,
             "offsets": self.offsets,
             "point_ids": self.point_ids,
+            "eta": np.array(self.eta, dtype=np.float64),
         }
         if self.previous is not None:
             arrays["previous"] = self.previous
@@ -145,6 +155,7 @@ class SimulationUnit:
             seed,
             bounce,
             arrays["previous"] if "previous" in arrays else None,
+            float(arrays["eta"]),
         )
 
     def with_pass(self, bounce: int, previous: np.ndarray) -> SimulationUnit:
@@ -192,6 +203,7 @@ class MemberPlan:
     obj: SceneObject
     material: PrtMaterial  # its PRT material of this index (receiver or blocker)
     sets: dict[str, SamplePlan]
+    subsurface: DipoleMaterial | None = None  # SSS(1) receivers: the medium's coefficients
 
     @property
     def is_receiver(self) -> bool:
@@ -220,6 +232,7 @@ class SimulationPlan:
     sh_order: int
     channels: int
     extra: dict[str, SamplePlan] = field(default_factory=dict)  # e.g. camera-pixel samples
+    mm_per_unit: float = 1.0  # the scene's length scale (subsurface coefficients are per mm)
 
     @property
     def receivers(self) -> list[MemberPlan]:
@@ -281,6 +294,8 @@ def plan_simulation(
     plans = []
     for k, obj in enumerate(members):
         material = obj.shader.material(prt_index)
+        translucent = material.is_receiver and material.sss
+        medium = sss.dipole_material(obj, material) if translucent else None
         kinds = []
         if bounces > 1 or (material.is_receiver and not material.tex_targets):
             kinds.append("vertex")
@@ -306,10 +321,19 @@ def plan_simulation(
                 material.rays if material.is_receiver else blocker_rays,
                 seed,
                 chunk_points,
+                0.0 if medium is None else medium.eta,
             )
             sets[kind] = plan
-        plans.append(MemberPlan(obj, material, sets))
-    plan = SimulationPlan(prt_index, shapes, plans, bounces, sh_order, channels)
+        plans.append(MemberPlan(obj, material, sets, medium))
+    plan = SimulationPlan(
+        prt_index, shapes, plans, bounces, sh_order, channels, mm_per_unit=scene.mm_per_unit
+    )
+    if extra and any(m.subsurface is not None for m in plans):
+        raise NotSupportedYetError(
+            f"PRT {prt_index}: per-point transfer at extra samples (camera pixels) is not "
+            "supported yet for SSS(1) receivers (the dipole sums over a member's own surface "
+            "samples); use the baked transfer there"
+        )
     for name, samples in (extra or {}).items():
         traced = np.linalg.norm(samples.normals, axis=1) > 0.5
         plan.extra[name] = _sample_plan(
@@ -326,7 +350,9 @@ def plan_simulation(
     return plan
 
 
-def _sample_plan(samples, traced, prt_index, name, shapes, sh_order, rays, seed, chunk_points):
+def _sample_plan(
+    samples, traced, prt_index, name, shapes, sh_order, rays, seed, chunk_points, eta=0.0
+):
     """A :class:`SamplePlan` of ``samples`` with direct-pass units for the ``traced`` ones."""
     plan = SamplePlan(samples, traced)
     ids = np.flatnonzero(traced)
@@ -345,6 +371,7 @@ def _sample_plan(samples, traced, prt_index, name, shapes, sh_order, rays, seed,
                 sh_order=sh_order,
                 rays=rays,
                 seed=seed,
+                eta=eta,
             )
         )
     return plan
@@ -379,6 +406,17 @@ def simulate(
     extra = [(None, name, sp) for name, sp in plan.extra.items()]
     work = [(m, kind, sp) for m in plan.members for kind, sp in m.sets.items()] + extra
 
+    def finish(member: MemberPlan | None, sample_plan: SamplePlan, arriving, channels: int):
+        """A pass's output from the light ``arriving`` at its samples (N, C or 1, n²): ρ times
+        it, or for an SSS receiver the dipole's exit transfer tinted by ρ (the SS pass)."""
+        samples = sample_plan.samples
+        if member is None or member.subsurface is None:
+            return albedo_channels(samples.albedo, channels)[:, :, None] * arriving
+        exit_transfer = sss.scatter(
+            member.obj, samples, arriving, member.subsurface, plan.mm_per_unit
+        )
+        return to_channels(albedo_channels(samples.albedo, 3)[:, :, None] * exit_transfer, channels)
+
     passes: dict[tuple[str, str], list[np.ndarray]] = {}
     for member, kind, sample_plan in work:
         order = plan.sh_order if member is None else plan.order_of(member)
@@ -388,29 +426,39 @@ def simulate(
         occluded = np.zeros((len(samples), order * order))
         for unit, rows in sample_plan.chunks():
             occluded[rows] = execute(member, unit)
-        visibility = shadowed_transfer(samples.normals, occluded, order)
-        albedo = albedo_channels(samples.albedo, channels)
-        passes[key] = [apply_albedo(visibility, albedo)]
+        eta = None if member is None or member.subsurface is None else member.subsurface.eta
+        visibility = shadowed_transfer(samples.normals, occluded, order, eta)
+        passes[key] = [finish(member, sample_plan, visibility[:, None, :], channels)]
 
     for bounce in range(2, plan.bounces + 1):
         previous = np.concatenate(
             [
-                passes[(m.obj.name, "vertex")][-1].reshape(len(m.sets["vertex"].samples), -1)
+                _leaving(m, passes[(m.obj.name, "vertex")][-1]).reshape(
+                    len(m.sets["vertex"].samples), -1
+                )
                 for m in plan.members
             ]
         ).astype(np.float32)
         for member, kind, sample_plan in work:
             key = ("", kind) if member is None else (member.obj.name, kind)
-            albedo = albedo_channels(sample_plan.samples.albedo, plan.channels)
             gathered = np.zeros(passes[key][-1].shape)
             for unit, rows in sample_plan.chunks():
                 values = execute(member, unit.with_pass(bounce, previous))
                 gathered[rows] = values.reshape(len(unit.point_ids), plan.channels, -1)
-            passes[key].append(albedo[:, :, None] * gathered)
+            passes[key].append(finish(member, sample_plan, gathered, plan.channels))
 
     outputs = {m.obj.name: passes[(m.obj.name, m.target)] for m in plan.receivers}
     outputs.update({name: passes[("", name)] for name in plan.extra})
     return outputs, {m.obj.name: rays[m.obj.name] for m in plan.receivers}
+
+
+def _leaving(member: MemberPlan, transfer: np.ndarray) -> np.ndarray:
+    """The transfer of the light ``member`` sends to others in a bounce: its pass output, for
+    an SSS receiver times the hemispherical mean of the outgoing Fresnel factor (the gather
+    does not track the exit direction)."""
+    if member.subsurface is None:
+        return transfer
+    return diffuse_transmittance(member.subsurface.eta) * transfer
 
 
 # ---- running units locally -------------------------------------------------------------------
@@ -462,7 +510,9 @@ def mitsuba_mesh(
     return mesh
 
 
-def make_integrator(sh_order: int, rays: int, seed: int, sampling: str = "lattice"):
+def make_integrator(
+    sh_order: int, rays: int, seed: int, sampling: str = "lattice", eta: float = 0.0
+):
     from .backend import mitsuba
 
     mi = mitsuba()
@@ -473,13 +523,14 @@ def make_integrator(sh_order: int, rays: int, seed: int, sampling: str = "lattic
             "rays": rays,
             "seed": seed,
             "sampling": sampling,
+            "eta": float(eta),
         }
     )
 
 
 def run_unit(unit: SimulationUnit) -> UnitResult:
     """Trace one unit on this machine."""
-    integrator = make_integrator(unit.sh_order, unit.rays, unit.seed)
+    integrator = make_integrator(unit.sh_order, unit.rays, unit.seed, eta=unit.eta)
     scene = _mitsuba_scene(unit.shapes)
     args = (scene, unit.positions, unit.normals, unit.point_ids, unit.offsets, unit.stream)
     if unit.bounce == 1:

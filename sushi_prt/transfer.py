@@ -20,12 +20,30 @@ Interreflection (``Bounces(n)``, the direct pass is bounce 1): pass k gathers th
 at the points its cosine-weighted rays hit, t⁽ᵏ⁾(x) = (ρ/π) ∫ t⁽ᵏ⁻¹⁾(h(x, s)) max(n·s, 0) ds, per
 channel; the transfer is the sum of the passes.
 
+Subsurface scattering (``SSS(1)``, :mod:`sushi_prt.subsurface`). Light enters through a smooth
+boundary of relative index η, so the direct pass of a translucent receiver computes the
+irradiance transfer with the Fresnel transmittance F_t(η, n·s) in the integrand and no ρ,
+
+    t_E,i = (1/π) ∫ Y_i(s) V(s) F_t(η, n·s) max(n·s, 0) ds
+
+(the same control variate, with the analytic part weighted by F_t: :func:`unoccluded_transfer`
+with ``eta``), and the dipole scatters it over the surface, T = Σ K t_E
+(:func:`sushi_prt.dipole.scatter_sum`). The exit radiance is F_t(η, n·ω_o) (L·T): the outgoing
+Fresnel factor depends on the view, so the transfer leaves it out and shading applies
+:func:`exit_fresnel` where it knows ω_o (per-pixel images and the report); view-independent
+outputs (relit vertex colours, and the light an SSS surface sends to others in a bounce) use
+its cosine-weighted mean over the hemisphere, :func:`diffuse_transmittance`. ``DiffuseCoef``
+tints the exit of an SSS receiver (white by default). With bounces (D3DX): direct → A,
+SS(A → B); bounce: gather B → A, SS(A → B); only the SS outputs B are summed.
+
 Public names: :data:`LUMINANCE_WEIGHTS`, :func:`unoccluded_transfer`,
 :func:`shadowed_transfer`, :func:`albedo_channels`, :func:`apply_albedo`, :func:`to_channels`,
-:func:`exit_radiance`.
+:func:`exit_radiance`, :func:`exit_fresnel`, :func:`diffuse_transmittance`.
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
@@ -35,6 +53,8 @@ __all__ = [
     "LUMINANCE_WEIGHTS",
     "albedo_channels",
     "apply_albedo",
+    "diffuse_transmittance",
+    "exit_fresnel",
     "exit_radiance",
     "shadowed_transfer",
     "to_channels",
@@ -44,8 +64,9 @@ __all__ = [
 LUMINANCE_WEIGHTS = np.array([0.2125, 0.7154, 0.0721])  # D3DX's RGB -> luminance
 
 
-def unoccluded_transfer(normals: np.ndarray, order: int) -> np.ndarray:
-    """Exact transfer of unoccluded points with ρ = 1: ``(P, order**2) float64``.
+def unoccluded_transfer(normals: np.ndarray, order: int, eta: float | None = None) -> np.ndarray:
+    """Exact transfer of unoccluded points with ρ = 1: ``(P, order**2) float64``; with ``eta``
+    the irradiance transfer through a smooth boundary of that relative index (F_t-weighted).
 
     Zero-length normals (vertices no face references) give zero transfer.
     """
@@ -53,16 +74,23 @@ def unoccluded_transfer(normals: np.ndarray, order: int) -> np.ndarray:
     valid = np.linalg.norm(normals, axis=1) > 0.5
     out = np.zeros((len(normals), order * order))
     if valid.any():
-        out[valid] = sh.clamped_cosine_projection(normals[valid], order) / np.pi
+        if eta is None:
+            out[valid] = sh.clamped_cosine_projection(normals[valid], order) / np.pi
+        else:
+            weights = _fresnel_weights(float(eta), order)[sh.degrees(order)]
+            out[valid] = sh.eval_basis(normals[valid], order) * weights / np.pi
     return out
 
 
-def shadowed_transfer(normals: np.ndarray, occluded: np.ndarray | None, order: int) -> np.ndarray:
-    """Visibility transfer (ρ = 1) ``(P, n²) float64``: unoccluded minus the occluded estimate.
+def shadowed_transfer(
+    normals: np.ndarray, occluded: np.ndarray | None, order: int, eta: float | None = None
+) -> np.ndarray:
+    """Visibility transfer (ρ = 1) ``(P, n²) float64``: unoccluded minus the occluded estimate
+    (with ``eta``: the Fresnel-weighted irradiance transfer, module docstring).
 
     ``occluded (P, n²)`` or None for points with no possible occluder.
     """
-    transfer = unoccluded_transfer(normals, order)
+    transfer = unoccluded_transfer(normals, order, eta)
     if occluded is not None:
         transfer -= np.asarray(occluded, dtype=np.float64)
     return transfer
@@ -103,3 +131,27 @@ def exit_radiance(transfer: np.ndarray, lighting: np.ndarray) -> np.ndarray:
         if transfer.shape[1] == 1
         else (np.einsum("pcn,cn->pc", transfer, lighting[:, :n2]))
     )
+
+
+def exit_fresnel(cos_out, eta: float) -> np.ndarray:
+    """F_t(η, cos θ_o): the outgoing Fresnel transmittance of an SSS receiver seen at cosine
+    ``cos_out`` to its normal (any shape; <= 0 gives 0)."""
+    from .dipole import fresnel_transmittance
+
+    return fresnel_transmittance(cos_out, eta)
+
+
+def diffuse_transmittance(eta: float) -> float:
+    """2 ∫_0^1 F_t(η, μ) μ dμ: the cosine-weighted mean of :func:`exit_fresnel` over the
+    hemisphere (1 − the boundary's external diffuse reflectance). An unoccluded SSS point under
+    L ≡ 1 has L·t_E equal to this."""
+    return float(_fresnel_weights(float(eta), 1)[0] / np.pi)
+
+
+@functools.lru_cache(maxsize=64)
+def _fresnel_weights(eta: float, order: int) -> np.ndarray:
+    from .dipole import fresnel_transmittance
+
+    weights = sh.profile_convolution_weights(lambda t: fresnel_transmittance(t, eta), order)
+    weights.flags.writeable = False
+    return weights

@@ -185,7 +185,7 @@ def test_cutoff_sum_vs_exact_on_a_sphere():
         f"{err_energy:.3e} (tolerance {TOL['cutoff_sum']})"
     )
     assert err_energy <= TOL["cutoff_sum"], err_energy
-    assert np.all(default <= exact * (1 + 1e-8))  # positive terms: truncation only removes energy
+    assert np.all(default <= exact * (1 + 1e-12))  # positive terms: truncation only removes energy
 
 
 def test_scatter_sum_shapes_units_and_checks():
@@ -202,7 +202,7 @@ def test_scatter_sum_shapes_units_and_checks():
         dipole.scatter_sum(points, areas, irradiance[:, :, 3:4], m), out[:, :, 3:4], rtol=1e-12
     )
     some = dipole.scatter_sum(points, areas, irradiance, m, receivers=points[:7])
-    np.testing.assert_allclose(some, out[:7], rtol=1e-8)  # r² rounds differently
+    np.testing.assert_allclose(some, out[:7], rtol=1e-12)
     with pytest.raises(ValueError):
         dipole.scatter_sum(points, areas, irradiance[:, :1], m)
     with pytest.raises(ValueError):

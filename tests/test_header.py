@@ -328,7 +328,7 @@ def test_header_text_round_trips(options):
 
 def test_option_names():
     assert OPTION_NAMES[:5] == ("SHOrder", "Rays", "Bounces", "SSS", "Spectral")
-    assert len(OPTION_NAMES) == 16
+    assert len(OPTION_NAMES) == 17
     assert "AbsorbtionCoef" not in OPTION_NAMES
     assert format_option(receiver("AbsorbtionCoef(1)"), "AbsorbtionCoef") == (
         "AbsorptionCoef(1.0, 1.0, 1.0)"
@@ -488,7 +488,6 @@ def test_material_index_limit():
 @pytest.mark.parametrize(
     "options, reason",
     [
-        ("SSS(1)", "SSS(1): subsurface scattering"),
         ("HighQualityCPCA(1)", "HighQualityCPCA(1): CPCA"),
         ("HighQualityCPCA(0)", "HighQualityCPCA(0): CPCA"),
         ("PCAWeightVectors(7)", "PCAWeightVectors(7): CPCA"),
@@ -513,6 +512,9 @@ def test_unsupported_features(options, reason):
         "DiffuseCoef(0.5)",
         "DiffuseCoef(VertexColor)",
         "Refraction(1.5) ScatteringCoef(1) AbsorptionCoef(1)",
+        "SSS(1) ScatteringCoef(2.19, 2.62, 3.0) AbsorbtionCoef(0.0021, 0.0041, 0.0071)",
+        "SSS(1) SSSMaterial(marble)",
+        'SSS(1) SSSMaterial("Skin1") Refraction(1.4)',
     ],
 )
 def test_supported_materials(options):
@@ -529,9 +531,9 @@ def test_unsupported_blocker_bind_frame():
 
 
 def test_unsupported_features_report_every_option_and_the_location():
-    m = receiver("Bounces(2) SSS(1) BindFrame(1)")
+    m = receiver("Bounces(2) PCAClusters(4) BindFrame(1)")
     assert [r.split(":")[0] for r in unsupported_features(m)] == [
-        "SSS(1)",
+        "PCAClusters(4)",
         "BindFrame(1)",
     ]
     with pytest.raises(NotSupportedYetError, match=rf"<string>:{HEADER_LINE}: PrtReceiver0"):
@@ -539,11 +541,28 @@ def test_unsupported_features_report_every_option_and_the_location():
 
 
 def test_ignored_options_without_sss():
-    m = receiver("Refraction(1.5) ScatteringCoef(1.19, 1.62, 2.0) AbsorbtionCoef(0.5)")
+    m = receiver(
+        "Refraction(1.5) ScatteringCoef(1.19, 1.62, 2.0) AbsorbtionCoef(0.5) SSSMaterial(apple)"
+    )
     assert ignored_options(m) == [
         "Refraction(1.5): has no effect without SSS(1)",
         "ScatteringCoef(1.19, 1.62, 2.0): has no effect without SSS(1)",
         "AbsorptionCoef(0.5, 0.5, 0.5): has no effect without SSS(1)",
+        'SSSMaterial("apple"): has no effect without SSS(1)',
     ]
     assert ignored_options(dataclasses.replace(m, sss=True)) == []
     assert ignored_options(receiver("")) == []
+
+
+def test_sss_material_by_name():
+    assert receiver("SSS(1) SSSMaterial(Marble)").sss_material == "marble"
+    assert receiver('SSS(1) SSSMaterial("ketchup")').sss_material == "ketchup"
+    with pytest.raises(HeaderError) as info:
+        receiver("SSS(1) SSSMaterial(marbel)")
+    err = info.value
+    assert err.field == "SSSMaterial" and err.suggestion == "marble", err
+    assert "unknown material 'marbel'" in str(err) and err.line == HEADER_LINE
+    with pytest.raises(HeaderError, match="not a material name"):
+        receiver("SSS(1) SSSMaterial(1.5)")
+    with pytest.raises(HeaderError, match="receivers only"):
+        parse_shader_text(shader("PrtBlocker0 SSSMaterial(marble)"))

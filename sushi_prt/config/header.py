@@ -68,13 +68,22 @@ WSNormals          string, world-space normal map                unset        ``
 Refraction         number > 0, index of refraction               1.3          ``refraction``
 ScatteringCoef     RGB >= 0, reduced scattering                  unset        ``scattering_coef``
 AbsorptionCoef     RGB >= 0                                      unset        ``absorption_coef``
+SSSMaterial        a measured material by name, e.g. ``marble``  unset        ``sss_material``
 BindFrame          integer >= 0 or string                        unset        ``bind_frame``
 =================  ===========================================  ===========  =================
 
 Aliases: ``TextureTargets`` and ``TextureTarget`` for ``TexTargets``, ``AbsorbtionCoef`` (the
 talk's spelling) for ``AbsorptionCoef``. A blocker takes only ``BindFrame`` and ``DiffuseCoef``
 (its reflectance, which interreflection bounces of its index gather; default white). Refraction,
-ScatteringCoef and AbsorptionCoef are only used with ``SSS(1)``.
+ScatteringCoef, AbsorptionCoef and SSSMaterial are only used with ``SSS(1)``.
+
+Subsurface coefficients are per millimetre (the scene declares its length scale,
+``mm_per_unit``). ``SSSMaterial(name)`` (quoted or bare, case-insensitive) takes σs', σa and η
+from Jensen et al.'s measured table (:data:`sushi_prt.dipole.MATERIALS`: apple, chicken1,
+chicken2, cream, ketchup, marble, potato, skimmilk, skin1, skin2, spectralon, wholemilk);
+ScatteringCoef, AbsorptionCoef and Refraction given beside it override its values. An
+``SSS(1)`` receiver with neither (and no ``sss_material`` in the scene file) is an error at bake
+time, located at the material.
 
 Errors are :class:`~sushi_prt.errors.HeaderError` located by file, line and column (both from 1,
 counted in the whole file; a tab is one column), with ``field`` the canonical option name where
@@ -201,6 +210,7 @@ class PrtMaterial:
     refraction: float = 1.3
     scattering_coef: RGB | None = None
     absorption_coef: RGB | None = None
+    sss_material: str | None = None
     bind_frame: int | str | None = None
     explicit: frozenset[str] = frozenset()
     line: int = field(default=0, compare=False)
@@ -335,7 +345,6 @@ class _Unsupported:
 
 # What the baker parses but does not implement yet. Delete a row when its feature lands.
 _NOT_SUPPORTED_YET: tuple[_Unsupported, ...] = (
-    _Unsupported("SSS", "subsurface scattering is not supported yet", lambda m: m.sss),
     _Unsupported("HighQualityCPCA", "CPCA compression is not supported yet"),
     _Unsupported("PCAWeightVectors", "CPCA compression is not supported yet"),
     _Unsupported("PCAClusters", "CPCA compression is not supported yet"),
@@ -343,7 +352,7 @@ _NOT_SUPPORTED_YET: tuple[_Unsupported, ...] = (
 )
 
 # Options that only subsurface scattering reads.
-_SSS_ONLY = ("Refraction", "ScatteringCoef", "AbsorptionCoef")
+_SSS_ONLY = ("Refraction", "ScatteringCoef", "AbsorptionCoef", "SSSMaterial")
 
 
 def unsupported_features(material: PrtMaterial) -> list[str]:
@@ -508,6 +517,22 @@ def _strings(args: list[_Arg], ctx: _Context) -> tuple[str, ...]:
     return tuple(_name(arg, expected) for arg in args)
 
 
+def _sss_material(args: list[_Arg], ctx: _Context) -> str:
+    from ..dipole import MATERIALS
+
+    expected = "a measured material: " + ", ".join(sorted(MATERIALS))
+    arg = _single(args, ctx, expected)
+    if arg.kind not in ("string", "word"):
+        raise _ArgError(f"{_describe(arg)} is not a material name", arg.pos, expected)
+    name = arg.text.strip().lower()
+    if name not in MATERIALS:
+        near = difflib.get_close_matches(name, list(MATERIALS), n=1)
+        raise _ArgError(
+            f"unknown material {arg.text!r}", arg.pos, expected, near[0] if near else None
+        )
+    return name
+
+
 def _bind_frame(args: list[_Arg], ctx: _Context) -> int | str:
     expected = "a frame number >= 0 or a quoted frame name"
     arg = _single(args, ctx, expected)
@@ -564,6 +589,7 @@ _OPTIONS: tuple[_Option, ...] = (
     _Option("Refraction", "refraction", _positive_number),
     _Option("ScatteringCoef", "scattering_coef", _rgb),
     _Option("AbsorptionCoef", "absorption_coef", _rgb, aliases=("AbsorbtionCoef",)),
+    _Option("SSSMaterial", "sss_material", _sss_material),
     _Option("BindFrame", "bind_frame", _bind_frame, receivers_only=False),
 )
 

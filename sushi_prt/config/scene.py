@@ -4,6 +4,7 @@ Scene file format (TOML; paths are relative to the scene file)::
 
     [scene]
     name = "hall"
+    mm_per_unit = 1000.0                 # length scale: millimetres per scene unit (default 1)
 
     [[object]]
     name = "floor"                       # unique
@@ -17,6 +18,9 @@ Scene file format (TOML; paths are relative to the scene file)::
     texel_resolution = [512, 512]        # TexTargets resolution (default 256 x 256)
     unwrap = true                        # no UVs + TexTargets: unwrap with xatlas (false: fail)
     runtime_mesh = "meshes/floor_lo.ply" # simulate on `mesh`, apply to this one (second pass)
+    sss_material = "marble"              # SSS(1) receivers: a measured material by name, which
+                                         # replaces the header's ScatteringCoef, AbsorptionCoef
+                                         # and Refraction (see sushi_prt.dipole.MATERIALS)
 
     [[light_group]]
     name = "outdoor"
@@ -33,6 +37,10 @@ Scene file format (TOML; paths are relative to the scene file)::
     up = [0, 1, 0]
     fov = 40.0                           # degrees, horizontal
     resolution = [640, 400]
+
+Subsurface coefficients are per millimetre (like the published measurements); ``mm_per_unit``
+converts scene lengths (D3DX's length scale), so the same material on a model half the size is
+twice as translucent.
 
 The world is Y-up. ``rotate_deg`` is applied as X, then Y, then Z rotation (degrees), after
 ``scale`` and before ``translate``. Errors are :class:`~sushi_prt.errors.SceneError` naming the
@@ -73,6 +81,7 @@ _OBJECT_KEYS = (
     "texel_resolution",
     "unwrap",
     "runtime_mesh",
+    "sss_material",
 )
 DEFAULT_TEXEL_RESOLUTION = (256, 256)
 _TRANSFORM_KEYS = ("translate", "rotate_deg", "scale", "matrix")
@@ -80,6 +89,7 @@ _GROUP_KEYS = ("name", "prt_indices", "window", "light")
 WINDOWS = ("none", "hann", "dering")  # per-band windowing of a light group's SH signal
 _CAMERA_KEYS = ("origin", "target", "up", "fov", "resolution")
 _TOP_KEYS = ("scene", "object", "light_group", "camera")
+_SCENE_KEYS = ("name", "mm_per_unit")
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,6 +106,7 @@ class SceneObject:
     texel_resolution: tuple[int, int] = DEFAULT_TEXEL_RESOLUTION
     unwrap: bool = True
     runtime_mesh: MeshData | None = None  # the second pass resamples results onto it
+    sss_material: str | None = None  # overrides the header's subsurface coefficients
 
 
 @dataclass(frozen=True)
@@ -126,8 +137,9 @@ class Camera:
 class Scene:
     """A PRT scene: build it with :meth:`add_object` or load a file with :meth:`load`."""
 
-    def __init__(self, name: str = "scene"):
+    def __init__(self, name: str = "scene", mm_per_unit: float = 1.0):
         self.name = name
+        self.mm_per_unit = _as_length_scale(mm_per_unit)
         self.objects: dict[str, SceneObject] = {}
         self.light_groups: list[LightGroup] = []
         self.camera: Camera | None = None
@@ -146,10 +158,12 @@ class Scene:
         texel_resolution: int | tuple[int, int] | None = None,
         unwrap: bool = True,
         runtime_mesh: str | os.PathLike | tuple | MeshData | None = None,
+        sss_material: str | None = None,
     ) -> SceneObject:
         """Add an object. ``mesh``: a PLY/OBJ path, ``(vertices, faces)`` or :class:`MeshData`;
         ``shader``: a shader path, header text (``"PrtReceiver0 SHOrder(3)"``) or a parsed
-        header; ``transform``: a 4x4 world_from_object matrix or a dict as in scene files."""
+        header; ``transform``: a 4x4 world_from_object matrix or a dict as in scene files;
+        ``sss_material``: a measured subsurface material for its SSS(1) receivers."""
         if not isinstance(name, str) or not name:
             raise SceneError(f"object name must be a non-empty string, got {name!r}", field="name")
         if name in self.objects:
@@ -165,6 +179,7 @@ class Scene:
             texel_resolution=_as_resolution(texel_resolution),
             unwrap=_as_bool(unwrap, "unwrap"),
             runtime_mesh=None if runtime_mesh is None else _as_mesh(runtime_mesh),
+            sss_material=_as_sss_material(sss_material),
         )
         for var in obj.variables:
             if var not in obj.shader.variables:
@@ -282,7 +297,11 @@ class _SceneLoader:
     def build(self, data: dict) -> Scene:
         self.check_keys(data, _TOP_KEYS, "the scene file", None, 0)
         meta = data.get("scene", {})
-        scene = Scene(name=str(meta.get("name", self.path.stem)))
+        self.check_keys(meta, _SCENE_KEYS, "[scene]", "scene", 0)
+        try:
+            scene = Scene(str(meta.get("name", self.path.stem)), meta.get("mm_per_unit", 1.0))
+        except SceneError as exc:
+            raise self.relocate(exc, "scene", 0) from exc
         scene.file = str(self.path)
         objects = data.get("object", [])
         if not isinstance(objects, list) or not objects:
@@ -314,6 +333,7 @@ class _SceneLoader:
                 texel_resolution=table.get("texel_resolution"),
                 unwrap=table.get("unwrap", True),
                 runtime_mesh=None if runtime is None else self._path(runtime, "runtime_mesh", i),
+                sss_material=table.get("sss_material"),
             )
         except SceneError as exc:
             if exc.file is not None:
@@ -481,6 +501,32 @@ def _as_resolution(value) -> tuple[int, int]:
             field="texel_resolution",
         )
     return (int(pair[0]), int(pair[1]))
+
+
+def _as_length_scale(value) -> float:
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not number or not np.isfinite(value) or value <= 0:
+        raise SceneError(
+            f"mm_per_unit must be a finite number > 0 (millimetres per scene unit), got {value!r}",
+            field="mm_per_unit",
+        )
+    return float(value)
+
+
+def _as_sss_material(value) -> str | None:
+    from ..dipole import MATERIALS
+
+    if value is None:
+        return None
+    name = str(value).strip().lower()
+    if not isinstance(value, str) or name not in MATERIALS:
+        raise SceneError(
+            f"unknown subsurface material {value!r}",
+            field="sss_material",
+            expected=", ".join(sorted(MATERIALS)),
+            suggestion=_nearest(name, MATERIALS),
+        )
+    return name
 
 
 def _as_bool(value, name: str) -> bool:

@@ -380,6 +380,22 @@ def convolution_weights(order: int) -> NDArray[np.float64]:
     return out
 
 
+def profile_convolution_weights(profile, order: int, nodes: int = 512) -> NDArray[np.float64]:
+    """Funk–Hecke weights ``A_l = 2 pi int_0^1 f(t) t P_l(t) dt`` of ``max(t, 0) f(t)``, shape
+    ``(order,)``: the clamped cosine weighted by a profile ``f(t) (vectorised in t = cos)`` such
+    as a Fresnel transmittance. Gauss–Legendre quadrature with ``nodes`` points on [0, 1] (exact
+    for polynomial ``f`` up to degree ``2 nodes - order - 2``); ``f = 1`` gives
+    :func:`convolution_weights`.
+    """
+    from scipy.special import eval_legendre
+
+    order = check_order(order)
+    x, w = np.polynomial.legendre.leggauss(int(nodes))
+    t = 0.5 * (x + 1.0)
+    weight = 0.5 * w * t * np.asarray(profile(t), dtype=np.float64)
+    return np.array([2.0 * math.pi * np.sum(weight * eval_legendre(l, t)) for l in range(order)])
+
+
 def zonal_clamped_cosine(order: int) -> NDArray[np.float64]:
     """Zonal coefficients ``z_l = A_l sqrt((2l+1)/(4 pi))`` of ``max(z, 0)``, shape ``(order,)``.
 

@@ -1,0 +1,149 @@
+"""Subsurface scattering in the bake: the SS pass of ``SSS(1)`` receivers.
+
+A stage of the transfer simulation (:mod:`sushi_prt.simulate` calls it after the direct pass and
+after each bounce, the D3DX scheme: direct → A, SS(A → B); bounce: gather B → A, SS(A → B); only
+the SS outputs B are summed). The physics is :mod:`sushi_prt.dipole`; this module connects it to
+scene objects and surface samples:
+
+- :func:`dipole_material` resolves a receiver's coefficients: the scene file's ``sss_material``,
+  else the header's ``SSSMaterial`` with ``ScatteringCoef`` / ``AbsorptionCoef`` /
+  ``Refraction`` overriding it, else those options alone;
+- :func:`sample_areas` is the surface area each sample stands for (a third of the adjacent
+  triangles for a vertex, the texel's footprint on its triangle for a texel), the ``A_i`` of the
+  dipole sum;
+- :func:`scatter` turns irradiance transfer at a member's samples ``(N, n²)`` or ``(N, 3, n²)``
+  into exit transfer ``(N, 3, n²)``: T = Σ K(|x_o − x_i|, A_i) t_E(x_i) over the member's own
+  samples (light does not scatter from one object into another), in millimetres via the scene's
+  ``mm_per_unit``, with the dipole's energy cut-off (:func:`sushi_prt.dipole.cutoff_radius`).
+
+Public names: :func:`dipole_material`, :func:`sample_areas`, :func:`scatter`.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from . import dipole
+from .config.header import PrtMaterial
+from .config.scene import SceneObject
+from .errors import InputError
+from .mesh import transform_points
+from .samples import SurfaceSamples
+
+__all__ = ["dipole_material", "sample_areas", "scatter"]
+
+log = logging.getLogger(__name__)
+
+
+def dipole_material(obj: SceneObject, material: PrtMaterial) -> dipole.DipoleMaterial:
+    """The dipole coefficients (per mm) of ``obj``'s SSS(1) receiver ``material`` (module
+    docstring for the order of precedence). Raises a located :class:`InputError` when there
+    are none or they are not physical (σs' must be > 0)."""
+    if obj.sss_material is not None:
+        return dipole.material(obj.sss_material)
+    base = dipole.material(material.sss_material) if material.sss_material else None
+    sigma_s = material.scattering_coef
+    sigma_a = material.absorption_coef
+    if base is not None:
+        sigma_s = base.sigma_s_prime if sigma_s is None else sigma_s
+        sigma_a = base.sigma_a if sigma_a is None else sigma_a
+    missing = [
+        name
+        for name, value in (("ScatteringCoef", sigma_s), ("AbsorptionCoef", sigma_a))
+        if value is None
+    ]
+    if missing:
+        raise InputError(
+            f"object {obj.name!r}: {material.name} has SSS(1) but no {' or '.join(missing)} "
+            "(give both, per mm, or SSSMaterial(name) in the header, or sss_material in the "
+            "scene file)",
+            file=material.file,
+            line=material.line,
+            field=missing[0],
+        )
+    eta = material.refraction
+    if base is not None and "Refraction" not in material.explicit:
+        eta = base.eta
+    if min(sigma_s) <= 0:
+        raise InputError(
+            f"object {obj.name!r}: ScatteringCoef{tuple(sigma_s)} must be > 0 in every channel "
+            "(the dipole needs a scattering medium)",
+            file=material.file,
+            line=material.line,
+            field="ScatteringCoef",
+        )
+    return dipole.DipoleMaterial(np.array(sigma_s), np.array(sigma_a), eta)
+
+
+def sample_areas(obj: SceneObject, samples: SurfaceSamples) -> np.ndarray:
+    """World-space area (scene units²) each sample stands for, ``(N,) float64``.
+
+    Vertices: a third of the area of every triangle that uses them. Texels: the area of the
+    texel's square on the triangle it samples (its UV footprint 1/(W·H) times the triangle's
+    world/UV area ratio), so the areas of a chart add up to its surface area.
+    """
+    mesh = obj.mesh
+    world = transform_points(obj.world_from_object, mesh.vertices)
+    if samples.kind == "vertex":
+        area = _triangle_areas(world[mesh.faces])
+        out = np.zeros(len(world))
+        for k in range(3):
+            np.add.at(out, mesh.faces[:, k], area / 3.0)
+        return out
+    layout = samples.layout
+    faces = layout.faces[layout.texels.face]
+    world_area = _triangle_areas(world[layout.vmap[faces]])
+    uv = layout.uvs[faces]
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    uv_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    width, height = layout.texels.resolution
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(uv_area > 0, world_area / uv_area, 0.0)
+    return ratio / (width * height)
+
+
+def scatter(
+    obj: SceneObject,
+    samples: SurfaceSamples,
+    irradiance: np.ndarray,
+    material: dipole.DipoleMaterial,
+    mm_per_unit: float,
+) -> np.ndarray:
+    """Exit transfer ``(N, 3, n²)`` of irradiance transfer ``(N, n²)`` (the same for every
+    channel) or ``(N, C, n²)`` (C = 1 or 3) at ``samples`` of ``obj`` (module docstring)."""
+    values = np.asarray(irradiance, dtype=np.float64)
+    if values.ndim == 2:
+        values = values[:, None, :]
+    if values.shape[1] == 1:
+        values = np.broadcast_to(values, (len(values), 3, values.shape[2]))
+    areas = sample_areas(obj, samples)
+    valid = np.linalg.norm(samples.normals, axis=1) > 0.5  # undefined samples take no part
+    out = np.zeros((len(values), 3, values.shape[2]))
+    cutoff = dipole.cutoff_radius(material)
+    out[valid] = dipole.scatter_sum(
+        samples.positions[valid],
+        areas[valid],
+        values[valid],
+        material,
+        cutoff,
+        mm_per_unit=mm_per_unit,
+    )
+    spacing = float(np.sqrt(np.median(areas[valid]))) * mm_per_unit if valid.any() else 0.0
+    log.info(
+        "%s: subsurface scattering over %d %s samples (spacing ~%.3g mm, diffusion length "
+        "%s mm, cut-off %.3g mm)",
+        obj.name,
+        int(valid.sum()),
+        samples.kind,
+        spacing,
+        np.array2string(1.0 / np.maximum(material.sigma_tr, 1e-30), precision=3),
+        cutoff,
+    )
+    return out
+
+
+def _triangle_areas(tri: np.ndarray) -> np.ndarray:
+    """Areas of triangles ``(F, 3, 3)`` -> ``(F,)``."""
+    return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
