@@ -31,7 +31,7 @@ from . import store, texel
 from .config.header import PrtMaterial, check_supported, ignored_options
 from .config.scene import Scene, SceneObject
 from .errors import InputError, SushiPrtError
-from .simulate import DEFAULT_CHUNK_POINTS, plan_simulation, simulate
+from .simulate import DEFAULT_CHUNK_POINTS, MemberPlan, plan_simulation, simulate
 from .transfer import to_channels
 
 __all__ = ["BakeResult", "bake", "check_scene", "simulation_key"]
@@ -183,7 +183,7 @@ def bake(
                 "object": obj.name,
                 "prt_index": plan.prt_index,
                 "header": material.header_text(),
-                "settings": _settings(material),
+                "settings": _settings(member, scene.mm_per_unit),
                 "blockers": [b.name for b in plan.blockers],
                 "receivers": [r.obj.name for r in plan.receivers],
                 "input_hash": keys[plan.prt_index],
@@ -221,7 +221,20 @@ def _layout_arrays(layout) -> dict[str, np.ndarray] | None:
     }
 
 
-def _settings(material: PrtMaterial) -> dict:
+def _settings(member: MemberPlan, mm_per_unit: float) -> dict:
+    """The receiver's effective settings, for the metadata (and the runtime: ``subsurface``
+    tells shading to apply the outgoing Fresnel factor)."""
+    material, medium = member.material, member.subsurface
+    subsurface = None
+    if medium is not None:
+        subsurface = {
+            "sigma_s_prime": medium.sigma_s_prime.tolist(),
+            "sigma_a": medium.sigma_a.tolist(),
+            "eta": medium.eta,
+            "mm_per_unit": mm_per_unit,
+            "material": member.obj.sss_material or material.sss_material,
+            "exit_fresnel": "applied at shading: F_t(eta, n.w_o)",
+        }
     return {
         "sh_order": material.sh_order,
         "rays": material.rays,
@@ -231,14 +244,16 @@ def _settings(material: PrtMaterial) -> dict:
         "tex_targets": list(material.tex_targets),
         "dilation": material.dilation or 0,
         "channels": 3 if material.spectral else 1,
+        "subsurface": subsurface,
     }
 
 
 def simulation_key(scene: Scene, prt_index: int, seed: int) -> str:
     """Content hash of everything that affects the simulation of ``prt_index``: the schema and
     code versions, the seed, and for every member its name, header line (every explicit
-    option), artist variables, mesh (geometry, normals, colours, UVs), transform, texel settings
-    and the bytes of every texture file its header names."""
+    option), artist variables, mesh (geometry, normals, colours, UVs), transform, texel settings,
+    subsurface material and length scale, and the bytes of every texture file its header
+    names."""
     from . import __version__
     from .textures import resolve_texture
 
@@ -255,6 +270,7 @@ def simulation_key(scene: Scene, prt_index: int, seed: int) -> str:
             obj.world_from_object.tolist(),
             list(obj.texel_resolution) if material.tex_targets else None,
             obj.unwrap if material.tex_targets else None,
+            [obj.sss_material, scene.mm_per_unit] if material.sss else None,
         ]
         h.update(json.dumps(entry).encode())
         names = [material.ws_normals]

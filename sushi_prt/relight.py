@@ -30,7 +30,7 @@ from .mesh import transform_points
 from .preprocess import BakeResult
 from .sh import lights as sh_lights
 from .sh import projection as sh_projection
-from .transfer import exit_radiance
+from .transfer import exit_factor, exit_radiance
 
 __all__ = ["Relit", "light_group_signals", "relight", "render_preview", "write_outputs"]
 
@@ -96,7 +96,9 @@ def relight(scene: Scene, result: BakeResult) -> dict[str, Relit]:
             if key not in cache:
                 cache[key] = light_group_signals(group, material.sh_order)
             ts = result.sets[(obj.name, material.index)]
-            radiance = exit_radiance(ts.transfer, cache[key])
+            # an SSS receiver's outgoing Fresnel factor, averaged over views (no camera here)
+            subsurface = ts.meta["settings"].get("subsurface")
+            radiance = exit_radiance(ts.transfer, cache[key]) * exit_factor(subsurface)
             if ts.layout is None:
                 vertex += radiance
                 continue

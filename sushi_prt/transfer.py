@@ -38,7 +38,8 @@ SS(A → B); bounce: gather B → A, SS(A → B); only the SS outputs B are summ
 
 Public names: :data:`LUMINANCE_WEIGHTS`, :func:`unoccluded_transfer`,
 :func:`shadowed_transfer`, :func:`albedo_channels`, :func:`apply_albedo`, :func:`to_channels`,
-:func:`exit_radiance`, :func:`exit_fresnel`, :func:`diffuse_transmittance`.
+:func:`exit_radiance`, :func:`exit_factor`, :func:`exit_fresnel`,
+:func:`diffuse_transmittance`.
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ __all__ = [
     "albedo_channels",
     "apply_albedo",
     "diffuse_transmittance",
+    "exit_factor",
     "exit_fresnel",
     "exit_radiance",
     "shadowed_transfer",
@@ -139,6 +141,18 @@ def exit_fresnel(cos_out, eta: float) -> np.ndarray:
     from .dipole import fresnel_transmittance
 
     return fresnel_transmittance(cos_out, eta)
+
+
+def exit_factor(subsurface: dict | None, cos_out=None):
+    """What shading multiplies L·T by: 1 for an opaque receiver; for an SSS receiver (its
+    transfer set's ``settings["subsurface"]``, with ``eta``) :func:`exit_fresnel` at the view
+    cosines ``cos_out`` when known, else :func:`diffuse_transmittance`."""
+    if not subsurface:
+        return 1.0
+    eta = float(subsurface["eta"])
+    if cos_out is None:
+        return diffuse_transmittance(eta)
+    return exit_fresnel(cos_out, eta)
 
 
 def diffuse_transmittance(eta: float) -> float:
