@@ -12,6 +12,15 @@ it projected into SH, :func:`make_report` renders through one camera, pixel for 
 - the baked per-vertex / per-texel result interpolated at the same hits, so interpolation error
   is visible separately from transfer error;
 
+For an index with ``SSS(1)`` receivers the reference is Mitsuba's volumetric path tracer
+(:mod:`sushi_prt.volpath`: a dielectric boundary around a homogeneous medium of the same
+coefficients, all interreflections) and the PRT image is the baked transfer (the dipole sums
+over a receiver's own samples, so there is no per-pixel simulation of it); PRT shades SSS
+pixels with the outgoing Fresnel factor F_t(η, n·ω_o) and adds the boundary's mirror
+reflection of the SH sky, F_r(η, n·ω_o) L(reflect(ω_o)) (unshadowed), which the volumetric
+reference contains. The dipole's own error (thin parts, edges, absorbing channels) shows as
+measured;
+
 and writes ``<out>/report.html`` (side-by-side tonemapped images, false-colour error maps,
 metrics, the bake settings, versions and seeds, plots), the images as EXR, and
 ``<out>/summary.json``. Metrics over the pixels that see a receiver: relative RMSE, mean relative
@@ -33,12 +42,14 @@ import numpy as np
 from .atomic import atomic_write
 from .config.scene import Camera, Scene
 from .imageio import write_exr, write_png
-from .pixels import primary_hits, render_pixels
+from .pixels import PixelImage, primary_hits, render_pixels
 from .preprocess import BakeResult, bake
 from .reference import SHSky, path_traced_image
 from .relight import light_group_signals
 from .sh import dering, min_reconstruction
 from .store import versions
+from .subsurface import dipole_material
+from .volpath import volpath_image
 
 __all__ = ["image_metrics", "make_report"]
 
@@ -134,18 +145,31 @@ def make_report(
         # path traced, so it is deringed (the weakest sinc window that keeps it >= 0)
         signal, cutoff = dering(raw) if negative < 0 else (raw, float("inf"))
         sky = SHSky(signal)
-        # smooth: the reference shades with the vertex normals per-pixel PRT interpolates
-        common = {"environment": sky, "max_depth": bounces + 1, "spp": spp, "smooth": True}
-        ref_a, _ = path_traced_image(scene, index, camera, seed=seed, **common)
-        ref_b, _ = path_traced_image(scene, index, camera, seed=seed + 7919, **common)
-        reference = 0.5 * (ref_a + ref_b)
-        prt = render_pixels(scene, index, signal, camera, rays=rays, seed=seed)
+        media = {
+            obj.name: dipole_material(obj, obj.shader.receiver(index))
+            for obj in receivers
+            if obj.shader.receiver(index).sss
+        }
         baked = _baked_image(scene, result, index, signal, camera)
+        if media:
+            common = {"environment": sky, "spp": spp, "subsurface": media}
+            common["mm_per_unit"] = scene.mm_per_unit
+            ref_a, _ = volpath_image(scene, index, camera, seed=seed, **common)
+            ref_b, _ = volpath_image(scene, index, camera, seed=seed + 7919, **common)
+            prt = _baked_as_pixels(scene, index, camera, baked)
+        else:
+            # smooth: the reference shades with the vertex normals per-pixel PRT interpolates
+            common = {"environment": sky, "max_depth": bounces + 1, "spp": spp, "smooth": True}
+            ref_a, _ = path_traced_image(scene, index, camera, seed=seed, **common)
+            ref_b, _ = path_traced_image(scene, index, camera, seed=seed + 7919, **common)
+            prt = render_pixels(scene, index, signal, camera, rays=rays, seed=seed)
+        reference = 0.5 * (ref_a + ref_b)
         mask = prt.valid
         noise = image_metrics(ref_a, ref_b, mask)
         noise_rmse = noise.get("relative_rmse", 0.0) / 2.0  # of the mean of two renders
         metrics = {
-            "per_pixel": image_metrics(prt.radiance, reference, mask),
+            "reference": "volpath" if media else "path",
+            "per_pixel": None if media else image_metrics(prt.radiance, reference, mask),
             "baked": image_metrics(baked, reference, mask),
             "reference_noise_relative_rmse": noise_rmse,
             "sky_min_radiance": negative,
@@ -156,7 +180,7 @@ def make_report(
         for k in np.unique(prt.object_index[mask]):
             sel = mask & (prt.object_index == k)
             metrics["per_object"][names[k]] = {
-                "per_pixel": image_metrics(prt.radiance, reference, sel),
+                "per_pixel": None if media else image_metrics(prt.radiance, reference, sel),
                 "baked": image_metrics(baked, reference, sel),
             }
         exposure = 1.0 / max(float(np.percentile(reference[mask], 99)) if mask.any() else 1.0, 1e-6)
@@ -189,6 +213,15 @@ def make_report(
         summary["indices"][str(index)] = {
             "receivers": [r.name for r in receivers],
             "settings": [m.header_text() for m in materials],
+            "subsurface": {
+                name: {
+                    "sigma_s_prime": m.sigma_s_prime.tolist(),
+                    "sigma_a": m.sigma_a.tolist(),
+                    "eta": m.eta,
+                }
+                for name, m in media.items()
+            },
+            "mm_per_unit": scene.mm_per_unit,
             "bounces": bounces,
             "sh_order": order,
             "light_group": groups[index].name,
@@ -204,14 +237,21 @@ def make_report(
 
 
 def _baked_image(scene, result, index, signal, camera) -> np.ndarray:
-    """The baked per-vertex / per-texel radiance interpolated at each pixel's primary hit."""
+    """The baked per-vertex / per-texel radiance interpolated at each pixel's primary hit; SSS
+    receivers' pixels get the outgoing Fresnel factor and the boundary's mirror reflection of
+    the (unshadowed) SH sky (module docstring)."""
+    from .backend import mitsuba
     from .export import texel_samples_of
+    from .pixels import camera_rays
+    from .samples import world_normals
+    from .sh import reconstruct
     from .texel import samples_to_image
     from .textures import Texture, sample_bilinear
-    from .transfer import exit_radiance
+    from .transfer import exit_factor, exit_radiance
 
     width, height = camera.resolution
     image = np.zeros((height * width, 3))
+    directions = None
     for obj in scene.members(index)[0]:
         ts = result.sets[(obj.name, index)]
         radiance = exit_radiance(ts.transfer, signal)
@@ -224,8 +264,35 @@ def _baked_image(scene, result, index, signal, camera) -> np.ndarray:
             )
             values = np.zeros((len(uv), 3))
             values[mine] = sample_bilinear(Texture(image=baked, name="baked"), uv[mine])
+        subsurface = ts.meta["settings"].get("subsurface")
+        if subsurface:
+            if directions is None:
+                directions = camera_rays(mitsuba(), camera)[1]
+            normals, _ = _at_hits(scene, index, camera, obj, world_normals(obj))
+            normals = normals[mine] / np.linalg.norm(normals[mine], axis=1, keepdims=True)
+            view = directions[mine]
+            cos_out = np.clip(-np.sum(normals * view, axis=1), 0.0, 1.0)
+            fresnel = exit_factor(subsurface, cos_out)
+            mirror = view + 2.0 * cos_out[:, None] * normals
+            sky = reconstruct(signal, mirror)
+            values[mine] = fresnel[:, None] * values[mine] + (1.0 - fresnel)[:, None] * sky
         image[mine] = values[mine]
     return image.reshape(height, width, 3)
+
+
+def _baked_as_pixels(scene, index, camera, baked) -> PixelImage:
+    """The baked image in the shape of a per-pixel result (the receivers' pixels valid)."""
+    receivers, _ = scene.members(index)
+    hits = primary_hits(scene, index, camera)
+    width, height = camera.resolution
+    valid = (hits.member >= 0) & (hits.member < len(receivers))
+    names = list(scene.objects)
+    members = receivers + scene.members(index)[1]
+    object_index = np.full(len(valid), -1)
+    object_index[valid] = [names.index(members[m].name) for m in hits.member[valid]]
+    return PixelImage(
+        baked, valid.reshape(height, width), object_index.reshape(height, width)
+    )
 
 
 def _at_hits(scene, index, camera, obj, values, faces=None) -> tuple[np.ndarray, np.ndarray]:
@@ -250,6 +317,8 @@ def _section(index: int, entry: dict, limit: float) -> str:
         )
 
     def row(name, d):
+        if d is None:
+            return f"<tr><td>{html.escape(name)}</td><td colspan=5>not available</td></tr>"
         if not d.get("pixels"):
             return f"<tr><td>{html.escape(name)}</td><td colspan=5>no pixels</td></tr>"
         return (
