@@ -20,6 +20,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from . import BakeResult, Scene, bake
 from .errors import InputError, NotSupportedYetError, SushiPrtError
 
@@ -94,12 +96,138 @@ def _report(
     summary = make_report(scene, out, result=result, spp=spp, rays=rays, seed=seed)
     for index, entry in summary["indices"].items():
         m = entry["metrics"]
+        per_pixel = (
+            "n/a" if m["per_pixel"] is None else f"{m['per_pixel'].get('relative_rmse', 0):.4f}"
+        )
         print(
-            f"  PRT {index}: relative RMSE per-pixel {m['per_pixel'].get('relative_rmse', 0):.4f}, "
+            f"  PRT {index} ({m['reference']}): relative RMSE per-pixel {per_pixel}, "
             f"baked {m['baked'].get('relative_rmse', 0):.4f}; "
             f"reference noise {m['reference_noise_relative_rmse']:.4f}"
         )
     print(f"report -> {out / 'report.html'}")
+
+
+def _fit(args) -> None:
+    import dataclasses
+
+    from . import dipole
+    from .config.scene import Camera
+    from .fit import render
+    from .fit_scene import fit_problem, read_target, run_fit, with_target
+    from .subsurface import dipole_material
+
+    scene = Scene.load(args.scene)
+    camera = scene.camera or Camera()
+    if args.resolution:
+        camera = dataclasses.replace(camera, resolution=tuple(args.resolution))
+    if args.object not in scene.objects:
+        raise InputError(f"no object {args.object!r} in the scene", file=str(args.scene))
+    obj = scene.objects[args.object]
+    material = obj.shader.material(args.index)
+    if not (material.is_receiver and material.sss):
+        raise InputError(
+            f"object {args.object!r}: PRT material {args.index} is not an SSS(1) receiver; "
+            "there is nothing to fit",
+            file=material.file,
+            line=material.line,
+            field="SSS",
+        )
+    own = dipole_material(obj, material)
+    truth = _material_arg(args.truth, args.truth_scattering, args.truth_absorption, own)
+    if args.start or args.start_scattering:
+        start = _material_arg(args.start, args.start_scattering, args.start_absorption, own)
+    else:  # a clearly different start: twice the scattering, half the absorption
+        start = dipole.DipoleMaterial(2.0 * truth.sigma_s_prime, 0.5 * truth.sigma_a, truth.eta)
+    problem, mirror = fit_problem(scene, args.object, args.index, camera, start, args.seed)
+    if args.target:
+        problem = with_target(problem, read_target(args.target), mirror)
+    elif args.target_model == "sushi-prt":  # sushi-prt's own image: no mirror term
+        problem = with_target(problem, render(problem, truth))
+    else:
+        from .volpath import volpath_image
+
+        target, _ = volpath_image(
+            scene,
+            args.index,
+            camera,
+            subsurface={**_media(scene, args.index), args.object: truth},
+            mm_per_unit=scene.mm_per_unit,
+            environment=_sky(scene, args.index, material.sh_order),
+            spp=args.spp,
+            seed=args.seed,
+        )
+        problem = with_target(problem, target, mirror)
+    summary = run_fit(
+        problem,
+        start,
+        args.out,
+        material.header_text(),
+        truth=truth if args.target is None else None,
+        iterations=args.iterations,
+    )
+    print(
+        f"fitted ({args.iterations} Adam steps + LM): loss {summary['loss_start']:.3g} -> "
+        f"{summary['loss_final']:.3g}"
+    )
+    for key in ("sigma_s_prime", "sigma_a"):
+        line = f"  {key:14s} " + " ".join(f"{x:.4g}" for x in summary["fitted"][key])
+        if "relative_error" in summary:
+            line += (
+                "   (error " + " ".join(f"{x:+.2%}" for x in summary["relative_error"][key]) + ")"
+            )
+        print(line)
+    print(f"header: {summary['header']}")
+    print(f"fit -> {args.out}")
+
+
+def _media(scene: Scene, index: int) -> dict:
+    """The dipole material of every SSS(1) receiver of ``index``."""
+    from .subsurface import dipole_material
+
+    receivers, _ = scene.members(index)
+    return {
+        obj.name: dipole_material(obj, obj.shader.receiver(index))
+        for obj in receivers
+        if obj.shader.receiver(index).sss
+    }
+
+
+def _sky(scene: Scene, index: int, order: int):
+    from .reference import SHSky
+    from .relight import light_group_signals
+    from .sh import dering, min_reconstruction
+
+    for group in scene.light_groups:
+        if index in group.prt_indices:
+            raw = light_group_signals(group, order)
+            if min(min_reconstruction(raw)) < 0:
+                raw, _ = dering(raw)
+            return SHSky(raw)
+    raise InputError(f"no light group lights PRT material {index}")
+
+
+def _material_arg(name, scattering, absorption, default):
+    from . import dipole
+
+    if name:
+        try:
+            return dipole.material(name)
+        except KeyError as exc:
+            raise InputError(str(exc.args[0])) from None
+    if scattering or absorption:
+        if not (scattering and absorption):
+            raise InputError("give both --*-scattering and --*-absorption (r,g,b per mm)")
+        return dipole.DipoleMaterial(np.array(scattering), np.array(absorption), default.eta)
+    return default
+
+
+def _rgb(text: str) -> tuple[float, float, float]:
+    values = tuple(float(x) for x in text.split(","))
+    if len(values) == 1:
+        values = values * 3
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"expected r,g,b, got {text!r}")
+    return values
 
 
 def _relight(scene_path: Path, bake_dir: Path, out: Path) -> None:
@@ -149,6 +277,29 @@ def main(argv: list[str] | None = None) -> int:
     )
     p_report.add_argument("--seed", type=int, default=0)
 
+    p_fit = sub.add_parser("fit", help="fit an SSS receiver's coefficients to a target image")
+    p_fit.add_argument("scene", type=Path)
+    p_fit.add_argument("--object", required=True, help="the SSS(1) receiver to fit")
+    p_fit.add_argument("--index", type=int, default=0, help="its PRT material index")
+    p_fit.add_argument("--out", type=Path, required=True, help="folder for fit.json and images")
+    p_fit.add_argument("--target", type=Path, default=None, help="target EXR/PNG (camera size)")
+    p_fit.add_argument(
+        "--target-model",
+        choices=("sushi-prt", "volpath"),
+        default="sushi-prt",
+        help="without --target: render it with sushi-prt's dipole or Mitsuba's volpath",
+    )
+    p_fit.add_argument("--truth", default=None, help="material of a rendered target (a name)")
+    p_fit.add_argument("--truth-scattering", type=_rgb, default=None, help="σs' r,g,b (mm⁻¹)")
+    p_fit.add_argument("--truth-absorption", type=_rgb, default=None, help="σa r,g,b (mm⁻¹)")
+    p_fit.add_argument("--start", default=None, help="start material (default: 2σs', σa/2)")
+    p_fit.add_argument("--start-scattering", type=_rgb, default=None)
+    p_fit.add_argument("--start-absorption", type=_rgb, default=None)
+    p_fit.add_argument("--iterations", type=int, default=100, help="Adam steps before LM")
+    p_fit.add_argument("--resolution", type=int, nargs=2, default=None, metavar=("W", "H"))
+    p_fit.add_argument("--spp", type=int, default=256, help="volpath target samples per pixel")
+    p_fit.add_argument("--seed", type=int, default=0)
+
     p_demo = sub.add_parser("demo", help="bake and relight the bundled default scene")
     p_demo.add_argument("--out", type=Path, default=Path("build/hall"))
     p_demo.add_argument("--seed", type=int, default=0)
@@ -166,6 +317,8 @@ def main(argv: list[str] | None = None) -> int:
             _export(args.scene, args.bake_dir, args.out or args.bake_dir / "export")
         elif args.command == "report":
             _report(args.scene, args.out, args.bake, args.spp, args.rays, args.seed)
+        elif args.command == "fit":
+            _fit(args)
         elif args.command == "relight":
             _relight(args.scene, args.bake_dir, args.out or args.bake_dir / "relit")
         else:
