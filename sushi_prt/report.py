@@ -290,9 +290,7 @@ def _baked_as_pixels(scene, index, camera, baked) -> PixelImage:
     members = receivers + scene.members(index)[1]
     object_index = np.full(len(valid), -1)
     object_index[valid] = [names.index(members[m].name) for m in hits.member[valid]]
-    return PixelImage(
-        baked, valid.reshape(height, width), object_index.reshape(height, width)
-    )
+    return PixelImage(baked, valid.reshape(height, width), object_index.reshape(height, width))
 
 
 def _at_hits(scene, index, camera, obj, values, faces=None) -> tuple[np.ndarray, np.ndarray]:

@@ -27,23 +27,27 @@ Interior medium. The medium is the ``interior`` of a ``mi.Mesh`` built in Python
 must be closed with outward-facing triangles (checked: positive signed volume) and cameras and
 query rays must start outside every translucent object (they start in vacuum).
 
-Sampling choices, measured on a 20 × 6 × 20 mm non-absorbing box (σs' = 4 mm⁻¹, η = 1.5) under
-L ≡ 1, where the exact answer is 1 everywhere (the furnace test, ``tests/test_volpath.py``):
+Sampling choices, measured with the furnace test (``tests/test_volpath.py``: a closed
+non-absorbing object under L ≡ 1 sends out exactly 1 everywhere) and the slabs of
+``benchmarks/sss_reference.py --variants``:
 
 - Russian roulette is off by default (``rr_depth=None``). Mitsuba's survival probability is
   min(max(throughput) η², 0.95): in a medium of albedo above 0.95 every event past ``rr_depth``
   multiplies the weight by up to 1/0.95, so long diffusive paths carry huge weights with tiny
-  probability and a finite sample underestimates (0.71 ± 0.02 instead of 1 with the default
-  ``rr_depth = 5``). Without it a path ends only when it leaves the scene or reaches
-  ``max_depth``: a scene closed around its camera needs a finite ``max_depth``, and absorbing
-  paths cost the same as non-absorbing ones. A path truncated by ``max_depth`` carries at most
-  α'^k of its light after k medium events.
+  probability and a finite sample underestimates: a non-absorbing 20 × 6 × 20 mm box
+  (σs' = 4 mm⁻¹, η = 1.5) gave 0.71 ± 0.02 instead of 1 with Mitsuba's default
+  ``rr_depth = 5``, a thick marble slab 0.66 instead of 0.80. Without it a path ends only when
+  it leaves the scene or reaches ``max_depth``: a scene closed around its camera needs a finite
+  ``max_depth``, and absorbing paths cost as much as non-absorbing ones. A path cut off by
+  ``max_depth`` after k medium events carries at most α'^k of its light.
 - Channels are traced separately (``split_channels=True``): three passes, each with a grey
-  medium of one channel's coefficients, channel c of the image taken from pass c. Together,
-  ``volpath`` samples distances in one channel and weights by the others (spectral MIS), and
-  over hundreds of events of very different σt the weights spread out: a marble slab's red came
-  out 0.73 ± 0.02 instead of 0.84 ± 0.006, skin1's red had 7× the standard error. Split, a
-  non-absorbing grey medium gives exactly 1 on every sample.
+  medium of one channel's coefficients, channel c of the result taken from pass c (three times
+  the work; one pass where every medium is grey). In one RGB pass ``volpath`` samples
+  distances in one channel and weights by all (spectral MIS), and over hundreds of events of
+  different σt the weights become heavy-tailed: the box above with σs' = (2, 3, 5) mm⁻¹ gave
+  0.75 ± 0.03 instead of 1 at 65536 samples, a marble slab's red 0.73 ± 0.02 instead of
+  0.84 ± 0.006, and skin1's red had 7× the standard error. Split, a non-absorbing medium gives
+  exactly 1 on every sample.
 - ``sample_emitters`` is off in the media: a shadow ray from inside a dielectric boundary never
   reaches a light (the boundary is delta-refractive), so it only costs time.
 
@@ -173,15 +177,15 @@ def volpath_radiance(
         rr_depth,
         split_channels,
     )
-    points = build.to_work(points)
+    work = build.to_work(points)
     lifted = lift * build.extent  # working units
-    off = _off_surface(mi, build.passes[0][0], points, normals, lifted)
+    off = _off_surface(mi, build.passes[0][0], work, normals, lifted)
     if len(off) and off_surface == "raise":
         raise ValueError(
             f"{len(off)} query points are not on a front surface seen along their normal "
             f"(first: point {off[0]} at {points[off[0]]}); use points inside faces"
         )
-    origins = points + normals * lifted
+    origins = work + normals * lifted
     mean, stderr = _trace_passes(mi, dr, build.passes, origins, -normals, spp, seed, batch)
     mean[off] = np.nan
     stderr[off] = np.nan
