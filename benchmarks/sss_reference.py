@@ -45,7 +45,8 @@ import trimesh
 
 import sushi_prt
 from sushi_prt import dipole
-from sushi_prt.volpath import diffuse_fresnel_transmittance, dipole_slab_radiance, volpath_radiance
+from sushi_prt.transfer import diffuse_transmittance
+from sushi_prt.volpath import dipole_slab_radiance, volpath_radiance
 
 RESULTS = Path(__file__).parent / "results" / "sss_reference.json"
 THICKNESS_MM = (60.0, 200.0)  # clip range of the slab thickness
@@ -121,7 +122,7 @@ def main() -> None:
             "width_mm": 4 * thickness,
             "thickness_in_diffusion_lengths": (thickness * m.sigma_tr).tolist(),
             "mirror_reflection": mirror,
-            "diffuse_transmittance": diffuse_fresnel_transmittance(m.eta),
+            "diffuse_transmittance": diffuse_transmittance(m.eta),
             "volpath_total": total.tolist(),
             "volpath_subsurface": volpath.tolist(),
             "volpath_stderr": stderr.tolist(),

@@ -166,6 +166,10 @@ def diffuse_transmittance(eta: float) -> float:
 def _fresnel_weights(eta: float, order: int) -> np.ndarray:
     from .dipole import fresnel_transmittance
 
-    weights = sh.profile_convolution_weights(lambda t: fresnel_transmittance(t, eta), order)
+    # below η = 1 light from outside is totally reflected past the critical angle: a kink there
+    kink = [np.sqrt(1.0 - eta * eta)] if 0.0 < eta < 1.0 else []
+    weights = sh.profile_convolution_weights(
+        lambda t: fresnel_transmittance(t, eta), order, breaks=kink
+    )
     weights.flags.writeable = False
     return weights

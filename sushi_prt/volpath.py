@@ -57,13 +57,12 @@ Mitsuba; -1 is unbounded.
 Comparison with the dipole. For a flat semi-infinite slab under a uniform sky of radiance L the
 dipole predicts, along the normal, L_o = F_t(η, 1) (1 − F_dr,ext) R_d,total L
 (:func:`dipole_slab_radiance`, with 1 − F_dr,ext = 2 ∫_0^1 F_t(η, μ) μ dμ from
-:func:`diffuse_fresnel_transmittance`); the smooth boundary adds its mirror reflection
+:func:`sushi_prt.transfer.diffuse_transmittance`); the smooth boundary adds its mirror reflection
 (1 − F_t(η, 1)) L, which the dipole does not model, and the volumetric path tracer includes
 single scattering, which the dipole's diffusion profile does not separate out.
 ``benchmarks/sss_reference.py`` tabulates the two for :data:`~sushi_prt.dipole.MATERIALS`.
 
-Public names: :func:`volpath_radiance`, :func:`volpath_image`, :func:`dipole_slab_radiance`,
-:func:`diffuse_fresnel_transmittance`.
+Public names: :func:`volpath_radiance`, :func:`volpath_image`, :func:`dipole_slab_radiance`.
 
 References: H. W. Jensen, S. R. Marschner, M. Levoy, P. Hanrahan, "A Practical Model for
 Subsurface Light Transport", SIGGRAPH 2001; Mitsuba 3 plugin documentation (``volpath``,
@@ -78,7 +77,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import quad
 
 from .config.scene import Camera, Scene, SceneObject
 from .dipole import DipoleMaterial, fresnel_transmittance
@@ -86,9 +84,9 @@ from .pixels import camera_rays
 from .reference import ReferenceRadiance, SHSky, _off_surface, _trace
 from .samples import albedo_of, albedo_texture
 from .simulate import mitsuba_mesh, world_shape
+from .transfer import diffuse_transmittance
 
 __all__ = [
-    "diffuse_fresnel_transmittance",
     "dipole_slab_radiance",
     "volpath_image",
     "volpath_radiance",
@@ -237,26 +235,6 @@ def volpath_image(
     return mean.reshape(height, width, 3), stderr.reshape(height, width, 3)
 
 
-def diffuse_fresnel_transmittance(eta: float) -> float:
-    """1 − F_dr,ext = 2 ∫_0^1 F_t(η, μ) μ dμ: the share of uniform incident radiance that
-    crosses a smooth boundary into a medium of relative index ``eta`` (cosine-weighted mean of
-    :func:`sushi_prt.dipole.fresnel_transmittance`, adaptive quadrature)."""
-    eta = float(eta)
-    if not (np.isfinite(eta) and eta > 0):
-        raise ValueError(f"diffuse_fresnel_transmittance: eta must be finite and > 0, got {eta}")
-    # below η = 1 the transmittance drops to 0 at the critical angle: split the integral there
-    kink = [math.sqrt(1.0 - eta * eta)] if eta < 1.0 else None
-    value, _ = quad(
-        lambda mu: float(fresnel_transmittance(mu, eta)) * mu,
-        0.0,
-        1.0,
-        points=kink,
-        epsabs=1e-12,
-        epsrel=1e-10,
-    )
-    return 2.0 * value
-
-
 def dipole_slab_radiance(material: DipoleMaterial, radiance: float = 1.0) -> np.ndarray:
     """The dipole's radiance leaving a flat semi-infinite slab along its normal under a uniform
     sky of ``radiance``: F_t(η, 1) (1 − F_dr,ext) R_d,total L per channel, ``(3,)``.
@@ -264,7 +242,7 @@ def dipole_slab_radiance(material: DipoleMaterial, radiance: float = 1.0) -> np.
     The irradiance π L enters with the cosine-weighted transmittance 1 − F_dr,ext, re-emerges
     as radiant exitance R_d,total times that, and leaves along the normal with F_t(η, 1) / π.
     Subsurface light only: a smooth boundary also mirrors (1 − F_t(η, 1)) L."""
-    transmitted = diffuse_fresnel_transmittance(material.eta)
+    transmitted = diffuse_transmittance(material.eta)
     exit_ = float(fresnel_transmittance(1.0, material.eta))
     return exit_ * transmitted * material.diffuse_reflectance() * float(radiance)
 

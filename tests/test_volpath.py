@@ -19,8 +19,8 @@ import sushi_prt
 from sushi_prt import dipole, sh
 from sushi_prt.config.scene import Camera
 from sushi_prt.reference import SHSky, path_traced_image, path_traced_radiance
+from sushi_prt.transfer import diffuse_transmittance
 from sushi_prt.volpath import (
-    diffuse_fresnel_transmittance,
     dipole_slab_radiance,
     volpath_image,
     volpath_radiance,
@@ -256,8 +256,8 @@ def test_the_image_lines_up_with_the_diffuse_path_traced_image():
 
 def test_the_diffuse_transmittance_quadrature():
     for eta in (1.3, 1.5):
-        outside = diffuse_fresnel_transmittance(eta)
-        inside = diffuse_fresnel_transmittance(1.0 / eta)  # from inside: total internal reflection
+        outside = diffuse_transmittance(eta)
+        inside = diffuse_transmittance(1.0 / eta)  # from inside: total internal reflection
         assert abs(inside - outside / eta**2) <= TOL["quadrature"], (
             f"η = {eta}: from inside {inside:.10f}, from outside / η² {outside / eta**2:.10f}"
         )
@@ -265,15 +265,15 @@ def test_the_diffuse_transmittance_quadrature():
         assert abs((1.0 - inside) - fit) <= TOL["f_dr_fit"], (
             f"η = {eta}: internal F_dr {1.0 - inside:.4f} vs the fit {fit:.4f}"
         )
-    assert diffuse_fresnel_transmittance(1.0) == pytest.approx(1.0, abs=TOL["quadrature"])
+    assert diffuse_transmittance(1.0) == pytest.approx(1.0, abs=TOL["quadrature"])
     with pytest.raises(ValueError, match="eta"):
-        diffuse_fresnel_transmittance(0.0)
+        diffuse_transmittance(0.0)
 
 
 def test_the_dipole_slab_prediction_has_the_closed_form_limits():
     # no absorption: R_d,total = 1, so L_o = F_t(η, 1) (1 − F_dr,ext)
     white = dipole_slab_radiance(WHITE)
-    expected = float(dipole.fresnel_transmittance(1.0, 1.5)) * diffuse_fresnel_transmittance(1.5)
+    expected = float(dipole.fresnel_transmittance(1.0, 1.5)) * diffuse_transmittance(1.5)
     np.testing.assert_allclose(white, expected, rtol=1e-12)
     assert dipole_slab_radiance(SKIN, radiance=2.0) == pytest.approx(2 * dipole_slab_radiance(SKIN))
 

@@ -48,6 +48,7 @@ R. Ramamoorthi and P. Hanrahan, "An Efficient Representation for Irradiance Envi
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from functools import lru_cache
 from numbers import Integral
 from typing import Any, TypeVar
@@ -380,19 +381,24 @@ def convolution_weights(order: int) -> NDArray[np.float64]:
     return out
 
 
-def profile_convolution_weights(profile, order: int, nodes: int = 512) -> NDArray[np.float64]:
+def profile_convolution_weights(
+    profile, order: int, nodes: int = 512, breaks: Sequence[float] = ()
+) -> NDArray[np.float64]:
     """Funk–Hecke weights ``A_l = 2 pi int_0^1 f(t) t P_l(t) dt`` of ``max(t, 0) f(t)``, shape
     ``(order,)``: the clamped cosine weighted by a profile ``f(t) (vectorised in t = cos)`` such
-    as a Fresnel transmittance. Gauss–Legendre quadrature with ``nodes`` points on [0, 1] (exact
-    for polynomial ``f`` up to degree ``2 nodes - order - 2``); ``f = 1`` gives
-    :func:`convolution_weights`.
+    as a Fresnel transmittance. Gauss–Legendre quadrature with ``nodes`` points on each piece of
+    [0, 1] cut at ``breaks`` (where ``f`` has a kink, e.g. a critical angle; exact for polynomial
+    pieces up to degree ``2 nodes - order - 2``); ``f = 1`` gives :func:`convolution_weights`.
     """
     from scipy.special import eval_legendre
 
     order = check_order(order)
     x, w = np.polynomial.legendre.leggauss(int(nodes))
-    t = 0.5 * (x + 1.0)
-    weight = 0.5 * w * t * np.asarray(profile(t), dtype=np.float64)
+    edges = np.unique(np.clip([0.0, *breaks, 1.0], 0.0, 1.0))
+    pieces = list(zip(edges[:-1], edges[1:], strict=True))
+    t = np.concatenate([a + 0.5 * (b - a) * (x + 1.0) for a, b in pieces])
+    w = np.concatenate([0.5 * (b - a) * w for a, b in pieces])
+    weight = w * t * np.asarray(profile(t), dtype=np.float64)
     return np.array([2.0 * math.pi * np.sum(weight * eval_legendre(l, t)) for l in range(order)])
 
 
