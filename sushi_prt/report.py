@@ -150,13 +150,14 @@ def make_report(
             for obj in receivers
             if obj.shader.receiver(index).sss
         }
-        baked = _baked_image(scene, result, index, signal, camera)
+        hits = primary_hits(scene, index, camera)  # traced once, shared below
+        baked = _baked_image(scene, result, index, signal, camera, hits)
         if media:
             common = {"environment": sky, "spp": spp, "subsurface": media}
             common["mm_per_unit"] = scene.mm_per_unit
             ref_a, _ = volpath_image(scene, index, camera, seed=seed, **common)
             ref_b, _ = volpath_image(scene, index, camera, seed=seed + 7919, **common)
-            prt = _baked_as_pixels(scene, index, camera, baked)
+            prt = _baked_as_pixels(scene, index, camera, hits, baked)
         else:
             # smooth: the reference shades with the vertex normals per-pixel PRT interpolates
             common = {"environment": sky, "max_depth": bounces + 1, "spp": spp, "smooth": True}
@@ -236,54 +237,51 @@ def make_report(
     return summary
 
 
-def _baked_image(scene, result, index, signal, camera) -> np.ndarray:
-    """The baked per-vertex / per-texel radiance interpolated at each pixel's primary hit; SSS
+def _baked_image(scene, result, index, signal, camera, hits) -> np.ndarray:
+    """The baked per-vertex / per-texel radiance interpolated at each pixel's primary hit
+    (``hits``, :func:`~sushi_prt.pixels.primary_hits` of ``camera``); SSS
     receivers' pixels get the outgoing Fresnel factor and the boundary's mirror reflection of
     the (unshadowed) SH sky (module docstring)."""
     from .backend import mitsuba
     from .export import texel_samples_of
     from .pixels import camera_rays
     from .samples import world_normals
-    from .sh import reconstruct
     from .texel import samples_to_image
     from .textures import Texture, sample_bilinear
-    from .transfer import exit_factor, exit_radiance
+    from .transfer import boundary_view_terms, exit_radiance
 
     width, height = camera.resolution
     image = np.zeros((height * width, 3))
     directions = None
-    for obj in scene.members(index)[0]:
+    receivers = scene.members(index)[0]
+    for member, obj in enumerate(receivers):
         ts = result.sets[(obj.name, index)]
         radiance = exit_radiance(ts.transfer, signal)
         if ts.layout is None:
-            values, mine = _at_hits(scene, index, camera, obj, radiance)
+            values, mine = _at_hits(hits, member, obj.mesh.faces, radiance)
         else:
             baked = samples_to_image(radiance, texel_samples_of(ts)).astype(np.float32)
-            uv, mine = _at_hits(
-                scene, index, camera, obj, ts.layout["layout_uvs"], faces=ts.layout["layout_faces"]
-            )
+            layout = ts.layout
+            uv, mine = _at_hits(hits, member, layout["layout_faces"], layout["layout_uvs"])
             values = np.zeros((len(uv), 3))
             values[mine] = sample_bilinear(Texture(image=baked, name="baked"), uv[mine])
         subsurface = ts.meta["settings"].get("subsurface")
         if subsurface:
             if directions is None:
                 directions = camera_rays(mitsuba(), camera)[1]
-            normals, _ = _at_hits(scene, index, camera, obj, world_normals(obj))
+            normals, _ = _at_hits(hits, member, obj.mesh.faces, world_normals(obj))
             normals = normals[mine] / np.linalg.norm(normals[mine], axis=1, keepdims=True)
-            view = directions[mine]
-            cos_out = np.clip(-np.sum(normals * view, axis=1), 0.0, 1.0)
-            fresnel = exit_factor(subsurface, cos_out)
-            mirror = view + 2.0 * cos_out[:, None] * normals
-            sky = reconstruct(signal, mirror)
-            values[mine] = fresnel[:, None] * values[mine] + (1.0 - fresnel)[:, None] * sky
+            fresnel, mirror = boundary_view_terms(
+                signal, normals, directions[mine], subsurface["eta"]
+            )
+            values[mine] = fresnel[:, None] * values[mine] + mirror
         image[mine] = values[mine]
     return image.reshape(height, width, 3)
 
 
-def _baked_as_pixels(scene, index, camera, baked) -> PixelImage:
+def _baked_as_pixels(scene, index, camera, hits, baked) -> PixelImage:
     """The baked image in the shape of a per-pixel result (the receivers' pixels valid)."""
     receivers, _ = scene.members(index)
-    hits = primary_hits(scene, index, camera)
     width, height = camera.resolution
     valid = (hits.member >= 0) & (hits.member < len(receivers))
     names = list(scene.objects)
@@ -293,13 +291,12 @@ def _baked_as_pixels(scene, index, camera, baked) -> PixelImage:
     return PixelImage(baked, valid.reshape(height, width), object_index.reshape(height, width))
 
 
-def _at_hits(scene, index, camera, obj, values, faces=None) -> tuple[np.ndarray, np.ndarray]:
-    """Per-vertex ``values (V, K)`` interpolated at every pixel's primary hit on ``obj``
-    (through ``faces``, default the mesh's): ``(H·W, K)`` and the mask of those pixels."""
-    receivers, blockers = scene.members(index)
-    hits = primary_hits(scene, index, camera)
-    mine = hits.member == (receivers + blockers).index(obj)
-    corners = (obj.mesh.faces if faces is None else faces)[hits.prim[mine]]
+def _at_hits(hits, member: int, faces, values) -> tuple[np.ndarray, np.ndarray]:
+    """Per-vertex ``values (V, K)`` interpolated through ``faces`` at every pixel's primary hit
+    on simulation member ``member`` (its index among receivers then blockers): ``(H·W, K)``
+    and the mask of those pixels."""
+    mine = hits.member == member
+    corners = np.asarray(faces)[hits.prim[mine]]
     out = np.zeros((len(hits.member), values.shape[1]))
     out[mine] = (values[corners] * hits.barycentric[mine][:, :, None]).sum(axis=1)
     return out, mine

@@ -39,7 +39,7 @@ SS(A → B); bounce: gather B → A, SS(A → B); only the SS outputs B are summ
 Public names: :data:`LUMINANCE_WEIGHTS`, :func:`unoccluded_transfer`,
 :func:`shadowed_transfer`, :func:`albedo_channels`, :func:`apply_albedo`, :func:`to_channels`,
 :func:`exit_radiance`, :func:`exit_factor`, :func:`exit_fresnel`,
-:func:`diffuse_transmittance`.
+:func:`boundary_view_terms`, :func:`diffuse_transmittance`.
 """
 
 from __future__ import annotations
@@ -54,6 +54,7 @@ __all__ = [
     "LUMINANCE_WEIGHTS",
     "albedo_channels",
     "apply_albedo",
+    "boundary_view_terms",
     "diffuse_transmittance",
     "exit_factor",
     "exit_fresnel",
@@ -153,6 +154,20 @@ def exit_factor(subsurface: dict | None, cos_out=None):
     if cos_out is None:
         return diffuse_transmittance(eta)
     return exit_fresnel(cos_out, eta)
+
+
+def boundary_view_terms(
+    lighting: np.ndarray, normals: np.ndarray, view: np.ndarray, eta: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """What an SSS receiver's smooth boundary does to the light seen along ``view (N, 3)`` (unit,
+    towards the surface) at unit shading ``normals (N, 3)``: the outgoing Fresnel factor
+    F_t(η, n·ω_o) ``(N,)`` that multiplies L·T, and the mirror reflection of the SH sky
+    ``lighting (3, n²)``, F_r(η, n·ω_o) L(reflect(ω_o)) ``(N, 3)``, unshadowed (the dipole does
+    not model it; a volumetric reference contains it)."""
+    cos_out = np.clip(-np.sum(normals * view, axis=1), 0.0, 1.0)
+    fresnel = exit_fresnel(cos_out, eta)
+    mirrored = view + 2.0 * cos_out[:, None] * normals
+    return fresnel, (1.0 - fresnel)[:, None] * sh.reconstruct(lighting, mirrored)
 
 
 def diffuse_transmittance(eta: float) -> float:
