@@ -113,25 +113,17 @@ def _fit(args) -> None:
     from . import dipole
     from .config.scene import Camera
     from .fit import render
-    from .fit_scene import fit_problem, read_target, run_fit, with_target
-    from .subsurface import dipole_material
+    from .fit_scene import fit_problem, read_target, run_fit, sss_receiver, with_target
+    from .reference import traceable_sky
+    from .relight import index_lighting
+    from .subsurface import dipole_material, media
 
     scene = Scene.load(args.scene)
     camera = scene.camera or Camera()
     if args.resolution:
         camera = dataclasses.replace(camera, resolution=tuple(args.resolution))
-    if args.object not in scene.objects:
-        raise InputError(f"no object {args.object!r} in the scene", file=str(args.scene))
-    obj = scene.objects[args.object]
-    material = obj.shader.material(args.index)
-    if not (material.is_receiver and material.sss):
-        raise InputError(
-            f"object {args.object!r}: PRT material {args.index} is not an SSS(1) receiver; "
-            "there is nothing to fit",
-            file=material.file,
-            line=material.line,
-            field="SSS",
-        )
+    obj = sss_receiver(scene, args.object, args.index)
+    material = obj.shader.receiver(args.index)
     own = dipole_material(obj, material)
     truth = _material_arg(args.truth, args.truth_scattering, args.truth_absorption, own)
     if args.start or args.start_scattering:
@@ -150,9 +142,9 @@ def _fit(args) -> None:
             scene,
             args.index,
             camera,
-            subsurface={**_media(scene, args.index), args.object: truth},
+            subsurface={**media(scene, args.index), args.object: truth},
             mm_per_unit=scene.mm_per_unit,
-            environment=_sky(scene, args.index, material.sh_order),
+            environment=traceable_sky(index_lighting(scene, args.index, material.sh_order))[0],
             spp=args.spp,
             seed=args.seed,
         )
@@ -178,32 +170,6 @@ def _fit(args) -> None:
         print(line)
     print(f"header: {summary['header']}")
     print(f"fit -> {args.out}")
-
-
-def _media(scene: Scene, index: int) -> dict:
-    """The dipole material of every SSS(1) receiver of ``index``."""
-    from .subsurface import dipole_material
-
-    receivers, _ = scene.members(index)
-    return {
-        obj.name: dipole_material(obj, obj.shader.receiver(index))
-        for obj in receivers
-        if obj.shader.receiver(index).sss
-    }
-
-
-def _sky(scene: Scene, index: int, order: int):
-    from .reference import SHSky
-    from .relight import light_group_signals
-    from .sh import dering, min_reconstruction
-
-    for group in scene.light_groups:
-        if index in group.prt_indices:
-            raw = light_group_signals(group, order)
-            if min(min_reconstruction(raw)) < 0:
-                raw, _ = dering(raw)
-            return SHSky(raw)
-    raise InputError(f"no light group lights PRT material {index}")
 
 
 def _material_arg(name, scattering, absorption, default):

@@ -13,7 +13,8 @@ receiver of one PRT index, seen by the scene's camera under the light group of t
 3. each pixel whose primary hit is on the object is the barycentric mix of its triangle's
    vertices, times the outgoing Fresnel factor F_t(η, n·ω_o) (and the header's DiffuseCoef
    tint); the boundary's mirror reflection of the sky, which does not depend on the
-   coefficients, is subtracted from the target (:func:`mirror_term`).
+   coefficients, is subtracted from the target
+   (:func:`sushi_prt.transfer.boundary_view_terms` gives both).
 
 Targets: image files (EXR linear, PNG sRGB-decoded) at the camera's resolution, or rendered
 here: by sushi-prt's own dipole at known coefficients (:func:`render_target`), or by Mitsuba's
@@ -22,7 +23,8 @@ volumetric path tracer (:func:`sushi_prt.volpath.volpath_image`) of the scene's 
 paste), ``loss.png`` (the loss curve) and ``target / start / fitted`` images (EXR and PNG).
 
 Public names: :func:`fit_problem`, :func:`with_target`, :func:`read_target`,
-:func:`mirror_term`, :func:`run_fit`, :data:`CUTOFF_MARGIN`.
+:func:`sss_receiver`,
+:func:`run_fit`, :data:`CUTOFF_MARGIN`.
 """
 
 from __future__ import annotations
@@ -39,41 +41,46 @@ from .config.scene import Camera, Scene, SceneObject
 from .errors import InputError
 from .imageio import read_exr, read_png_linear, write_exr, write_png
 from .pixels import camera_rays, primary_hits
-from .relight import light_group_signals
+from .relight import index_lighting
 from .samples import world_normals
-from .sh import reconstruct
 from .simulate import plan_simulation, run_unit
 from .subsurface import dipole_material, sample_areas
-from .transfer import exit_fresnel, shadowed_transfer
+from .transfer import boundary_view_terms, shadowed_transfer
 
-__all__ = ["CUTOFF_MARGIN", "fit_problem", "mirror_term", "read_target", "run_fit", "with_target"]
+__all__ = [
+    "CUTOFF_MARGIN",
+    "fit_problem",
+    "read_target",
+    "run_fit",
+    "sss_receiver",
+    "with_target",
+]
 
 log = logging.getLogger(__name__)
 
 CUTOFF_MARGIN = 2.0  # pairs out to this many times the largest energy cut-off of the start
 
 
-def _member(scene: Scene, name: str, index: int) -> SceneObject:
+def sss_receiver(scene: Scene, name: str, index: int) -> SceneObject:
+    """Object ``name``, checked to be an SSS(1) receiver of PRT material ``index`` (else a
+    located :class:`InputError`)."""
     if name not in scene.objects:
-        raise InputError(f"no object {name!r} in the scene (have {', '.join(scene.objects)})")
-    obj = scene.objects[name]
-    if index not in obj.shader.indices() or not obj.shader.material(index).is_receiver:
-        raise InputError(f"object {name!r} is not a receiver of PRT material {index}")
-    if not obj.shader.receiver(index).sss:
         raise InputError(
-            f"object {name!r}: PRT material {index} has no SSS(1); there is nothing to fit",
-            file=obj.shader.receiver(index).file,
-            line=obj.shader.receiver(index).line,
+            f"no object {name!r} in the scene (have {', '.join(scene.objects)})", file=scene.file
+        )
+    obj = scene.objects[name]
+    if index not in obj.shader.indices():
+        raise InputError(f"object {name!r} has no PRT material {index}", file=obj.shader.file)
+    material = obj.shader.material(index)
+    if not (material.is_receiver and material.sss):
+        raise InputError(
+            f"object {name!r}: PRT material {index} is not an SSS(1) receiver; there is "
+            "nothing to fit",
+            file=material.file,
+            line=material.line,
             field="SSS",
         )
     return obj
-
-
-def _lighting(scene: Scene, index: int, order: int) -> np.ndarray:
-    for group in scene.light_groups:
-        if index in group.prt_indices:
-            return light_group_signals(group, order)
-    raise InputError(f"no light group lights PRT material {index}", file=scene.file)
 
 
 def fit_problem(
@@ -86,7 +93,7 @@ def fit_problem(
 ) -> tuple[fit.FitProblem, np.ndarray]:
     """The :class:`~sushi_prt.fit.FitProblem` of object ``name`` (module docstring), with a
     zero target (set one with :func:`with_target`), and the mirror term ``(H, W, 3)``."""
-    obj = _member(scene, name, index)
+    obj = sss_receiver(scene, name, index)
     material = obj.shader.receiver(index)
     width, height = camera.resolution
     medium = dipole_material(obj, material)
@@ -106,7 +113,7 @@ def fit_problem(
     for unit, rows in vertices.chunks():
         occluded[rows] = run_unit(unit).values
     visibility = shadowed_transfer(samples.normals, occluded, plan.order_of(member), medium.eta)
-    lighting = _lighting(scene, index, plan.order_of(member))
+    lighting = index_lighting(scene, index, plan.order_of(member))
     irradiance = visibility @ lighting.T  # (N, 3): L_c · t_E
     tint = np.asarray(samples.albedo, dtype=np.float64)
     if not np.allclose(tint, tint[:1]):
@@ -130,12 +137,14 @@ def fit_problem(
         len(pair_r) / max(len(samples), 1),
         order,
     )
-    pixels, corners, weights, factor = _pixel_map(scene, index, camera, obj, medium.eta)
+    pixels, corners, weights, normals, view = _pixel_map(scene, index, camera, obj)
+    fresnel, mirrored = boundary_view_terms(lighting, normals, view, medium.eta)
     exit_factor = np.zeros(width * height)
-    exit_factor[pixels] = factor * tint[0].mean()
+    exit_factor[pixels] = fresnel * tint[0].mean()
     mask = np.zeros(width * height, dtype=bool)
     mask[pixels] = True
-    mirror = mirror_term(scene, index, camera, name, lighting, medium.eta)
+    mirror = np.zeros((width * height, 3))
+    mirror[pixels] = mirrored
     problem = fit.FitProblem(
         pair_exit=pair_exit,
         pair_sample=pair_sample,
@@ -149,7 +158,7 @@ def fit_problem(
         target=np.zeros((height, width, 3)),
         mask=mask.reshape(height, width),
     )
-    return problem, mirror
+    return problem, mirror.reshape(height, width, 3)
 
 
 def with_target(
@@ -172,9 +181,9 @@ def with_target(
     return dataclasses.replace(problem, target=target)
 
 
-def _pixel_map(scene, index, camera, obj, eta):
-    """Pixels on ``obj``: flat index (Q,), triangle corners (Q, 3), barycentrics (Q, 3) and the
-    outgoing Fresnel factor (Q,) at the shading normal."""
+def _pixel_map(scene, index, camera, obj):
+    """Pixels on ``obj``: flat index (Q,), triangle corners (Q, 3), barycentrics (Q, 3), unit
+    shading normals (Q, 3) and view directions (Q, 3)."""
     from .backend import mitsuba
 
     receivers, blockers = scene.members(index)
@@ -187,28 +196,8 @@ def _pixel_map(scene, index, camera, obj, eta):
     weights = hits.barycentric[pixels]
     normals = (world_normals(obj)[corners] * weights[:, :, None]).sum(axis=1)
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    directions = camera_rays(mitsuba(), camera)[1][pixels]
-    cos_out = np.clip(-np.sum(normals * directions, axis=1), 0.0, 1.0)
-    return pixels, corners, weights, exit_fresnel(cos_out, eta)
-
-
-def mirror_term(scene, index, camera, name, lighting, eta) -> np.ndarray:
-    """The smooth boundary's mirror reflection of the SH sky at the pixels of object ``name``,
-    F_r(η, n·ω_o) L(reflect(ω_o)), unshadowed, ``(H, W, 3)``: in a volumetric reference, not in
-    the dipole, and independent of the coefficients."""
-    from .backend import mitsuba
-
-    obj = scene.objects[name]
-    width, height = camera.resolution
-    pixels, corners, weights, fresnel = _pixel_map(scene, index, camera, obj, eta)
-    normals = (world_normals(obj)[corners] * weights[:, :, None]).sum(axis=1)
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     view = camera_rays(mitsuba(), camera)[1][pixels]
-    cos_out = np.clip(-np.sum(normals * view, axis=1), 0.0, 1.0)
-    out = np.zeros((width * height, 3))
-    mirror = view + 2.0 * cos_out[:, None] * normals
-    out[pixels] = (1.0 - fresnel)[:, None] * reconstruct(lighting, mirror)
-    return out.reshape(height, width, 3)
+    return pixels, corners, weights, normals, view
 
 
 def read_target(path: str | Path) -> np.ndarray:

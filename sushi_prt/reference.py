@@ -17,7 +17,7 @@ back at it, so the path tracer's first hit is the point itself; radiance is aver
 reference's own noise.
 
 Public names: :func:`path_traced_radiance`, :func:`path_traced_image`,
-:class:`ReferenceRadiance`.
+:class:`ReferenceRadiance`, :class:`SHSky`, :func:`traceable_sky`.
 """
 
 from __future__ import annotations
@@ -31,7 +31,13 @@ from .pixels import camera_rays, mitsuba_rays
 from .samples import albedo_of, albedo_texture, world_normals
 from .simulate import mitsuba_mesh, world_shape
 
-__all__ = ["ReferenceRadiance", "SHSky", "path_traced_image", "path_traced_radiance"]
+__all__ = [
+    "ReferenceRadiance",
+    "SHSky",
+    "path_traced_image",
+    "path_traced_radiance",
+    "traceable_sky",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,6 +47,18 @@ class SHSky:
     non-negative (window it with :func:`sushi_prt.sh.dering` first)."""
 
     coeffs: np.ndarray
+
+
+def traceable_sky(signal: np.ndarray) -> tuple[SHSky, float, float]:
+    """The SH lighting ``signal (3, n²)`` as a sky the path tracer can sample: unchanged when its
+    reconstruction is non-negative, else deringed (the weakest sinc window that keeps it >= 0),
+    so that PRT and the reference see the same lighting. Returns the sky, the lowest radiance of
+    ``signal`` and the window's cutoff (inf: none)."""
+    from .sh import dering, min_reconstruction
+
+    lowest = float(min(min_reconstruction(signal)))
+    windowed, cutoff = dering(signal) if lowest < 0 else (signal, float("inf"))
+    return SHSky(windowed), lowest, cutoff
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ import numpy as np
 from . import texel, textures
 from .atomic import atomic_write
 from .config.scene import Camera, LightGroup, Scene
-from .errors import SceneError
+from .errors import InputError, SceneError
 from .export import texel_samples_of
 from .imageio import write_exr, write_png
 from .mesh import transform_points
@@ -32,7 +32,14 @@ from .sh import lights as sh_lights
 from .sh import projection as sh_projection
 from .transfer import exit_factor, exit_radiance
 
-__all__ = ["Relit", "light_group_signals", "relight", "render_preview", "write_outputs"]
+__all__ = [
+    "Relit",
+    "index_lighting",
+    "light_group_signals",
+    "relight",
+    "render_preview",
+    "write_outputs",
+]
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +54,15 @@ def light_group_signals(group: LightGroup, order: int) -> np.ndarray:
         signal, cutoff = sh_projection.dering(signal)
         log.info("light group %r, order %d: deringing cutoff %.3g", group.name, order, cutoff)
     return signal
+
+
+def index_lighting(scene: Scene, index: int, order: int) -> np.ndarray:
+    """The SH signal ``(3, order**2)`` of the light group that lights PRT material ``index``
+    (a located :class:`~sushi_prt.errors.InputError` when none does)."""
+    for group in scene.light_groups:
+        if index in group.prt_indices:
+            return light_group_signals(group, order)
+    raise InputError(f"no light group lights PRT material {index}", file=scene.file)
 
 
 @dataclass(frozen=True, eq=False)

@@ -44,11 +44,10 @@ from .config.scene import Camera, Scene
 from .imageio import write_exr, write_png
 from .pixels import PixelImage, primary_hits, render_pixels
 from .preprocess import BakeResult, bake
-from .reference import SHSky, path_traced_image
+from .reference import path_traced_image, traceable_sky
 from .relight import light_group_signals
-from .sh import dering, min_reconstruction
 from .store import versions
-from .subsurface import dipole_material
+from .subsurface import media
 from .volpath import volpath_image
 
 __all__ = ["image_metrics", "make_report"]
@@ -139,21 +138,15 @@ def make_report(
         materials = [r.shader.receiver(index) for r in receivers]
         order = max(m.sh_order for m in materials)
         bounces = max(m.bounces for m in materials)
-        raw = light_group_signals(groups[index], order)
-        negative = float(min(min_reconstruction(raw)))
         # both sides must see the same lighting: a reconstruction that goes negative cannot be
         # path traced, so it is deringed (the weakest sinc window that keeps it >= 0)
-        signal, cutoff = dering(raw) if negative < 0 else (raw, float("inf"))
-        sky = SHSky(signal)
-        media = {
-            obj.name: dipole_material(obj, obj.shader.receiver(index))
-            for obj in receivers
-            if obj.shader.receiver(index).sss
-        }
+        sky, negative, cutoff = traceable_sky(light_group_signals(groups[index], order))
+        signal = sky.coeffs
+        translucent = media(scene, index)
         hits = primary_hits(scene, index, camera)  # traced once, shared below
         baked = _baked_image(scene, result, index, signal, camera, hits)
-        if media:
-            common = {"environment": sky, "spp": spp, "subsurface": media}
+        if translucent:
+            common = {"environment": sky, "spp": spp, "subsurface": translucent}
             common["mm_per_unit"] = scene.mm_per_unit
             ref_a, _ = volpath_image(scene, index, camera, seed=seed, **common)
             ref_b, _ = volpath_image(scene, index, camera, seed=seed + 7919, **common)
@@ -169,8 +162,8 @@ def make_report(
         noise = image_metrics(ref_a, ref_b, mask)
         noise_rmse = noise.get("relative_rmse", 0.0) / 2.0  # of the mean of two renders
         metrics = {
-            "reference": "volpath" if media else "path",
-            "per_pixel": None if media else image_metrics(prt.radiance, reference, mask),
+            "reference": "volpath" if translucent else "path",
+            "per_pixel": None if translucent else image_metrics(prt.radiance, reference, mask),
             "baked": image_metrics(baked, reference, mask),
             "reference_noise_relative_rmse": noise_rmse,
             "sky_min_radiance": negative,
@@ -181,7 +174,7 @@ def make_report(
         for k in np.unique(prt.object_index[mask]):
             sel = mask & (prt.object_index == k)
             metrics["per_object"][names[k]] = {
-                "per_pixel": None if media else image_metrics(prt.radiance, reference, sel),
+                "per_pixel": None if translucent else image_metrics(prt.radiance, reference, sel),
                 "baked": image_metrics(baked, reference, sel),
             }
         exposure = 1.0 / max(float(np.percentile(reference[mask], 99)) if mask.any() else 1.0, 1e-6)
@@ -220,7 +213,7 @@ def make_report(
                     "sigma_a": m.sigma_a.tolist(),
                     "eta": m.eta,
                 }
-                for name, m in media.items()
+                for name, m in translucent.items()
             },
             "mm_per_unit": scene.mm_per_unit,
             "bounces": bounces,

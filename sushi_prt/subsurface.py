@@ -16,7 +16,7 @@ scene objects and surface samples:
   samples (light does not scatter from one object into another), in millimetres via the scene's
   ``mm_per_unit``, with the dipole's energy cut-off (:func:`sushi_prt.dipole.cutoff_radius`).
 
-Public names: :func:`dipole_material`, :func:`sample_areas`, :func:`scatter`.
+Public names: :func:`dipole_material`, :func:`media`, :func:`sample_areas`, :func:`scatter`.
 """
 
 from __future__ import annotations
@@ -27,12 +27,12 @@ import numpy as np
 
 from . import dipole
 from .config.header import PrtMaterial
-from .config.scene import SceneObject
+from .config.scene import Scene, SceneObject
 from .errors import InputError
 from .mesh import transform_points
 from .samples import SurfaceSamples
 
-__all__ = ["dipole_material", "sample_areas", "scatter"]
+__all__ = ["dipole_material", "media", "sample_areas", "scatter"]
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +75,16 @@ def dipole_material(obj: SceneObject, material: PrtMaterial) -> dipole.DipoleMat
             field="ScatteringCoef",
         )
     return dipole.DipoleMaterial(np.array(sigma_s), np.array(sigma_a), eta)
+
+
+def media(scene: Scene, index: int) -> dict[str, dipole.DipoleMaterial]:
+    """The dipole material of every SSS(1) receiver of PRT material ``index``, by object name."""
+    receivers, _ = scene.members(index)
+    return {
+        obj.name: dipole_material(obj, obj.shader.receiver(index))
+        for obj in receivers
+        if obj.shader.receiver(index).sss
+    }
 
 
 def sample_areas(obj: SceneObject, samples: SurfaceSamples) -> np.ndarray:
