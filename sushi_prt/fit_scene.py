@@ -43,9 +43,9 @@ from .imageio import read_exr, read_png_linear, write_exr, write_png
 from .pixels import camera_rays, primary_hits
 from .relight import index_lighting
 from .samples import world_normals
-from .simulate import plan_simulation, run_unit
+from .simulate import direct_transfer, plan_simulation
 from .subsurface import dipole_material, sample_areas
-from .transfer import boundary_view_terms, shadowed_transfer
+from .transfer import boundary_view_terms
 
 __all__ = [
     "CUTOFF_MARGIN",
@@ -109,10 +109,7 @@ def fit_problem(
         )
     samples = vertices.samples
     order = material.sh_order
-    occluded = np.zeros((len(samples), plan.order_of(member) ** 2))
-    for unit, rows in vertices.chunks():
-        occluded[rows] = run_unit(unit).values
-    visibility = shadowed_transfer(samples.normals, occluded, plan.order_of(member), medium.eta)
+    visibility = direct_transfer(member, vertices, plan.order_of(member))
     lighting = index_lighting(scene, index, plan.order_of(member))
     irradiance = visibility @ lighting.T  # (N, 3): L_c · t_E
     tint = np.asarray(samples.albedo, dtype=np.float64)

@@ -14,8 +14,12 @@ inputs and outputs (:meth:`SimulationUnit.to_arrays` / :meth:`from_arrays`), so 
 out; :func:`run_unit` computes one locally on Dr.Jit's llvm backend via the ``prt_transfer``
 Mitsuba integrator.
 
+SSS(1) receivers weight their rays by the boundary's Fresnel transmittance and follow every
+pass with the dipole's SS pass (:mod:`sushi_prt.subsurface`); see :mod:`sushi_prt.transfer`.
+
 Public names: :class:`Shape`, :class:`SimulationUnit`, :class:`UnitResult`,
-:class:`ReceiverPlan`, :class:`SimulationPlan`, :func:`plan_simulation`, :func:`run_unit`.
+:class:`SamplePlan`, :class:`MemberPlan`, :class:`SimulationPlan`, :func:`plan_simulation`,
+:func:`simulate`, :func:`direct_transfer`, :func:`run_unit`.
 """
 
 from __future__ import annotations
@@ -51,6 +55,7 @@ __all__ = [
     "SimulationPlan",
     "SimulationUnit",
     "UnitResult",
+    "direct_transfer",
     "plan_simulation",
     "run_unit",
     "simulate",
@@ -422,12 +427,9 @@ def simulate(
         order = plan.sh_order if member is None else plan.order_of(member)
         channels = plan.channels if member is None else plan.channels_of(member)
         key = ("", kind) if member is None else (member.obj.name, kind)
-        samples = sample_plan.samples
-        occluded = np.zeros((len(samples), order * order))
-        for unit, rows in sample_plan.chunks():
-            occluded[rows] = execute(member, unit)
-        eta = None if member is None or member.subsurface is None else member.subsurface.eta
-        visibility = shadowed_transfer(samples.normals, occluded, order, eta)
+        visibility = direct_transfer(
+            member, sample_plan, order, lambda unit, m=member: execute(m, unit)
+        )
         passes[key] = [finish(member, sample_plan, visibility[:, None, :], channels)]
 
     for bounce in range(2, plan.bounces + 1):
@@ -450,6 +452,24 @@ def simulate(
     outputs = {m.obj.name: passes[(m.obj.name, m.target)] for m in plan.receivers}
     outputs.update({name: passes[("", name)] for name in plan.extra})
     return outputs, {m.obj.name: rays[m.obj.name] for m in plan.receivers}
+
+
+def direct_transfer(
+    member: MemberPlan | None,
+    sample_plan: SamplePlan,
+    order: int,
+    run: Callable[[SimulationUnit], np.ndarray] | None = None,
+) -> np.ndarray:
+    """The direct pass at ``sample_plan``'s samples before ρ, ``(N, order**2)``: the visibility
+    transfer, or for an SSS receiver the Fresnel-weighted irradiance transfer t_E. ``run``
+    gives a unit's occluded estimate (default: :func:`run_unit` on this machine)."""
+    run = run or (lambda unit: run_unit(unit).values)
+    samples = sample_plan.samples
+    occluded = np.zeros((len(samples), order * order))
+    for unit, rows in sample_plan.chunks():
+        occluded[rows] = run(unit)
+    eta = None if member is None or member.subsurface is None else member.subsurface.eta
+    return shadowed_transfer(samples.normals, occluded, order, eta)
 
 
 def _leaving(member: MemberPlan, transfer: np.ndarray) -> np.ndarray:
