@@ -30,8 +30,10 @@ from pathlib import Path
 import trimesh
 
 import sushi_prt
-from sushi_prt.backend import mitsuba
-from sushi_prt.simulate import _mitsuba_scene, make_integrator, plan_simulation
+from sushi_prt.baking.plan import plan_simulation
+from sushi_prt.baking.runner import make_integrator
+from sushi_prt.base.backend import mitsuba
+from sushi_prt.base.mitsuba_scene import mitsuba_scene as _mitsuba_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"

@@ -6,7 +6,7 @@ Run::
 
 Samples N = 10 k, 50 k, 200 k Fibonacci points on a sphere (radius in mm, area weights = sphere
 area / N) with random irradiance transfer (N, 3, 9) (order-3 SH per channel), and times
-:func:`sushi_prt.dipole.scatter_sum` with the default cut-off (R_d < 1e-4 R_d(0)) and, where it
+:func:`sushi_prt.sss.dipole.scatter_sum` with the default cut-off (R_d < 1e-4 R_d(0)) and, where it
 fits (N <= 20 k), the exact O(N²) sum: the median of ``--repeats`` runs each. Where both are
 measured it reports the cut-off sum's relative error ||cut − exact|| / ||exact||.
 
@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 import scipy
 
-from sushi_prt import dipole
+from sushi_prt.base import materials
+from sushi_prt.sss import dipole
 
 SIZES = (10_000, 50_000, 200_000)
 EXACT_MAX = 20_000
@@ -60,7 +61,7 @@ def main() -> None:
     parser.add_argument("--radius", type=float, default=100.0, help="sphere radius (mm)")
     args = parser.parse_args()
 
-    m = dipole.material(args.material)
+    m = materials.material(args.material)
     cutoff = dipole.cutoff_radius(m)
     rng = np.random.default_rng(0)
     rows = []

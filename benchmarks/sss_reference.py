@@ -5,16 +5,16 @@ Run::
     .venv/bin/python benchmarks/sss_reference.py [--spp 16384] [--seed 0] [--material skin1 ...]
                                                  [--variants]
 
-For each material of :data:`sushi_prt.dipole.MATERIALS` (Jensen et al. 2001, Figure 5) a slab
+For each material of :data:`sushi_prt.sss.dipole.MATERIALS` (Jensen et al. 2001, Figure 5) a slab
 of thickness T = clip(10 / min σtr, 60, 200) mm and width 4 T (the semi-infinite limit: the
 light that reaches the bottom or the sides is at most e⁻¹⁰ of the light that enters) under a
-constant sky of radiance 1 is traced with :func:`sushi_prt.volpath.volpath_radiance` (smooth
+constant sky of radiance 1 is traced with :func:`sushi_prt.validate.volpath.volpath_radiance` (smooth
 dielectric boundary around a homogeneous isotropic medium of σs = σs', σa; split channels, no
 Russian roulette, unbounded depth), looking straight down at a point near the centre of the
 top face. From the estimate the mirror reflection of the smooth boundary, F_r(η, 1) = 1 −
 F_t(η, 1), is subtracted exactly: what is left is the subsurface radiance, which is compared
 per channel R, G, B with the dipole's F_t(η, 1) (1 − F_dr,ext) R_d,total
-(:func:`sushi_prt.volpath.dipole_slab_radiance`).
+(:func:`sushi_prt.validate.volpath.dipole_slab_radiance`).
 
 The figures: ``volpath`` the subsurface radiance ± its standard error over ``--spp`` samples,
 ``dipole`` the model, ``rel`` = dipole / volpath − 1 (the model's error, not the reference's:
@@ -24,7 +24,7 @@ wall time of the trace (three channel passes, scene set-up included). Spectralon
 nothing: its slab sends back all light (volpath = F_t(η, 1) exactly), the dipole loses the
 share F_dr,ext on the way in.
 
-``--variants`` also traces each slab with Mitsuba's defaults that :mod:`sushi_prt.volpath`
+``--variants`` also traces each slab with Mitsuba's defaults that :mod:`sushi_prt.validate.volpath`
 turns off: Russian roulette from depth 5, and all three channels in one pass (spectral MIS),
 to show their bias; their standard errors are not to be trusted (heavy-tailed weights).
 
@@ -44,9 +44,9 @@ import numpy as np
 import trimesh
 
 import sushi_prt
-from sushi_prt import dipole
-from sushi_prt.transfer import diffuse_transmittance
-from sushi_prt.volpath import dipole_slab_radiance, volpath_radiance
+from sushi_prt.base import materials
+from sushi_prt.sh.transfer import diffuse_transmittance
+from sushi_prt.validate.volpath import dipole_slab_radiance, volpath_radiance
 
 RESULTS = Path(__file__).parent / "results" / "sss_reference.json"
 THICKNESS_MM = (60.0, 200.0)  # clip range of the slab thickness
@@ -55,7 +55,7 @@ QUERY = np.array([[1.3, 0.0, 2.1]])  # mm from the top face's centre, off its di
 HEADER = "PrtReceiver0 SHOrder(3)"
 
 
-def slab_thickness(material: dipole.DipoleMaterial) -> float:
+def slab_thickness(material: materials.DipoleMaterial) -> float:
     """T = clip(10 / min σtr, 60, 200) mm (no absorption: 60 mm, the answer is exact anyway)."""
     sigma_tr = float(material.sigma_tr.min())
     if sigma_tr == 0:
@@ -91,7 +91,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--spp", type=int, default=16384)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--material", nargs="*", default=sorted(dipole.MATERIALS))
+    parser.add_argument("--material", nargs="*", default=sorted(materials.MATERIALS))
     parser.add_argument("--variants", action="store_true", help="also Mitsuba's RR and MIS")
     args = parser.parse_args()
 
@@ -105,9 +105,9 @@ def main() -> None:
         f"{'± stderr':^20}  {'dipole':^20}  {'rel':^23} {'time s':>7}"
     )
     for name in args.material:
-        m = dipole.material(name)
+        m = materials.material(name)
         thickness = slab_thickness(m)
-        mirror = 1.0 - float(dipole.fresnel_transmittance(1.0, m.eta))
+        mirror = 1.0 - float(materials.fresnel_transmittance(1.0, m.eta))
         scene = slab_scene(thickness)
         total, stderr, seconds = trace(scene, m, args.spp, args.seed)
         volpath = total - mirror

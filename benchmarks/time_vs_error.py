@@ -34,11 +34,13 @@ from pathlib import Path
 import numpy as np
 
 import sushi_prt
-from sushi_prt.mesh import load_mesh
-from sushi_prt.reference import path_traced_radiance
-from sushi_prt.relight import light_group_signals
-from sushi_prt.simulate import _mitsuba_scene, make_integrator, plan_simulation
-from sushi_prt.transfer import exit_radiance, shadowed_transfer
+from sushi_prt.baking.plan import plan_simulation
+from sushi_prt.baking.runner import make_integrator
+from sushi_prt.base.mesh import load_mesh
+from sushi_prt.base.mitsuba_scene import mitsuba_scene as _mitsuba_scene
+from sushi_prt.runtime.relight import light_group_signals
+from sushi_prt.sh.transfer import exit_radiance, shadowed_transfer
+from sushi_prt.validate.reference import path_traced_radiance
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"

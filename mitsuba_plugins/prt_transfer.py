@@ -44,7 +44,7 @@ The simulation entry point is :meth:`PrtTransferIntegrator.occluded_projection`:
 (with ``eta`` > 0 the integrand carries the Fresnel transmittance F_t(η, n_p·s) as well)
 
 i.e. the occluded part of the unoccluded transfer. The caller subtracts it from the analytic
-unoccluded transfer (a control variate, see :mod:`sushi_prt.transfer`): points whose rays all
+unoccluded transfer (a control variate, see :mod:`sushi_prt.sh.transfer`): points whose rays all
 escape get the exact analytic result, and the error shrinks with the occluded fraction.
 
 Kernel layout: 16 lanes per point (one Embree packet holds rays of one point), each lane loops
@@ -56,19 +56,23 @@ hashed from (seed, stream, point id), mapped to the cosine-weighted hemisphere. 
 changes between launches (ray count, seed, offsets) enters the kernel as an opaque variable, so
 a kernel compiles once per SH order and scene.
 
-The integrator's ``sample()`` displays relit radiance at the primary hit (each relit object is an
-area emitter of its radiance): the preview and per-vertex / per-texel images of one camera.
+Displaying baked radiance is not this plugin's job: relit objects become area emitters of their
+radiance and Mitsuba's own ``path`` integrator at ``max_depth = 1`` shows them.
 """
 
 from __future__ import annotations
 
 import hashlib
 
-import drjit as dr
-import mitsuba as mi
 import numpy as np
 
-__all__ = ["BounceSurface", "PrtTransferIntegrator", "register"]
+from sushi_prt.base.backend import mitsuba
+
+mi = mitsuba()  # sushi-prt's variant, set before the classes below derive from its types
+
+import drjit as dr  # noqa: E402  (configured by the line above)
+
+__all__ = ["BounceSurface", "PrtTransferIntegrator"]
 
 PLUGIN_NAME = "prt_transfer"
 LANES_PER_POINT = 16  # one Embree packet per point
@@ -149,7 +153,7 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
             out[start:stop] = np.stack([np.asarray(s) for s in sums], axis=1) / self.rays
             self.rays_traced += (stop - start) * self.rays
         if self.sampling == "uniform":  # the kernel estimated the visible part: no control variate
-            from sushi_prt.transfer import unoccluded_transfer
+            from sushi_prt.sh.transfer import unoccluded_transfer
 
             out = (unoccluded_transfer(normals, self.sh_order) - out).astype(np.float32)
         return out
@@ -295,16 +299,6 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
             out.append((ray, active))
         return out
 
-    # ---- display of relit radiance -------------------------------------------------------
-    def sample(self, scene, sampler, ray, medium=None, active=True):
-        """Radiance of the emitter at the primary hit: relit objects are emitters of their
-        radiance (per-vertex attribute or radiance image), so this shows the relit scene."""
-        si = scene.ray_intersect(mi.Ray3f(ray), active)
-        active_hit = mi.Bool(active) & si.is_valid()
-        emitter = si.emitter(scene, active_hit)
-        radiance = dr.select(active_hit, emitter.eval(si, active_hit), 0.0)
-        return mi.Spectrum(radiance), active_hit, []
-
     def to_string(self):
         return (
             f"PrtTransferIntegrator[sh_order={self.sh_order}, rays={self.rays}, seed={self.seed}]"
@@ -419,5 +413,4 @@ def _device_vector(cls, values: np.ndarray):
     return cls(*[_device_array(mi.Float, values[:, k].astype(np.float32)) for k in range(3)])
 
 
-def register() -> None:
-    mi.register_integrator(PLUGIN_NAME, lambda props: PrtTransferIntegrator(props))
+mi.register_integrator(PLUGIN_NAME, lambda props: PrtTransferIntegrator(props))

@@ -71,11 +71,15 @@ from __future__ import annotations
 import logging
 import math
 
-import drjit as dr
-import mitsuba as mi
 import numpy as np
 
-__all__ = ["ShEmitter", "register", "sh_emitter_dict"]
+from sushi_prt.base.backend import mitsuba
+
+mi = mitsuba()  # sushi-prt's variant, set before the classes below derive from its types
+
+import drjit as dr  # noqa: E402  (configured by the line above)
+
+__all__ = ["ShEmitter", "sh_emitter_dict"]
 
 PLUGIN_NAME = "sh_emitter"
 NEGATIVE_POLICIES = ("clamp", "error", "allow")
@@ -366,5 +370,4 @@ def _linear_transform(linear: np.ndarray):
     return mi.Transform4f(m)
 
 
-def register() -> None:
-    mi.register_emitter(PLUGIN_NAME, lambda props: ShEmitter(props))
+mi.register_emitter(PLUGIN_NAME, lambda props: ShEmitter(props))

@@ -147,7 +147,7 @@ def main() -> None:
     ]:
         mesh.export(meshes / f"{name}.ply", encoding="binary")
         print(f"{name}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces")
-    from sushi_prt.imageio import write_exr, write_png
+    from sushi_prt.base.imageio import write_exr, write_png
 
     write_exr(ROOT / "sky.exr", sky())
     (ROOT / "textures").mkdir(exist_ok=True)

@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from . import BakeResult, Scene, bake
-from .errors import InputError, NotSupportedYetError, SushiPrtError
+from .base import materials
+from .base.errors import InputError, NotSupportedYetError, SushiPrtError
 
 DEFAULT_SCENE = Path(__file__).resolve().parents[1] / "scenes" / "default" / "hall.toml"
 
@@ -71,7 +72,7 @@ def _bake(scene_path: Path, out: Path, seed: int, progress: bool, reuse: bool = 
 
 
 def _export(scene_path: Path, bake_dir: Path, out: Path) -> None:
-    from .export import export
+    from .runtime.export import export
 
     scene = Scene.load(scene_path)
     manifest = export(scene, BakeResult.load(bake_dir), out)
@@ -89,7 +90,7 @@ def _export(scene_path: Path, bake_dir: Path, out: Path) -> None:
 def _report(
     scene_path: Path, out: Path, bake_dir: Path | None, spp: int, rays: int | None, seed: int
 ) -> None:
-    from .report import make_report
+    from .validate.report import make_report
 
     scene = Scene.load(scene_path)
     result = BakeResult.load(bake_dir) if bake_dir else None
@@ -110,13 +111,12 @@ def _report(
 def _fit(args) -> None:
     import dataclasses
 
-    from . import dipole
     from .config.scene import Camera
-    from .fit import render
-    from .fit_scene import fit_problem, read_target, run_fit, sss_receiver, with_target
-    from .reference import traceable_sky
-    from .relight import index_lighting
-    from .subsurface import dipole_material, media
+    from .fitting.model import render
+    from .fitting.scene import fit_problem, read_target, run_fit, sss_receiver, with_target
+    from .runtime.relight import index_lighting
+    from .sss.subsurface import dipole_material, media
+    from .validate.reference import traceable_sky
 
     scene = Scene.load(args.scene)
     camera = scene.camera or Camera()
@@ -129,14 +129,14 @@ def _fit(args) -> None:
     if args.start or args.start_scattering:
         start = _material_arg(args.start, args.start_scattering, args.start_absorption, own)
     else:  # a clearly different start: twice the scattering, half the absorption
-        start = dipole.DipoleMaterial(2.0 * truth.sigma_s_prime, 0.5 * truth.sigma_a, truth.eta)
+        start = materials.DipoleMaterial(2.0 * truth.sigma_s_prime, 0.5 * truth.sigma_a, truth.eta)
     problem, mirror = fit_problem(scene, args.object, args.index, camera, start, args.seed)
     if args.target:
         problem = with_target(problem, read_target(args.target), mirror)
     elif args.target_model == "sushi-prt":  # sushi-prt's own image: no mirror term
         problem = with_target(problem, render(problem, truth))
     else:
-        from .volpath import volpath_image
+        from .validate.volpath import volpath_image
 
         target, _ = volpath_image(
             scene,
@@ -173,17 +173,15 @@ def _fit(args) -> None:
 
 
 def _material_arg(name, scattering, absorption, default):
-    from . import dipole
-
     if name:
         try:
-            return dipole.material(name)
+            return materials.material(name)
         except KeyError as exc:
             raise InputError(str(exc.args[0])) from None
     if scattering or absorption:
         if not (scattering and absorption):
             raise InputError("give both --*-scattering and --*-absorption (r,g,b per mm)")
-        return dipole.DipoleMaterial(np.array(scattering), np.array(absorption), default.eta)
+        return materials.DipoleMaterial(np.array(scattering), np.array(absorption), default.eta)
     return default
 
 
@@ -197,7 +195,7 @@ def _rgb(text: str) -> tuple[float, float, float]:
 
 
 def _relight(scene_path: Path, bake_dir: Path, out: Path) -> None:
-    from .relight import relight, write_outputs
+    from .runtime.relight import relight, write_outputs
 
     scene = Scene.load(scene_path)
     result = BakeResult.load(bake_dir)

@@ -9,7 +9,7 @@ import pytest
 @pytest.fixture(scope="session")
 def mi():
     """Mitsuba with sushi-prt's variant and plugins."""
-    from sushi_prt.backend import mitsuba
+    from sushi_prt.base.backend import mitsuba
 
     return mitsuba()
 

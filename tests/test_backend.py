@@ -6,7 +6,7 @@ import os
 import subprocess
 import sys
 
-from sushi_prt import backend
+from sushi_prt.base import backend
 
 
 def test_finds_a_supported_libllvm():

@@ -14,8 +14,8 @@ from conftest import grid_plane
 
 import sushi_prt
 from sushi_prt import sh
-from sushi_prt.reference import path_traced_radiance
-from sushi_prt.simulate import plan_simulation
+from sushi_prt.baking.plan import plan_simulation
+from sushi_prt.validate.reference import path_traced_radiance
 
 TOL = {
     "sigma": 4.0,  # reference standard errors ...
@@ -82,7 +82,7 @@ def test_bounce_matches_the_path_tracer_under_an_sh_sky():
     lighting = sh.project_latlong(image, 3)
     pick, points, normals = floor_points(scene, 8, seed=1)
     result = sushi_prt.bake(scene)
-    from sushi_prt.transfer import exit_radiance
+    from sushi_prt.sh.transfer import exit_radiance
 
     prt = exit_radiance(result.transfer("floor", 0)[pick], lighting)
     ref = path_traced_radiance(scene, 0, points, normals, environment=image, max_depth=3, spp=8192)

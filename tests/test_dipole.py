@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sushi_prt import dipole
-from sushi_prt.dipole import MATERIALS
+from sushi_prt.base import materials
+from sushi_prt.base.materials import MATERIALS
+from sushi_prt.sss import dipole
 
 integrate = pytest.importorskip("scipy.integrate")
 
@@ -59,7 +60,7 @@ def test_table_has_every_material():
 
 @pytest.mark.parametrize("name", sorted(PUBLISHED_RD))
 def test_closed_form_matches_published_rd(name):
-    got = dipole.material(name).diffuse_reflectance()
+    got = materials.material(name).diffuse_reflectance()
     want = np.array(PUBLISHED_RD[name])
     for c in range(3):
         if (name, c) in KNOWN_OFF:
@@ -68,7 +69,7 @@ def test_closed_form_matches_published_rd(name):
 
 
 def test_chicken1_blue_is_the_known_exception():
-    got = dipole.material("chicken1").diffuse_reflectance()[2]
+    got = materials.material("chicken1").diffuse_reflectance()[2]
     assert abs(got - 0.10) > TOL["table_rd"], got
 
 
@@ -107,7 +108,7 @@ def test_tail_closed_form(name):
 
 
 def test_rd_shapes_units_and_domain():
-    m = dipole.material("skin1")
+    m = materials.material("skin1")
     r = np.linspace(0.0, 5.0, 7)
     assert dipole.rd(m, r).shape == (7, 3)
     assert dipole.rd(m, r.reshape(7, 1)).shape == (7, 1, 3)
@@ -120,7 +121,7 @@ def test_rd_shapes_units_and_domain():
 
 
 def test_cutoff_radius_definitions():
-    m = dipole.material("marble")
+    m = materials.material("marble")
     r_value = dipole.cutoff_radius(m, 1e-4, criterion="value")
     ratio = dipole.rd(m, [r_value])[0] / dipole.rd(m, [0.0])[0]
     np.testing.assert_allclose(ratio.max(), 1e-4, rtol=1e-8)
@@ -139,7 +140,7 @@ def test_cutoff_radius_definitions():
     ("name", "tolerance", "criterion"), [("skin1", 1e-4, "value"), ("marble", 1e-3, "energy")]
 )
 def test_slab_reproduces_total_reflectance(name, tolerance, criterion):
-    m = dipole.material(name)
+    m = materials.material(name)
     cutoff = dipole.cutoff_radius(m, tolerance, criterion)
     spacing = 0.25 * float(m.z_r.min())  # ≪ 1/σtr and resolves the peak at r ≲ z_r
     half = int(np.ceil(1.05 * cutoff / spacing))
@@ -156,7 +157,7 @@ def test_slab_reproduces_total_reflectance(name, tolerance, criterion):
 
 
 def test_cutoff_sum_equals_exact_when_cutoff_covers_the_object():
-    m = dipole.material("marble")  # cut-off 14.6 mm > the sphere's 6 mm diameter
+    m = materials.material("marble")  # cut-off 14.6 mm > the sphere's 6 mm diameter
     points, areas = sphere_samples(3000, 3.0)
     rng = np.random.default_rng(0)
     irradiance = rng.normal(size=(len(points), 3, 4))
@@ -168,7 +169,7 @@ def test_cutoff_sum_equals_exact_when_cutoff_covers_the_object():
 
 
 def test_cutoff_sum_vs_exact_on_a_sphere():
-    m = dipole.material("skin1")
+    m = materials.material("skin1")
     points, areas = sphere_samples(4000, 30.0)  # diameter 60 mm > the cut-offs below
     rng = np.random.default_rng(1)
     irradiance = rng.uniform(size=(len(points), 3, 4))
@@ -189,7 +190,7 @@ def test_cutoff_sum_vs_exact_on_a_sphere():
 
 
 def test_scatter_sum_shapes_units_and_checks():
-    m = dipole.material("skin1")
+    m = materials.material("skin1")
     points, areas = sphere_samples(500, 5.0)
     irradiance = np.random.default_rng(2).uniform(size=(500, 3, 9))
     out = dipole.scatter_sum(points, areas, irradiance, m)
@@ -214,48 +215,48 @@ def test_scatter_sum_shapes_units_and_checks():
 
 
 def test_material_lookup():
-    assert dipole.material("Marble") is MATERIALS["marble"]
+    assert materials.material("Marble") is MATERIALS["marble"]
     with pytest.raises(KeyError, match="marble") as info:
-        dipole.material("marbel")
+        materials.material("marbel")
     assert "did you mean 'marble'" in str(info.value)
     assert "wholemilk" in str(info.value)  # lists the names
 
 
 def test_material_validation_and_derived():
-    m = dipole.material("marble")
+    m = materials.material("marble")
     np.testing.assert_allclose(m.sigma_t_prime, m.sigma_a + m.sigma_s_prime)
     np.testing.assert_allclose(m.z_v, m.z_r * (1 + 4 * m.A / 3))
     assert not m.sigma_a.flags.writeable
     with pytest.raises(ValueError, match="sigma_a"):
-        dipole.DipoleMaterial([1, 1, 1], [-1, 0, 0], 1.3)
+        materials.DipoleMaterial([1, 1, 1], [-1, 0, 0], 1.3)
     with pytest.raises(ValueError, match="sigma_s_prime"):
-        dipole.DipoleMaterial([1, 1], [0, 0, 0], 1.3)
+        materials.DipoleMaterial([1, 1], [0, 0, 0], 1.3)
     with pytest.raises(ValueError, match="eta"):
-        dipole.DipoleMaterial([1, 1, 1], [0, 0, 0], 0.0)
+        materials.DipoleMaterial([1, 1, 1], [0, 0, 0], 0.0)
 
 
 def test_fresnel_transmittance():
     eta = 1.3
     normal = ((eta - 1) / (eta + 1)) ** 2
-    got = dipole.fresnel_transmittance(np.array([1.0, 0.0, -0.5, np.nan]), eta)
+    got = materials.fresnel_transmittance(np.array([1.0, 0.0, -0.5, np.nan]), eta)
     np.testing.assert_allclose(got[:3], [1 - normal, 0.0, 0.0], atol=TOL["fresnel"])
     assert np.isnan(got[3])
     # eta = 1: no boundary.
-    np.testing.assert_allclose(dipole.fresnel_transmittance(np.linspace(0.01, 1, 5), 1.0), 1.0)
+    np.testing.assert_allclose(materials.fresnel_transmittance(np.linspace(0.01, 1, 5), 1.0), 1.0)
     # F_dr is the hemispherical average 2∫F_r cos dcos of light meeting the boundary from inside.
     c = np.linspace(0.0, 1.0, 200001)
     for eta_ in (1.3, 1.5):
-        inside = 1 - dipole.fresnel_transmittance(c, 1.0 / eta_)
+        inside = 1 - materials.fresnel_transmittance(c, 1.0 / eta_)
         f_avg = 2 * integrate.trapezoid(inside * c, c)
-        f_dr = dipole.DipoleMaterial([1, 1, 1], [0, 0, 0], eta_).f_dr
+        f_dr = materials.DipoleMaterial([1, 1, 1], [0, 0, 0], eta_).f_dr
         print(f"eta {eta_}: exact Fresnel diffuse reflectance {f_avg:.5f} vs F_dr fit {f_dr:.5f}")
         assert abs(f_avg - f_dr) <= TOL["f_dr_fit"], (f_avg, f_dr)
     # Total internal reflection for eta < 1 past the critical angle.
-    assert dipole.fresnel_transmittance(0.1, 1 / 1.5) == 0.0
+    assert materials.fresnel_transmittance(0.1, 1 / 1.5) == 0.0
 
 
 def test_disc_reflectance_limits():
-    m = dipole.material("skin1")
+    m = materials.material("skin1")
     np.testing.assert_allclose(dipole.disc_reflectance(m, 0.0), 0.0, atol=1e-15)
     np.testing.assert_allclose(dipole.disc_reflectance(m, 1e4), m.diffuse_reflectance(), rtol=1e-12)
     # Small discs: ∫ R_d 2πr dr ≈ R_d(0) π ρ².
@@ -270,7 +271,7 @@ def test_slab_any_sampling_density(spacing_per_length):
     """The area kernel keeps a uniformly lit slab within 2 % of R_d,total at any spacing, from
     far below the diffusion length (the quadrature) to far above it (the local limit); the
     point rule R_d(r) A overshoots without bound as samples get coarse."""
-    m = dipole.material("marble")
+    m = materials.material("marble")
     spacing = spacing_per_length / float(m.sigma_tr.min())
     cutoff = dipole.cutoff_radius(m, 1e-2)
     half = int(np.ceil(1.05 * cutoff / spacing)) + 1
@@ -291,7 +292,7 @@ def test_slab_any_sampling_density(spacing_per_length):
 
 
 def test_area_kernel_limits():
-    m = dipole.material("skin1")
+    m = materials.material("skin1")
     area = 0.01
     rho = np.sqrt(area / np.pi)
     far = np.array([50 * rho, 200 * rho])

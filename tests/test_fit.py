@@ -8,8 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from sushi_prt import dipole, fit
-from sushi_prt.dipole import MATERIALS, DipoleMaterial
+from sushi_prt.base.materials import MATERIALS, DipoleMaterial
+from sushi_prt.fitting import model as fit
+from sushi_prt.sss import dipole
 
 dr = pytest.importorskip("drjit")
 Float64 = pytest.importorskip("drjit.llvm.ad").Float64
@@ -290,7 +291,7 @@ def test_gradient_matches_finite_differences(small_problem):
 
 def test_forward_jacobian_matches_gradient(small_problem):
     """The Levenberg–Marquardt Jacobian (forward mode) gives the reverse-mode gradient."""
-    from sushi_prt.fit import _Residual, _residuals_and_jacobian
+    from sushi_prt.fitting.model import _Residual, _residuals_and_jacobian
 
     start = mixed_start(MATERIALS["skin1"])
     theta = np.stack(fit.to_params(start))

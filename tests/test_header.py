@@ -7,6 +7,7 @@ import re
 
 import pytest
 
+from sushi_prt.base.errors import HeaderError, NotSupportedYetError
 from sushi_prt.config.header import (
     MAX_PRT_MATERIALS,
     OPTION_ALIASES,
@@ -20,7 +21,6 @@ from sushi_prt.config.header import (
     parse_shader_text,
     unsupported_features,
 )
-from sushi_prt.errors import HeaderError, NotSupportedYetError
 
 FILE = "bad.fx"
 PREAMBLE = "// a shader\nfloat4x4 mWorld;\n\n/*PRT\n"  # the header's first line is file line 5

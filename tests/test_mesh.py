@@ -9,9 +9,11 @@ import pytest
 from conftest import grid_plane, icosphere
 
 import sushi_prt
-from sushi_prt.errors import InputError
-from sushi_prt.mesh import MeshData, is_self_occlusion_free, load_mesh, vertex_normals
-from sushi_prt.simulate import SimulationUnit, UnitResult, plan_simulation, run_unit
+from sushi_prt.baking.plan import plan_simulation
+from sushi_prt.baking.runner import run_unit
+from sushi_prt.baking.units import SimulationUnit, UnitResult
+from sushi_prt.base.errors import InputError
+from sushi_prt.base.mesh import MeshData, is_self_occlusion_free, load_mesh, vertex_normals
 
 
 def write_ply(path, vertices, faces, normals=None, colors=None):

@@ -8,8 +8,8 @@ from conftest import grid_plane, hard_edged_box
 
 import sushi_prt
 from sushi_prt.config.scene import Camera
-from sushi_prt.pixels import render_pixels
-from sushi_prt.reference import path_traced_image
+from sushi_prt.validate.pixels import render_pixels
+from sushi_prt.validate.reference import path_traced_image
 
 TOL = {"bias": 0.01}  # relative RMS beyond the reference's own noise (measured: 0.1–0.4 %)
 

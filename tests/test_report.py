@@ -9,7 +9,7 @@ from conftest import grid_plane, hard_edged_box
 
 import sushi_prt
 from sushi_prt.config.scene import Camera
-from sushi_prt.report import image_metrics, make_report
+from sushi_prt.validate.report import image_metrics, make_report
 
 
 def test_report_on_a_small_scene(tmp_path):

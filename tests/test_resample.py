@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from conftest import grid_plane, icosphere
 
-from sushi_prt.errors import InputError
-from sushi_prt.resample import ResampleReport, closest_points, resample_vertex_data
+from sushi_prt.base.errors import InputError
+from sushi_prt.surface.resample import ResampleReport, closest_points, resample_vertex_data
 
 TOL = {
     "closest": 1e-12,  # closest-point distance and position against brute force
@@ -257,7 +257,7 @@ def test_large_mesh_is_fast():
     sim_v, sim_f = torus(250, 100)  # 50 000 triangles
     run_v, run_f = torus(125, 80)  # 10 000 vertices
     assert len(sim_f) == 50_000 and len(run_v) == 10_000
-    from sushi_prt.mesh import vertex_normals
+    from sushi_prt.base.mesh import vertex_normals
 
     run_n = vertex_normals(run_v, run_f)
     values = np.random.default_rng(5).normal(size=(len(sim_v), 9))

@@ -8,9 +8,9 @@ import pytest
 from conftest import grid_plane, icosphere
 
 import sushi_prt
-import sushi_prt.simulate
-from sushi_prt.imageio import write_exr
-from sushi_prt.mesh import MeshData
+import sushi_prt.baking.passes
+from sushi_prt.base.imageio import write_exr
+from sushi_prt.base.mesh import MeshData
 
 
 def make_scene(
@@ -48,13 +48,13 @@ def make_scene(
 def counted(monkeypatch):
     """Counts the PRT indices whose units run."""
     ran = []
-    real = sushi_prt.simulate.run_unit
+    real = sushi_prt.baking.passes.run_unit
 
     def run(unit):
         ran.append(unit.prt_index)
         return real(unit)
 
-    monkeypatch.setattr(sushi_prt.simulate, "run_unit", run)
+    monkeypatch.setattr(sushi_prt.baking.passes, "run_unit", run)
     return ran
 
 
@@ -96,5 +96,5 @@ def test_a_changed_texture_file_or_schema_is_never_served_stale(tmp_path, monkey
     assert 0 not in second.reused
     ratio = second.transfer("floor", 0)[:, 0, 0] / first.transfer("floor", 0)[:, 0, 0]
     np.testing.assert_allclose(ratio, 0.2 / 0.7, rtol=1e-5)
-    monkeypatch.setattr(sushi_prt.store, "SCHEMA_VERSION", sushi_prt.store.SCHEMA_VERSION + 1)
+    monkeypatch.setattr(sushi_prt.baking.store, "SCHEMA_VERSION", sushi_prt.baking.store.SCHEMA_VERSION + 1)
     assert sushi_prt.bake(make_scene(tmp_path), out=out).reused == []

@@ -12,8 +12,8 @@ import pytest
 from conftest import grid_plane, icosphere
 
 import sushi_prt
-from sushi_prt.errors import NotSupportedYetError, SceneError
-from sushi_prt.transfer import LUMINANCE_WEIGHTS
+from sushi_prt.base.errors import NotSupportedYetError, SceneError
+from sushi_prt.sh.transfer import LUMINANCE_WEIGHTS
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_SCENE = REPO / "scenes" / "default" / "hall.toml"
@@ -104,7 +104,7 @@ def test_albedo_sources_scale_the_transfer():
     v, f = grid_plane(1.0, 2)
     colors = np.linspace(0.1, 0.9, len(v) * 3).reshape(-1, 3)
     scene = sushi_prt.Scene()
-    mesh = sushi_prt.mesh.MeshData.from_arrays(v, f, colors=colors)
+    mesh = sushi_prt.base.mesh.MeshData.from_arrays(v, f, colors=colors)
     scene.add_object("white", mesh=(v, f), shader="PrtReceiver0 SHOrder(2)")
     scene.add_object(
         "mono", mesh=(v, f), shader="PrtReceiver1 SHOrder(2) DiffuseCoef(0.2, 0.4, 0.6)"
@@ -174,7 +174,7 @@ def test_saved_results_round_trip_with_metadata(tmp_path):
 def test_relight_writes_meshes_and_preview(tmp_path):
     import trimesh
 
-    from sushi_prt.relight import relight, write_outputs
+    from sushi_prt.runtime.relight import relight, write_outputs
 
     scene = sushi_prt.Scene()
     v, f = grid_plane(2.0, 4)
@@ -232,7 +232,7 @@ def test_cli_demo_style_bake_and_relight(tmp_path):
 
 
 def test_light_group_windows_remove_negative_radiance():
-    from sushi_prt.relight import relight
+    from sushi_prt.runtime.relight import relight
 
     v, f = icosphere(3)
     sun = {"type": "directional", "direction": [0.3, 1, 0.2], "colour": [1, 1, 1]}
@@ -251,11 +251,11 @@ def test_light_group_windows_remove_negative_radiance():
 
 
 def test_vertex_colour_albedo_without_colours_fails_before_any_ray(monkeypatch):
-    import sushi_prt.simulate
-    from sushi_prt.errors import InputError
+    import sushi_prt.baking.passes
+    from sushi_prt.base.errors import InputError
 
     monkeypatch.setattr(
-        sushi_prt.simulate, "run_unit", lambda unit: pytest.fail("traced before checks")
+        sushi_prt.baking.passes, "run_unit", lambda unit: pytest.fail("traced before checks")
     )
     scene = sushi_prt.Scene()
     v, f = grid_plane()

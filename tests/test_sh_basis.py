@@ -134,7 +134,7 @@ def scipy_reference(directions: np.ndarray) -> np.ndarray:
 @pytest.fixture(scope="module")
 def drjit_llvm():
     """``(dr, Float, UInt32, Array3f)`` of Dr.Jit's llvm AD backend (which must exist)."""
-    from sushi_prt.backend import configure_llvm
+    from sushi_prt.base.backend import configure_llvm
 
     configure_llvm()
     import drjit as dr

@@ -7,17 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from sushi_prt.errors import SceneError
-from sushi_prt.imageio import write_exr
+from sushi_prt.base.errors import SceneError
+from sushi_prt.base.imageio import write_exr
+from sushi_prt.config.lights import Light, light_from_dict
 from sushi_prt.sh import basis
 from sushi_prt.sh.lights import (
-    Light,
     cap_zonal,
     cone_light,
     directional_light,
     environment_light,
     hemisphere_light,
-    light_from_dict,
     sphere_light,
     sum_lights,
 )

@@ -1,4 +1,4 @@
-"""Tests of sushi_prt.sh.projection and sushi_prt.imageio: quadrature, lat-long (against
+"""Tests of sushi_prt.sh.projection and sushi_prt.base.imageio: quadrature, lat-long (against
 Mitsuba's envmap), cube maps, windowing and deringing, EXR/PNG round trips."""
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from sushi_prt import backend
-from sushi_prt.errors import InputError
-from sushi_prt.imageio import read_exr, read_png_linear, write_exr, write_png
+from sushi_prt.base import backend
+from sushi_prt.base.errors import InputError
+from sushi_prt.base.imageio import read_exr, read_png_linear, write_exr, write_png
 from sushi_prt.sh import basis
 from sushi_prt.sh.lights import directional_light
 from sushi_prt.sh.projection import (

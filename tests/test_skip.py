@@ -7,8 +7,8 @@ import pytest
 from conftest import grid_plane, icosphere
 
 import sushi_prt
-import sushi_prt.simulate
-from sushi_prt.simulate import plan_simulation
+import sushi_prt.baking.passes
+from sushi_prt.baking.plan import plan_simulation
 
 
 def scene(header: str) -> sushi_prt.Scene:
@@ -25,8 +25,8 @@ def test_no_bounce_machinery_at_one_bounce(monkeypatch):
     floor, ball = plan.members
     assert ball.sets == {}, "a blocker needs no transfer of its own without bounces"
     ran = []
-    real = sushi_prt.simulate.run_unit
-    monkeypatch.setattr(sushi_prt.simulate, "run_unit", lambda u: ran.append(u.bounce) or real(u))
+    real = sushi_prt.baking.passes.run_unit
+    monkeypatch.setattr(sushi_prt.baking.passes, "run_unit", lambda u: ran.append(u.bounce) or real(u))
     sushi_prt.bake(scene("Bounces(1)"))
     assert ran and set(ran) == {1}
     ran.clear()
@@ -38,7 +38,7 @@ def test_no_texel_raster_without_tex_targets(monkeypatch):
     def refuse(*args, **kwargs):
         pytest.fail("rasterised a UV layout for a vertex-target receiver")
 
-    monkeypatch.setattr(sushi_prt.texel, "rasterize_uv", refuse)
+    monkeypatch.setattr(sushi_prt.surface.texel, "rasterize_uv", refuse)
     result = sushi_prt.bake(scene(""))
     assert result.sets[("floor", 0)].layout is None
 

@@ -4,7 +4,7 @@ large ray counts and chunking.
 The default run stays fast (well under a minute); ``@pytest.mark.slow`` versions push the same
 checks further (``pytest -m slow tests/test_stress.py``). Every bake here checks every output
 array with ``np.isfinite``; every degenerate case either takes a documented repair
-(:mod:`sushi_prt.mesh`, :mod:`sushi_prt.samples`) or raises an :class:`InputError` naming the
+(:mod:`sushi_prt.base.mesh`, :mod:`sushi_prt.surface.samples`) or raises an :class:`InputError` naming the
 problem. Tolerances are all in :data:`TOL`; failure messages print both numbers.
 
 Two defects this suite found are fixed and guarded here: float32 per-lane accumulation drifted
@@ -23,8 +23,8 @@ from conftest import grid_plane, icosphere
 from scipy.spatial import transform as spatial_transform
 
 import sushi_prt
-from sushi_prt.errors import InputError
-from sushi_prt.mesh import MeshData, degenerate_faces, vertex_normals
+from sushi_prt.base.errors import InputError
+from sushi_prt.base.mesh import MeshData, degenerate_faces, vertex_normals
 from sushi_prt.sh import SH_MAX_ORDER, eval_basis, eval_basis_drjit, rotation_matrix
 
 TOL = {
@@ -141,7 +141,7 @@ def test_numpy_float32_order30_at_special_directions():
 def _drjit_basis_error(d64: np.ndarray, order: int) -> tuple[float, int]:
     """Max abs of the kernel's basis (``eval_basis_drjit``, float32) against numpy float64 on
     the same float32 inputs, and the count of non-finite kernel values."""
-    from sushi_prt.backend import mitsuba
+    from sushi_prt.base.backend import mitsuba
 
     mi = mitsuba()
     d = mi.Vector3f(*[mi.Float(d64[:, k].astype(np.float32)) for k in range(3)])
@@ -493,8 +493,10 @@ def _drift_case(rays: int, order: int = 3, points=slice(3, 6)):
     one kernel per iteration, too slow for 2^20 rays); :func:`test_batched_rays_are_packet_rays`
     checks that both give the same bits.
     """
-    from sushi_prt.backend import mitsuba
-    from sushi_prt.simulate import _mitsuba_scene, make_integrator, plan_simulation
+    from sushi_prt.baking.plan import plan_simulation
+    from sushi_prt.baking.runner import make_integrator
+    from sushi_prt.base.backend import mitsuba
+    from sushi_prt.base.mitsuba_scene import mitsuba_scene as _mitsuba_scene
 
     mi = mitsuba()
     import drjit as dr
@@ -532,7 +534,7 @@ def _drift_case(rays: int, order: int = 3, points=slice(3, 6)):
 
 
 def _drift_scene(rays: int, order: int):
-    from sushi_prt.simulate import plan_simulation
+    from sushi_prt.baking.plan import plan_simulation
 
     v, f = grid_plane(2.0, 2)
     scene = sushi_prt.Scene()
@@ -546,8 +548,8 @@ def _drift_scene(rays: int, order: int):
 def test_batched_rays_are_packet_rays():
     """The batched reference reproduces the kernel to float64 summation at 4 096 rays, and at
     48 rays it agrees with ``packet_rays`` on every bit of every direction."""
-    from sushi_prt.backend import mitsuba
-    from sushi_prt.simulate import make_integrator
+    from sushi_prt.baking.runner import make_integrator
+    from sushi_prt.base.backend import mitsuba
 
     mi = mitsuba()
     import drjit as dr

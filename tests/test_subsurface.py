@@ -7,11 +7,15 @@ import pytest
 from conftest import grid_plane, icosphere
 
 import sushi_prt
-from sushi_prt import dipole, sh, subsurface, transfer
-from sushi_prt.errors import InputError, SceneError
-from sushi_prt.mesh import MeshData
-from sushi_prt.samples import vertex_samples
-from sushi_prt.simulate import plan_simulation, simulate
+from sushi_prt import sh
+from sushi_prt.baking.passes import simulate
+from sushi_prt.baking.plan import plan_simulation
+from sushi_prt.base import materials
+from sushi_prt.base.errors import InputError, SceneError
+from sushi_prt.base.mesh import MeshData
+from sushi_prt.sh import transfer
+from sushi_prt.sss import dipole, subsurface
+from sushi_prt.surface.samples import vertex_samples
 
 integrate = pytest.importorskip("scipy.integrate")
 
@@ -30,7 +34,7 @@ def test_diffuse_transmittance_against_quadrature():
     for eta in (1.0, 1.5):
         want = (
             2.0
-            * integrate.quad(lambda mu, e=eta: dipole.fresnel_transmittance(mu, e) * mu, 0.0, 1.0)[
+            * integrate.quad(lambda mu, e=eta: materials.fresnel_transmittance(mu, e) * mu, 0.0, 1.0)[
                 0
             ]
         )
@@ -45,7 +49,7 @@ def test_fresnel_weighted_unoccluded_transfer_matches_a_projection():
 
     def integrand(d):
         cos = d @ normal[0]
-        return dipole.fresnel_transmittance(cos, eta) * np.maximum(cos, 0.0) / np.pi
+        return materials.fresnel_transmittance(cos, eta) * np.maximum(cos, 0.0) / np.pi
 
     want = sh.project_function(integrand, 4, n_theta=400)[0]
     got = transfer.unoccluded_transfer(normal, 4, eta)[0]
@@ -72,7 +76,7 @@ def test_slab_bake_gives_total_diffuse_reflectance():
     kernel's quadrature error there is 1–2 % (tests/test_dipole.py sweeps the spacing and shows
     1 % for dense samples)."""
     mm_per_unit = 1000.0
-    m = dipole.material("marble")
+    m = materials.material("marble")
     cutoff = dipole.cutoff_radius(m)
     scene, vertices = slab_scene("marble", 1.0, 1.1 * cutoff, mm_per_unit)
     result = sushi_prt.bake(scene)
@@ -102,7 +106,7 @@ def sun_lighting(direction=(0.0, 1.0, 0.0), order: int = 3) -> np.ndarray:
 def test_large_sphere_tends_to_a_diffuse_sphere_of_the_total_albedo():
     """Far larger than the diffusion length, subsurface light re-emerges where it entered: the
     transfer is R_d,total times the Fresnel-weighted diffuse transfer (the local limit)."""
-    m = dipole.material("ketchup")  # short diffusion length: 0.4–4.8 mm
+    m = materials.material("ketchup")  # short diffusion length: 0.4–4.8 mm
     scene, vertices = sphere_scene(1e5, "SSS(1) SSSMaterial(ketchup) Spectral(1)")  # R = 100 m
     result = sushi_prt.bake(scene)
     got = result.transfer("ball")
@@ -152,7 +156,7 @@ def test_bounces_with_subsurface_follow_the_d3dx_scheme():
     print(f"DC: direct {direct[:, :, 0].mean(axis=0)}, bounce {bounce[:, :, 0].mean(axis=0)}")
     assert np.all(bounce[:, :, 0].mean(axis=0) > 0.01 * direct[:, :, 0].mean(axis=0))
     assert np.all(bounce[:, :, 0].mean(axis=0) < direct[:, :, 0].mean(axis=0))
-    medium, skimmilk = plan.members[0].subsurface, dipole.material("skimmilk")
+    medium, skimmilk = plan.members[0].subsurface, materials.material("skimmilk")
     np.testing.assert_array_equal(medium.sigma_s_prime, skimmilk.sigma_s_prime)
     np.testing.assert_array_equal(medium.sigma_a, skimmilk.sigma_a)
 
@@ -196,14 +200,14 @@ def test_coefficients_resolution_and_precedence():
     header = "PrtReceiver0 SSS(1) SSSMaterial(marble) AbsorptionCoef(0.1, 0.2, 0.3)"
     obj = scene.add_object("a", mesh=(vertices, faces), shader=header)
     m = subsurface.dipole_material(obj, obj.shader.receiver(0))
-    marble = dipole.material("marble")
+    marble = materials.material("marble")
     np.testing.assert_array_equal(m.sigma_s_prime, marble.sigma_s_prime)
     np.testing.assert_array_equal(m.sigma_a, [0.1, 0.2, 0.3])
     assert m.eta == marble.eta  # the named material's η unless Refraction is given
     obj = scene.add_object(
         "b", mesh=(vertices, faces), shader=header + " Refraction(1.2)", sss_material="skin1"
     )
-    assert subsurface.dipole_material(obj, obj.shader.receiver(0)) is dipole.material("skin1")
+    assert subsurface.dipole_material(obj, obj.shader.receiver(0)) is materials.material("skin1")
     obj = scene.add_object(
         "c",
         mesh=(vertices, faces),
@@ -260,7 +264,7 @@ def test_scene_file_length_scale_and_material(tmp_path):
 
 
 def test_length_scale_changes_the_simulation_key():
-    from sushi_prt.preprocess import simulation_key
+    from sushi_prt.baking.preprocess import simulation_key
 
     a, _ = sphere_scene(1.0, "SSS(1) SSSMaterial(marble)")
     b, _ = sphere_scene(2.0, "SSS(1) SSSMaterial(marble)")

@@ -1,12 +1,12 @@
-"""Tests of sushi_prt.texel: UV rasterisation, interpolation, dilation, target packing, unwrap."""
+"""Tests of sushi_prt.surface.texel: UV rasterisation, interpolation, dilation, target packing, unwrap."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from sushi_prt import texel
-from sushi_prt.errors import InputError
+from sushi_prt.base.errors import InputError
+from sushi_prt.surface import texel
 
 TOL = {
     "affine": 1e-12,  # interpolated affine attribute vs the exact texel centre

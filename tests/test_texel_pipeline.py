@@ -10,12 +10,12 @@ import pytest
 from conftest import grid_plane, icosphere
 
 import sushi_prt
-from sushi_prt import texel
-from sushi_prt.errors import InputError
-from sushi_prt.export import export, texel_samples_of
-from sushi_prt.imageio import write_exr, write_png
-from sushi_prt.mesh import MeshData
-from sushi_prt.transfer import unoccluded_transfer
+from sushi_prt.base.errors import InputError
+from sushi_prt.base.imageio import write_exr, write_png
+from sushi_prt.base.mesh import MeshData
+from sushi_prt.runtime.export import export, texel_samples_of
+from sushi_prt.sh.transfer import unoccluded_transfer
+from sushi_prt.surface import texel
 
 TOL = {"analytic": 1e-6, "texture": 1e-6}
 

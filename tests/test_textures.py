@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sushi_prt.errors import InputError
-from sushi_prt.imageio import write_exr, write_png
-from sushi_prt.textures import (
+from sushi_prt.base.errors import InputError
+from sushi_prt.base.imageio import write_exr, write_png
+from sushi_prt.surface.textures import (
     Texture,
     albedo_from_texture,
     decode_normals,
@@ -44,7 +44,7 @@ def texel_uv(x, y, width, height):
 
 def write_png_codes(path, codes):
     """Write ``codes (H, W, 3) uint8`` to a PNG byte for byte (no colour conversion)."""
-    from sushi_prt.backend import configure_llvm
+    from sushi_prt.base.backend import configure_llvm
 
     configure_llvm()
     import mitsuba

@@ -15,7 +15,7 @@ from scipy import integrate, special
 
 import sushi_prt
 from sushi_prt import sh
-from sushi_prt.transfer import unoccluded_transfer
+from sushi_prt.sh.transfer import unoccluded_transfer
 
 TOL = {
     "analytic": 1e-6,  # float32 storage of exactly computed values
@@ -66,19 +66,19 @@ def test_unoccluded_plane_is_the_clamped_cosine_exactly():
 
 
 def test_convex_object_alone_traces_no_rays(monkeypatch):
-    import sushi_prt.simulate
+    import sushi_prt.baking.passes
 
     def no_rays(unit):
         raise AssertionError(f"{unit.receiver}: a convex receiver alone must trace no rays")
 
-    monkeypatch.setattr(sushi_prt.simulate, "run_unit", no_rays)
+    monkeypatch.setattr(sushi_prt.baking.passes, "run_unit", no_rays)
     scene = sushi_prt.Scene()
     v, f = icosphere(3)
     scene.add_object("ball", mesh=(v, f), shader="PrtReceiver0 SHOrder(4)")
     result = sushi_prt.bake(scene)
     stats = result.stats("ball", 0)
     assert stats["rays_traced"] == 0 and stats["analytic_points"] == len(v)
-    from sushi_prt.mesh import vertex_normals
+    from sushi_prt.base.mesh import vertex_normals
 
     normals = vertex_normals(v, f)
     assert np.abs(normals - v / np.linalg.norm(v, axis=1, keepdims=True)).max() < 0.01
@@ -134,7 +134,7 @@ def test_point_under_an_opening_matches_the_closed_form():
 
 def brute_force_transfer(mi, shapes, points, normals, order, rays, seed=1):
     """Uniform sphere directions, V(s) from Mitsuba's ray_test, float64: (P, n²) and sigma."""
-    from sushi_prt.simulate import _mitsuba_scene
+    from sushi_prt.base.mitsuba_scene import mitsuba_scene as _mitsuba_scene
 
     scene = _mitsuba_scene(shapes)
     rng = np.random.default_rng(seed)
@@ -170,7 +170,7 @@ def test_occluded_scene_matches_brute_force(mi):
     v, f = grid_plane(4.0, 8, y=-0.31)
     scene.add_object("floor", mesh=(v, f), shader="PrtReceiver0 SHOrder(3) Rays(1024)")
     result = sushi_prt.bake(scene)
-    from sushi_prt.simulate import plan_simulation
+    from sushi_prt.baking.plan import plan_simulation
 
     plan = plan_simulation(scene, 0)
     rng = np.random.default_rng(3)
@@ -216,8 +216,10 @@ def test_same_seed_gives_identical_bytes_and_chunking_does_not_matter(tmp_path):
 
 def test_ray_origins_do_not_self_shadow(mi):
     """Flat and finely tessellated convex surfaces, at tiny and huge scales: no ray hits."""
-    from sushi_prt.mesh import vertex_normals
-    from sushi_prt.simulate import Shape, _mitsuba_scene, make_integrator
+    from sushi_prt.baking.runner import make_integrator
+    from sushi_prt.base.mesh import vertex_normals
+    from sushi_prt.base.mitsuba_scene import Shape
+    from sushi_prt.base.mitsuba_scene import mitsuba_scene as _mitsuba_scene
 
     integrator = make_integrator(sh_order=2, rays=256, seed=0)
     for scale in (1e-4, 1.0, 1e4):
@@ -279,7 +281,9 @@ def test_orders_beyond_dr_sh_eval_agree_with_lower_orders():
 def test_uniform_baseline_is_unbiased_and_noisier(mi):
     """The benchmarks' plain Monte Carlo baseline converges to the same transfer; at equal rays
     the lattice + control variate estimator has a much smaller error."""
-    from sushi_prt.simulate import _mitsuba_scene, make_integrator, plan_simulation
+    from sushi_prt.baking.plan import plan_simulation
+    from sushi_prt.baking.runner import make_integrator
+    from sushi_prt.base.mitsuba_scene import mitsuba_scene as _mitsuba_scene
 
     plan = plan_simulation(torus_scene("PrtReceiver0 SHOrder(3) Rays(64)"), 0)
     unit = plan.receivers[0].sets["vertex"].units[0]

@@ -1,11 +1,11 @@
-"""The volumetric path-traced reference for subsurface scattering (:mod:`sushi_prt.volpath`).
+"""The volumetric path-traced reference for subsurface scattering (:mod:`sushi_prt.validate.volpath`).
 
 The medium set-up is checked independently of the dipole by the furnace test: a closed,
 non-absorbing object under a constant sky of radiance 1 sends out radiance 1 at every point in
 every direction, whatever its boundary and scattering (energy conservation). Then a thick skin1
 slab is compared with the dipole's flat-slab prediction (a model comparison: loose bound), the
 length scale is checked (the same slab in metres), the diffuse members and distant lights
-against :mod:`sushi_prt.reference`, and the input errors.
+against :mod:`sushi_prt.validate.reference`, and the input errors.
 """
 
 from __future__ import annotations
@@ -16,15 +16,12 @@ import trimesh
 from conftest import grid_plane
 
 import sushi_prt
-from sushi_prt import dipole, sh
+from sushi_prt import sh
+from sushi_prt.base import materials
 from sushi_prt.config.scene import Camera
-from sushi_prt.reference import SHSky, path_traced_image, path_traced_radiance
-from sushi_prt.transfer import diffuse_transmittance
-from sushi_prt.volpath import (
-    dipole_slab_radiance,
-    volpath_image,
-    volpath_radiance,
-)
+from sushi_prt.sh.transfer import diffuse_transmittance
+from sushi_prt.validate.reference import SHSky, path_traced_image, path_traced_radiance
+from sushi_prt.validate.volpath import dipole_slab_radiance, volpath_image, volpath_radiance
 
 TOL = {
     # furnace: a path that stays in a non-absorbing medium and its dielectric gives 1 up to
@@ -43,8 +40,8 @@ TOL = {
     "f_dr_fit": 0.01,
 }
 
-WHITE = dipole.DipoleMaterial(np.array([2.0, 3.0, 5.0]), np.zeros(3), 1.5)  # σt > 1 per mm
-SKIN = dipole.material("skin1")
+WHITE = materials.DipoleMaterial(np.array([2.0, 3.0, 5.0]), np.zeros(3), 1.5)  # σt > 1 per mm
+SKIN = materials.material("skin1")
 HEADER = "PrtReceiver0 SHOrder(3) Rays(64) Bounces(2) Spectral(1)"
 
 
@@ -123,7 +120,7 @@ def slab_radiance(scene, spp=8192, seed=0, **kwargs):
 
 def test_a_thick_slab_agrees_with_the_dipole_within_the_model_error():
     ref = slab_radiance(slab_scene())
-    mirror = 1.0 - float(dipole.fresnel_transmittance(1.0, SKIN.eta))  # F_r(η, 1) · L
+    mirror = 1.0 - float(materials.fresnel_transmittance(1.0, SKIN.eta))  # F_r(η, 1) · L
     volpath = ref.mean[0] - mirror  # the subsurface part
     model = dipole_slab_radiance(SKIN)
     relative = (model - volpath) / volpath
@@ -138,14 +135,14 @@ def test_a_thick_slab_agrees_with_the_dipole_within_the_model_error():
     )
 
 
-ABSORBER = dipole.DipoleMaterial(np.full(3, 1e-9), np.array([0.2, 0.5, 1.5]), 1.5)
+ABSORBER = materials.DipoleMaterial(np.full(3, 1e-9), np.array([0.2, 0.5, 1.5]), 1.5)
 
 
-def beer_lambert(material: dipole.DipoleMaterial, thickness_mm: float) -> np.ndarray:
+def beer_lambert(material: materials.DipoleMaterial, thickness_mm: float) -> np.ndarray:
     """Radiance seen along the normal of a non-scattering slab of ``thickness_mm`` with smooth
     faces under L ≡ 1: every path stays on the axis, so with R = F_r(η, 1) and τ = σa d the
     reflected and transmitted series sum to R + (1 − R)² (R e^{−2τ} + e^{−τ}) / (1 − R² e^{−2τ})."""
-    r = 1.0 - float(dipole.fresnel_transmittance(1.0, material.eta))
+    r = 1.0 - float(materials.fresnel_transmittance(1.0, material.eta))
     t = np.exp(-material.sigma_t_prime * thickness_mm)
     return r + (1.0 - r) ** 2 * (r * t * t + t) / (1.0 - r * r * t * t)
 
@@ -186,7 +183,7 @@ def test_mitsuba_rejects_rgb_extinction_above_one_hence_the_scale(mi):
     dense = {"type": "rgb", "value": [2.0, 1.0, 0.5]}
     with pytest.raises(RuntimeError, match="range"):
         mi.load_dict({"type": "homogeneous", "sigma_t": dense, "albedo": 0.5})
-    from sushi_prt.volpath import _medium_dict
+    from sushi_prt.validate.volpath import _medium_dict
 
     medium = _medium_dict(SKIN, 1000.0, None)  # per metre: σt' up to 1490
     params = mi.traverse(mi.load_dict(medium))
@@ -261,7 +258,7 @@ def test_the_diffuse_transmittance_quadrature():
         assert abs(inside - outside / eta**2) <= TOL["quadrature"], (
             f"η = {eta}: from inside {inside:.10f}, from outside / η² {outside / eta**2:.10f}"
         )
-        fit = dipole.DipoleMaterial(np.ones(3), np.zeros(3), eta).f_dr
+        fit = materials.DipoleMaterial(np.ones(3), np.zeros(3), eta).f_dr
         assert abs((1.0 - inside) - fit) <= TOL["f_dr_fit"], (
             f"η = {eta}: internal F_dr {1.0 - inside:.4f} vs the fit {fit:.4f}"
         )
@@ -273,7 +270,7 @@ def test_the_diffuse_transmittance_quadrature():
 def test_the_dipole_slab_prediction_has_the_closed_form_limits():
     # no absorption: R_d,total = 1, so L_o = F_t(η, 1) (1 − F_dr,ext)
     white = dipole_slab_radiance(WHITE)
-    expected = float(dipole.fresnel_transmittance(1.0, 1.5)) * diffuse_transmittance(1.5)
+    expected = float(materials.fresnel_transmittance(1.0, 1.5)) * diffuse_transmittance(1.5)
     np.testing.assert_allclose(white, expected, rtol=1e-12)
     assert dipole_slab_radiance(SKIN, radiance=2.0) == pytest.approx(2 * dipole_slab_radiance(SKIN))
 

@@ -41,7 +41,7 @@ The qualifiers ``uniform static const extern shared volatile``, one ``: SEMANTIC
 ``<annotation>`` block are tolerated; numbers may carry an HLSL ``f``/``h`` suffix. ``float3`` takes
 ``{r, g, b}``, ``float3(r, g, b)`` or one number (grey); ``float`` takes ``v``, ``{v}`` or
 ``float(v)``. A braced or constructor initialiser of the wrong shape (``float3 c = {1, 2};``) is a
-:class:`~sushi_prt.errors.HeaderError`; a global initialised by an expression (``1.0 / 3.0``) is
+:class:`~sushi_prt.base.errors.HeaderError`; a global initialised by an expression (``1.0 / 3.0``) is
 not an artist variable and is skipped. Declarations inside braces or parentheses (function
 bodies and parameters) are not globals.
 
@@ -79,13 +79,13 @@ ScatteringCoef, AbsorptionCoef and SSSMaterial are only used with ``SSS(1)``.
 
 Subsurface coefficients are per millimetre (the scene declares its length scale,
 ``mm_per_unit``). ``SSSMaterial(name)`` (quoted or bare, case-insensitive) takes σs', σa and η
-from Jensen et al.'s measured table (:data:`sushi_prt.dipole.MATERIALS`: apple, chicken1,
+from Jensen et al.'s measured table (:data:`sushi_prt.sss.dipole.MATERIALS`: apple, chicken1,
 chicken2, cream, ketchup, marble, potato, skimmilk, skin1, skin2, spectralon, wholemilk);
 ScatteringCoef, AbsorptionCoef and Refraction given beside it override its values. An
 ``SSS(1)`` receiver with neither (and no ``sss_material`` in the scene file) is an error at bake
 time, located at the material.
 
-Errors are :class:`~sushi_prt.errors.HeaderError` located by file, line and column (both from 1,
+Errors are :class:`~sushi_prt.base.errors.HeaderError` located by file, line and column (both from 1,
 counted in the whole file; a tab is one column), with ``field`` the canonical option name where
 there is one and ``suggestion`` the nearest valid name for a misspelt option or type.
 
@@ -110,7 +110,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
-from ..errors import HeaderError, NotSupportedYetError
+from ..base.errors import HeaderError, NotSupportedYetError
 
 __all__ = [
     "MAX_PRT_MATERIALS",
@@ -518,7 +518,7 @@ def _strings(args: list[_Arg], ctx: _Context) -> tuple[str, ...]:
 
 
 def _sss_material(args: list[_Arg], ctx: _Context) -> str:
-    from ..dipole import MATERIALS
+    from ..base.materials import MATERIALS
 
     expected = "a measured material: " + ", ".join(sorted(MATERIALS))
     arg = _single(args, ctx, expected)

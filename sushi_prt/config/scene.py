@@ -20,7 +20,7 @@ Scene file format (TOML; paths are relative to the scene file)::
     runtime_mesh = "meshes/floor_lo.ply" # simulate on `mesh`, apply to this one (second pass)
     sss_material = "marble"              # SSS(1) receivers: a measured material by name, which
                                          # replaces the header's ScatteringCoef, AbsorptionCoef
-                                         # and Refraction (see sushi_prt.dipole.MATERIALS)
+                                         # and Refraction (see sushi_prt.sss.dipole.MATERIALS)
 
     [[light_group]]
     name = "outdoor"
@@ -43,7 +43,7 @@ converts scene lengths (D3DX's length scale), so the same material on a model ha
 twice as translucent.
 
 The world is Y-up. ``rotate_deg`` is applied as X, then Y, then Z rotation (degrees), after
-``scale`` and before ``translate``. Errors are :class:`~sushi_prt.errors.SceneError` naming the
+``scale`` and before ``translate``. Errors are :class:`~sushi_prt.base.errors.SceneError` naming the
 file, the line of the offending key and the field.
 
 Public names: :class:`Scene`, :class:`SceneObject`, :class:`LightGroup`, :class:`Camera`,
@@ -60,8 +60,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError, SceneError
-from ..mesh import MeshData, load_mesh
+from ..base.errors import InputError, SceneError
+from ..base.mesh import MeshData, load_mesh, transform_points
+from ..base.mitsuba_scene import Shape
 from .header import ShaderHeader, parse_shader_file, parse_shader_text
 
 try:
@@ -363,7 +364,7 @@ class _SceneLoader:
         lights = table.get("light", [])
         if not isinstance(lights, list):
             raise self.error("must be an array of tables", key="light", section="light_group")
-        from ..sh.lights import light_from_dict
+        from .lights import light_from_dict
 
         for light in lights:  # validate now, so errors carry file and line
             try:
@@ -514,7 +515,7 @@ def _as_length_scale(value) -> float:
 
 
 def _as_sss_material(value) -> str | None:
-    from ..dipole import MATERIALS
+    from ..base.materials import MATERIALS
 
     if value is None:
         return None
@@ -569,3 +570,13 @@ def _nearest(word: str, options) -> str | None:
 def _line_from_message(message: str) -> int | None:
     match = re.search(r"line (\d+)", message)
     return int(match.group(1)) if match else None
+
+
+def world_shape(obj: SceneObject) -> Shape:
+    """The object's mesh in world space; a mirroring transform (det < 0) reverses the faces'
+    winding, so front faces stay front faces (bounces only gather from the front)."""
+    faces = obj.mesh.faces
+    if np.linalg.det(obj.world_from_object[:3, :3]) < 0:
+        faces = faces[:, ::-1]
+    return Shape(obj.name, transform_points(obj.world_from_object, obj.mesh.vertices), faces)
+

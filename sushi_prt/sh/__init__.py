@@ -3,7 +3,13 @@
 - :mod:`~sushi_prt.sh.basis`: evaluation (numpy and Dr.Jit kernels, orders 1..30), rotation,
   clamped-cosine zonal harmonics;
 - :mod:`~sushi_prt.sh.projection`: projection of functions, lat-long and cube maps, windowing;
-- :mod:`~sushi_prt.sh.lights`: lights in SH with the D3DX normalisation, light groups.
+- :mod:`~sushi_prt.sh.lights`: lights in SH with the D3DX normalisation, light groups;
+- :mod:`~sushi_prt.sh.transfer`: the transfer normalisation (what a transfer vector means, the
+  analytic unoccluded transfer, exit radiance L·T and the boundary's Fresnel terms), used by the
+  integrator, the bake, the run time and the references alike.
+
+This is the maths layer: it takes arrays and gives arrays, and depends only on
+:mod:`sushi_prt.base` (errors, images, the boundary's Fresnel transmittance).
 
 Shapes and conventions are stated in each module.
 """
@@ -25,14 +31,11 @@ from .basis import (
     zonal_rotate,
 )
 from .lights import (
-    LIGHT_SCHEMAS,
-    Light,
     cap_zonal,
     cone_light,
     directional_light,
     environment_light,
     hemisphere_light,
-    light_from_dict,
     sphere_light,
     sum_lights,
 )
@@ -56,8 +59,6 @@ from .projection import (
 )
 
 __all__ = [
-    "LIGHT_SCHEMAS",
-    "Light",
     "SH_MAX_ORDER",
     "apply_window",
     "cap_zonal",
@@ -78,7 +79,6 @@ __all__ = [
     "hemisphere_light",
     "latlong_directions",
     "latlong_solid_angles",
-    "light_from_dict",
     "min_reconstruction",
     "n_coeffs",
     "order_of",

@@ -219,10 +219,10 @@ def project_envmap_file(path: str | os.PathLike, order: int) -> NDArray[np.float
     """Read a lat-long EXR (Mitsuba ``envmap`` convention) and project it: ``(C, order**2)``.
 
     C is the file's channel count, except that an alpha channel (R, G, B, A) is dropped, as
-    Mitsuba's ``envmap`` does. Raises :class:`sushi_prt.errors.InputError` naming the file.
+    Mitsuba's ``envmap`` does. Raises :class:`sushi_prt.base.errors.InputError` naming the file.
     """
-    from ..errors import InputError
-    from ..imageio import read_exr
+    from ..base.errors import InputError
+    from ..base.imageio import read_exr
 
     image = read_exr(path)
     if image.shape[-1] == 4:

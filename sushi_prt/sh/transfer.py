@@ -20,7 +20,7 @@ Interreflection (``Bounces(n)``, the direct pass is bounce 1): pass k gathers th
 at the points its cosine-weighted rays hit, t⁽ᵏ⁾(x) = (ρ/π) ∫ t⁽ᵏ⁻¹⁾(h(x, s)) max(n·s, 0) ds, per
 channel; the transfer is the sum of the passes.
 
-Subsurface scattering (``SSS(1)``, :mod:`sushi_prt.subsurface`). Light enters through a smooth
+Subsurface scattering (``SSS(1)``, :mod:`sushi_prt.sss.subsurface`). Light enters through a smooth
 boundary of relative index η, so the direct pass of a translucent receiver computes the
 irradiance transfer with the Fresnel transmittance F_t(η, n·s) in the integrand and no ρ,
 
@@ -28,7 +28,7 @@ irradiance transfer with the Fresnel transmittance F_t(η, n·s) in the integran
 
 (the same control variate, with the analytic part weighted by F_t: :func:`unoccluded_transfer`
 with ``eta``), and the dipole scatters it over the surface, T = Σ K t_E
-(:func:`sushi_prt.dipole.scatter_sum`). The exit radiance is F_t(η, n·ω_o) (L·T): the outgoing
+(:func:`sushi_prt.sss.dipole.scatter_sum`). The exit radiance is F_t(η, n·ω_o) (L·T): the outgoing
 Fresnel factor depends on the view, so the transfer leaves it out and shading applies
 :func:`exit_fresnel` where it knows ω_o (per-pixel images and the report); view-independent
 outputs (relit vertex colours, and the light an SSS surface sends to others in a bounce) use
@@ -48,7 +48,7 @@ import functools
 
 import numpy as np
 
-from . import sh
+from .. import sh
 
 __all__ = [
     "LUMINANCE_WEIGHTS",
@@ -139,7 +139,7 @@ def exit_radiance(transfer: np.ndarray, lighting: np.ndarray) -> np.ndarray:
 def exit_fresnel(cos_out, eta: float) -> np.ndarray:
     """F_t(η, cos θ_o): the outgoing Fresnel transmittance of an SSS receiver seen at cosine
     ``cos_out`` to its normal (any shape; <= 0 gives 0)."""
-    from .dipole import fresnel_transmittance
+    from ..base.materials import fresnel_transmittance
 
     return fresnel_transmittance(cos_out, eta)
 
@@ -179,7 +179,7 @@ def diffuse_transmittance(eta: float) -> float:
 
 @functools.lru_cache(maxsize=64)
 def _fresnel_weights(eta: float, order: int) -> np.ndarray:
-    from .dipole import fresnel_transmittance
+    from ..base.materials import fresnel_transmittance
 
     # below η = 1 light from outside is totally reflected past the critical angle: a kink there
     kink = [np.sqrt(1.0 - eta * eta)] if 0.0 < eta < 1.0 else []

@@ -17,7 +17,7 @@ Public names and shapes:
 Both writers are atomic (a temporary file in the target's folder, then ``os.replace``), so a
 reader never sees half a file. Non-finite pixels are rejected by the writers and by
 :func:`read_exr` unless ``allow_nonfinite=True``: in a baker a NaN sky is a bug, not data.
-Every failure raises :class:`sushi_prt.errors.InputError` with ``file`` set to the path.
+Every failure raises :class:`sushi_prt.base.errors.InputError` with ``file`` set to the path.
 """
 
 from __future__ import annotations
@@ -251,7 +251,7 @@ def _check_finite(pixels: NDArray, name: str, action: str) -> None:
 
 
 def _write_atomically(name: str, write, suffix: str) -> None:
-    """:func:`~sushi_prt.atomic.atomic_write` with failures reported as :class:`InputError`."""
+    """:func:`~sushi_prt.base.atomic.atomic_write` with failures reported as :class:`InputError`."""
     folder = os.path.dirname(os.path.abspath(name))
     if not os.path.isdir(folder):
         raise InputError(f"folder {folder!r} does not exist", file=name)

@@ -4,7 +4,7 @@ Given the fixed geometry of a translucent object (surface samples, the exit poin
 image sees and the (exit, sample) pairs within a cut-off), the irradiance each sample receives
 and a target image, :func:`fit` finds the reduced scattering σs' and absorption σa per colour
 channel (η fixed) whose dipole image matches the target. The forward model is the one of
-:func:`sushi_prt.dipole.scatter_sum`, with the same normalisation :func:`dipole.area_kernel`
+:func:`sushi_prt.sss.dipole.scatter_sum`, with the same normalisation :func:`dipole.area_kernel`
 (R_d integrated over each sample's disc of radius ρ = √(A/π))::
 
     B[o, c]   = Σ_(o, i) K_c(r_oi, ρ_i) E[i, c]                 exit radiance (radiant exitance)
@@ -72,7 +72,7 @@ Cost: one forward evaluation is ~P · 250 flops per channel (≈ 35 ms per chann
 2 cores); a gradient is ~2.5 of them, a Levenberg–Marquardt step ~5. Memory: ~6 float64 per
 pair, plus 4 per pair for one channel during the reverse pass.
 
-Units: mm, mm⁻¹, mm² as in :mod:`sushi_prt.dipole`. Channel order R, G, B.
+Units: mm, mm⁻¹, mm² as in :mod:`sushi_prt.sss.dipole`. Channel order R, G, B.
 """
 
 from __future__ import annotations
@@ -88,9 +88,9 @@ from drjit.llvm.ad import Bool, Float64, UInt32
 from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
-from . import dipole
-from .dipole import DipoleMaterial
-from .errors import SetupError
+from ..base.errors import SetupError
+from ..base.materials import DipoleMaterial
+from ..sss import dipole
 
 __all__ = [
     "FitProblem",
@@ -129,7 +129,7 @@ _LM_MIN_STEP = 1e-10  # ... or its step is shorter than this (in u, v)
 def area_kernel_dr(
     sigma_s_prime: Float64, sigma_a: Float64, eta: float, r: Float64, rho: Float64
 ) -> Float64:
-    """:func:`sushi_prt.dipole.area_kernel` of one channel in Dr.Jit, differentiable w.r.t. the
+    """:func:`sushi_prt.sss.dipole.area_kernel` of one channel in Dr.Jit, differentiable w.r.t. the
     coefficients.
 
     ==================  ==================  ===============================================
@@ -763,8 +763,8 @@ class _PairLayout:
     def build(cls, problem: FitProblem) -> _PairLayout:
         if not dr.has_backend(dr.JitBackend.LLVM):
             raise SetupError(
-                "sushi_prt.fit needs Dr.Jit's llvm backend, which did not initialise; install "
-                "libllvm19 or set DRJIT_LIBLLVM_PATH (see sushi_prt.backend)"
+                "sushi_prt.fitting.model needs Dr.Jit's llvm backend, which did not initialise; install "
+                "libllvm19 or set DRJIT_LIBLLVM_PATH (see sushi_prt.base.backend)"
             )
         n_exits = problem.n_exits
         order = np.lexsort((problem.pair_sample, problem.pair_exit))

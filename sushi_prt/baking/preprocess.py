@@ -8,9 +8,9 @@ As in the talk::
         save(results)
 
 :func:`bake` checks that every option used is implemented (failing loudly otherwise), plans each
-simulation (:mod:`sushi_prt.simulate`), runs its units, turns the occluded estimates into
-transfer (:mod:`sushi_prt.transfer`), multiplies in the diffuse reflectance and returns a
-:class:`BakeResult`, saved with :mod:`sushi_prt.store` when ``out`` is given.
+simulation (:mod:`sushi_prt.baking.passes`), runs its units, turns the occluded estimates into
+transfer (:mod:`sushi_prt.sh.transfer`), multiplies in the diffuse reflectance and returns a
+:class:`BakeResult`, saved with :mod:`sushi_prt.baking.store` when ``out`` is given.
 
 Public names: :class:`BakeResult`, :func:`bake`, :func:`check_scene`, :func:`simulation_key`.
 """
@@ -27,12 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import store, texel
-from .config.header import PrtMaterial, check_supported, ignored_options
-from .config.scene import Scene, SceneObject
-from .errors import InputError, SushiPrtError
-from .simulate import DEFAULT_CHUNK_POINTS, MemberPlan, plan_simulation, simulate
-from .transfer import to_channels
+from ..base.errors import InputError, SushiPrtError
+from ..config.header import PrtMaterial, check_supported, ignored_options
+from ..config.scene import Scene, SceneObject
+from ..sh.transfer import to_channels
+from ..surface import texel
+from . import store
+from .passes import simulate
+from .plan import DEFAULT_CHUNK_POINTS, MemberPlan, plan_simulation
 
 __all__ = ["BakeResult", "bake", "check_scene", "simulation_key"]
 
@@ -81,7 +83,7 @@ class BakeResult:
 
 
 def check_scene(scene: Scene) -> None:
-    """Before any work: raise :class:`~sushi_prt.errors.NotSupportedYetError` for any
+    """Before any work: raise :class:`~sushi_prt.base.errors.NotSupportedYetError` for any
     unimplemented option; log a warning for options that have no effect. (Inputs such as
     albedo sources and textures are checked while planning, also before any ray.)"""
     for obj in scene.objects.values():
@@ -254,12 +256,11 @@ def simulation_key(scene: Scene, prt_index: int, seed: int) -> str:
     option), artist variables, mesh (geometry, normals, colours, UVs), transform, texel settings,
     subsurface material and length scale, and the bytes of every texture file its header
     names."""
-    from . import __version__
-    from .textures import resolve_texture
+    from ..surface.textures import resolve_texture
 
     receivers, blockers = scene.members(prt_index)
     h = hashlib.sha256()
-    h.update(json.dumps([store.SCHEMA_VERSION, __version__, seed, prt_index]).encode())
+    h.update(json.dumps([store.SCHEMA_VERSION, store.versions()["sushi-prt"], seed, prt_index]).encode())
     for obj in receivers + blockers:
         material = obj.shader.material(prt_index)
         entry = [

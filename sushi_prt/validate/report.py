@@ -8,12 +8,12 @@ it projected into SH, :func:`make_report` renders through one camera, pixel for 
   own Monte Carlo noise is measured and shown instead of being mistaken for bias. A light group
   whose reconstruction goes negative (SH ringing of a sun) cannot be path traced as it is: the
   report deringes it (:func:`sushi_prt.sh.dering`) for both sides and says so;
-- the per-pixel PRT image (transfer at each pixel's primary hit, :mod:`sushi_prt.pixels`);
+- the per-pixel PRT image (transfer at each pixel's primary hit, :mod:`sushi_prt.validate.pixels`);
 - the baked per-vertex / per-texel result interpolated at the same hits, so interpolation error
   is visible separately from transfer error;
 
 For an index with ``SSS(1)`` receivers the reference is Mitsuba's volumetric path tracer
-(:mod:`sushi_prt.volpath`: a dielectric boundary around a homogeneous medium of the same
+(:mod:`sushi_prt.validate.volpath`: a dielectric boundary around a homogeneous medium of the same
 coefficients, all interreflections) and the PRT image is the baked transfer (the dipole sums
 over a receiver's own samples, so there is no per-pixel simulation of it); PRT shades SSS
 pixels with the outgoing Fresnel factor F_t(η, n·ω_o) and adds the boundary's mirror
@@ -39,15 +39,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_write
-from .config.scene import Camera, Scene
-from .imageio import write_exr, write_png
+from ..baking.preprocess import BakeResult, bake
+from ..baking.store import versions
+from ..base.atomic import atomic_write
+from ..base.imageio import write_exr, write_png
+from ..config.scene import Camera, Scene
+from ..runtime.relight import light_group_signals
+from ..sss.subsurface import media
 from .pixels import PixelImage, primary_hits, render_pixels
-from .preprocess import BakeResult, bake
 from .reference import path_traced_image, traceable_sky
-from .relight import light_group_signals
-from .store import versions
-from .subsurface import media
 from .volpath import volpath_image
 
 __all__ = ["image_metrics", "make_report"]
@@ -232,16 +232,16 @@ def make_report(
 
 def _baked_image(scene, result, index, signal, camera, hits) -> np.ndarray:
     """The baked per-vertex / per-texel radiance interpolated at each pixel's primary hit
-    (``hits``, :func:`~sushi_prt.pixels.primary_hits` of ``camera``); SSS
+    (``hits``, :func:`~sushi_prt.validate.pixels.primary_hits` of ``camera``); SSS
     receivers' pixels get the outgoing Fresnel factor and the boundary's mirror reflection of
     the (unshadowed) SH sky (module docstring)."""
-    from .backend import mitsuba
-    from .export import texel_samples_of
-    from .pixels import camera_rays
-    from .samples import world_normals
-    from .texel import samples_to_image
-    from .textures import Texture, sample_bilinear
-    from .transfer import boundary_view_terms, exit_radiance
+    from ..base.backend import mitsuba
+    from ..base.mitsuba_scene import camera_rays
+    from ..runtime.export import texel_samples_of
+    from ..sh.transfer import boundary_view_terms, exit_radiance
+    from ..surface.samples import world_normals
+    from ..surface.texel import samples_to_image
+    from ..surface.textures import Texture, sample_bilinear
 
     width, height = camera.resolution
     image = np.zeros((height * width, 3))

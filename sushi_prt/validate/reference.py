@@ -26,10 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config.scene import Camera, Scene
-from .pixels import camera_rays, mitsuba_rays
-from .samples import albedo_of, albedo_texture, world_normals
-from .simulate import mitsuba_mesh, world_shape
+from ..base.mitsuba_scene import camera_rays, mitsuba_mesh, mitsuba_rays
+from ..config.scene import Camera, Scene, world_shape
+from ..surface.samples import albedo_of, albedo_texture, world_normals
 
 __all__ = [
     "ReferenceRadiance",
@@ -54,7 +53,7 @@ def traceable_sky(signal: np.ndarray) -> tuple[SHSky, float, float]:
     reconstruction is non-negative, else deringed (the weakest sinc window that keeps it >= 0),
     so that PRT and the reference see the same lighting. Returns the sky, the lowest radiance of
     ``signal`` and the window's cutoff (inf: none)."""
-    from .sh import dering, min_reconstruction
+    from ..sh import dering, min_reconstruction
 
     lowest = float(min(min_reconstruction(signal)))
     windowed, cutoff = dering(signal) if lowest < 0 else (signal, float("inf"))
@@ -91,7 +90,7 @@ def path_traced_radiance(
     A query ray that does not hit its own point first (a point on a mesh border, or exactly on
     a vertex where the ray can slip between triangles) raises, or with ``off_surface="nan"``
     gives NaN radiance for that point."""
-    from .backend import mitsuba
+    from ..base.backend import mitsuba
 
     mi = mitsuba()
     import drjit as dr
@@ -100,13 +99,13 @@ def path_traced_radiance(
 
     points = np.asarray(points, dtype=np.float64)
     normals = np.asarray(normals, dtype=np.float64)
-    off = _off_surface(mi, mscene, points, normals, lift * extent)
+    off = off_surface_points(mi, mscene, points, normals, lift * extent)
     if len(off) and off_surface != "nan":
         raise ValueError(
             f"{len(off)} query points are not on a front surface seen along their normal "
             f"(first: point {off[0]} at {points[off[0]]}); use points inside faces"
         )
-    mean, stderr = _trace(
+    mean, stderr = trace_radiance(
         mi, dr, mscene, points + normals * (lift * extent), -normals, spp, seed, batch
     )
     mean[off] = np.nan
@@ -114,7 +113,7 @@ def path_traced_radiance(
     return ReferenceRadiance(mean, stderr, spp, max_depth)
 
 
-def _trace(
+def trace_radiance(
     mi,
     dr,
     mscene,
@@ -172,7 +171,7 @@ def _trace(
     return mean, np.sqrt(variance / spp)
 
 
-def _off_surface(mi, mscene, points, normals, lift: float) -> np.ndarray:
+def off_surface_points(mi, mscene, points, normals, lift: float) -> np.ndarray:
     """Indices of query points whose ray does not hit the scene right at the point."""
     ray = mitsuba_rays(mi, points + normals * lift, -normals)
     t = np.asarray(mscene.ray_intersect_preliminary(ray).t)
@@ -245,17 +244,17 @@ def path_traced_image(
     smooth: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Path-traced radiance through the centre of every pixel of ``camera``: ``(H, W, 3)`` mean
-    and standard error. The rays are those of :func:`sushi_prt.pixels.render_pixels` (the same
+    and standard error. The rays are those of :func:`sushi_prt.validate.pixels.render_pixels` (the same
     Mitsuba sensor at pixel centres, no pixel filter), so the images line up pixel for pixel.
     ``smooth`` shades with PRT's interpolated vertex normals (as per-pixel PRT does) instead of
     the flat faces."""
-    from .backend import mitsuba
+    from ..base.backend import mitsuba
 
     mi = mitsuba()
     import drjit as dr
 
     mscene, _ = _reference_scene(mi, scene, prt_index, environment, max_depth, smooth)
     origins, directions = camera_rays(mi, camera)
-    mean, stderr = _trace(mi, dr, mscene, origins, directions, spp, seed)
+    mean, stderr = trace_radiance(mi, dr, mscene, origins, directions, spp, seed)
     width, height = camera.resolution
     return mean.reshape(height, width, 3), stderr.reshape(height, width, 3)

@@ -2,7 +2,7 @@
 
 Second stage of the pipeline. Without ``TexTargets`` the samples are the mesh's vertices (the
 talk: "target is assumed to be in the vertex stream"); with them, the texels of the mesh's UV
-layout at the object's ``texel_resolution`` (:mod:`sushi_prt.texel`: texel centres, conservative
+layout at the object's ``texel_resolution`` (:mod:`sushi_prt.surface.texel`: texel centres, conservative
 so thin triangles are not lost). A mesh without UVs is unwrapped with xatlas (logged, and
 recorded as ``uv_source = "xatlas"``) unless the scene turns unwrapping off.
 
@@ -12,10 +12,10 @@ diffuse reflectance from ``DiffuseCoef`` (literal, artist variable, ``VertexColo
 texture sampled through the UVs) and the ray-origin lift (a fraction of the local edge length).
 
 Degenerate input: a receiver whose mesh has no proper triangle (none, or all degenerate, see
-:func:`sushi_prt.mesh.degenerate_faces`) is an :class:`~sushi_prt.errors.InputError` (it has no
+:func:`sushi_prt.base.mesh.degenerate_faces`) is an :class:`~sushi_prt.base.errors.InputError` (it has no
 surface to compute transfer on); a blocker like it is kept and casts no shadow. With
 ``TexTargets``, UV triangles of zero area in texture space get no texels (a warning gives their
-count), and a layout with no texel at all is an :class:`~sushi_prt.errors.InputError`.
+count), and a layout with no texel at all is an :class:`~sushi_prt.base.errors.InputError`.
 
 Public names: :class:`SurfaceSamples`, :class:`TexelLayout`, :func:`vertex_samples`,
 :func:`texel_samples`, :func:`albedo_of`.
@@ -28,17 +28,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import texel, textures
-from .config.header import PrtMaterial
-from .config.scene import SceneObject
-from .errors import InputError
-from .mesh import (
+from ..base.errors import InputError
+from ..base.mesh import (
     degenerate_faces,
     mean_edge_length,
     transform_normals,
     transform_points,
     vertex_normals,
 )
+from ..config.header import PrtMaterial
+from ..config.scene import SceneObject
+from . import texel, textures
 
 __all__ = [
     "SurfaceSamples",

@@ -7,11 +7,11 @@ Conventions
 -----------
 - A texture has resolution ``(W, H)``. Texel ``(x, y)`` has ``x`` to the right and ``y`` *down*
   from the top row: image row order, as stored in arrays ``(H, W, K)`` and written to EXR.
-- Texel centre in UV (``u`` right, ``v`` up, as in :class:`sushi_prt.mesh.MeshData`):
+- Texel centre in UV (``u`` right, ``v`` up, as in :class:`sushi_prt.base.mesh.MeshData`):
   ``u = (x + 0.5) / W``, ``v = 1 - (y + 0.5) / H``. Internally triangles are rasterised in
   texel space ``(px, py) = (u * W, (1 - v) * H)``, where texel ``(x, y)`` is the square
   ``[x, x + 1] x [y, y + 1]``.
-- UVs must lie in ``[0, 1]``; anything else is an :class:`~sushi_prt.errors.InputError` naming
+- UVs must lie in ``[0, 1]``; anything else is an :class:`~sushi_prt.base.errors.InputError` naming
   the first bad vertex. There is no wrapping: a PRT texel belongs to one chart.
 
 Public names and shapes
@@ -76,8 +76,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import InputError
-from .imageio import read_exr, write_exr
+from ..base.errors import InputError
+from ..base.imageio import read_exr, write_exr
 
 __all__ = [
     "TexelSamples",

@@ -4,10 +4,10 @@ As in the talk, the first pass (:func:`sushi_prt.bake`) only simulates and saves
 reads those results and
 
 - writes texel targets: the transfer of a receiver with ``TexTargets(...)`` packed four
-  coefficients per EXR file (channel-major, see :mod:`sushi_prt.texel`), gutters grown by
+  coefficients per EXR file (channel-major, see :mod:`sushi_prt.surface.texel`), gutters grown by
   ``Dilation(n)`` texels, into ``<out>/textures/<name>.exr``;
 - resamples per-vertex transfer simulated on a high-resolution mesh onto the object's
-  ``runtime_mesh`` (closest point + barycentric, :mod:`sushi_prt.resample`) and reports the
+  ``runtime_mesh`` (closest point + barycentric, :mod:`sushi_prt.surface.resample`) and reports the
   error of that transfer;
 - writes the per-vertex transfer of every vertex-target set as ``<out>/vertex/<object>.prt<i>.npy``
   ``(V, C, n²) float32`` (the runtime mesh's vertices when it has one).
@@ -26,13 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import texel
-from .atomic import atomic_write
-from .config.scene import Scene
-from .mesh import transform_normals, transform_points, vertex_normals
-from .preprocess import BakeResult
-from .resample import resample_vertex_data
-from .store import TransferSet
+from ..baking.preprocess import BakeResult
+from ..baking.store import TransferSet
+from ..base.atomic import atomic_write
+from ..base.mesh import transform_normals, transform_points, vertex_normals
+from ..config.scene import Scene
+from ..surface import texel
+from ..surface.resample import resample_vertex_data
 
 __all__ = ["export", "texel_samples_of"]
 

@@ -4,7 +4,7 @@ For one PRT material index, the camera's primary rays (Mitsuba's own ``perspecti
 the image is pixel-aligned with a Mitsuba render of the same camera) are intersected with the
 simulation's shapes; each hit on a receiver becomes a surface sample (position, interpolated
 vertex normal, interpolated albedo, ray lift) and is simulated exactly like a receiver's vertex
-— direct pass and bounces, with the simulation's settings (:func:`sushi_prt.simulate.simulate`,
+— direct pass and bounces, with the simulation's settings (:func:`sushi_prt.baking.passes.simulate`,
 ``extra`` samples). The result separates the transfer's own error from interpolation error:
 render per-vertex or per-texel results through the same camera to see the latter.
 
@@ -19,20 +19,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config.scene import Camera, Scene
-from .samples import SurfaceSamples, albedo_of, vertex_samples
-from .simulate import _mitsuba_scene, plan_simulation, simulate, world_shape
-from .transfer import exit_radiance
+from ..baking.passes import simulate
+from ..baking.plan import plan_simulation
+from ..base.mitsuba_scene import camera_rays, mitsuba_rays, mitsuba_scene
+from ..config.scene import Camera, Scene, world_shape
+from ..sh.transfer import exit_radiance
+from ..surface.samples import SurfaceSamples, albedo_of, vertex_samples
 
 __all__ = [
     "PixelImage",
     "PrimaryHits",
-    "camera_rays",
-    "mitsuba_rays",
     "pixel_samples",
     "primary_hits",
     "render_pixels",
-    "sensor_dict",
 ]
 
 
@@ -46,37 +45,6 @@ class PixelImage:
     object_index: np.ndarray
 
 
-def sensor_dict(mi, camera: Camera, spp: int = 1) -> dict:
-    """Mitsuba ``perspective`` sensor of ``camera`` (horizontal field of view)."""
-    width, height = camera.resolution
-    return {
-        "type": "perspective",
-        "fov": camera.fov,
-        "fov_axis": "x",
-        "to_world": mi.ScalarTransform4f().look_at(
-            origin=list(camera.origin), target=list(camera.target), up=list(camera.up)
-        ),
-        "film": {"type": "hdrfilm", "width": width, "height": height, "rfilter": {"type": "box"}},
-        "sampler": {"type": "independent", "sample_count": spp},
-    }
-
-
-def camera_rays(mi, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
-    """World-space rays through every pixel centre, row-major from the top left:
-    ``origins, directions (H·W, 3)``, from Mitsuba's own perspective sensor."""
-    sensor = mi.load_dict(sensor_dict(mi, camera))
-    width, height = camera.resolution
-    y, x = np.mgrid[0:height, 0:width]
-    film = mi.Point2f(
-        ((x.ravel() + 0.5) / width).astype(np.float32),
-        ((y.ravel() + 0.5) / height).astype(np.float32),
-    )
-    ray, _ = sensor.sample_ray(0.0, 0.5, film, mi.Point2f(0.5, 0.5))
-    origins = np.stack([np.asarray(ray.o[k], dtype=np.float64) for k in range(3)], axis=1)
-    directions = np.stack([np.asarray(ray.d[k], dtype=np.float64) for k in range(3)], axis=1)
-    return origins, directions
-
-
 @dataclass(frozen=True, eq=False)
 class PrimaryHits:
     """What each pixel centre's ray hits first among a PRT index's members (receivers, then
@@ -88,21 +56,13 @@ class PrimaryHits:
     barycentric: np.ndarray
 
 
-def mitsuba_rays(mi, origins: np.ndarray, directions: np.ndarray):
-    """``mi.Ray3f`` from numpy ``origins, directions (N, 3)``."""
-    return mi.Ray3f(
-        mi.Point3f(np.ascontiguousarray(np.asarray(origins).T, np.float32)),
-        mi.Vector3f(np.ascontiguousarray(np.asarray(directions).T, np.float32)),
-    )
-
-
 def primary_hits(scene: Scene, prt_index: int, camera: Camera) -> PrimaryHits:
     """First hits of the pixel-centre rays of ``camera`` on the members of ``prt_index``."""
-    from .backend import mitsuba
+    from ..base.backend import mitsuba
 
     mi = mitsuba()
     receivers, blockers = scene.members(prt_index)
-    mscene = _mitsuba_scene(tuple(world_shape(obj) for obj in receivers + blockers))
+    mscene = mitsuba_scene(tuple(world_shape(obj) for obj in receivers + blockers))
     hit = mscene.ray_intersect_preliminary(mitsuba_rays(mi, *camera_rays(mi, camera)))
     order = np.array([int(s.id().removeprefix("shape")) for s in mscene.shapes()])
     valid = np.asarray(hit.is_valid(), dtype=bool)

@@ -1,8 +1,8 @@
 """Subsurface scattering in the bake: the SS pass of ``SSS(1)`` receivers.
 
-A stage of the transfer simulation (:mod:`sushi_prt.simulate` calls it after the direct pass and
+A stage of the transfer simulation (:mod:`sushi_prt.baking.passes` calls it after the direct pass and
 after each bounce, the D3DX scheme: direct → A, SS(A → B); bounce: gather B → A, SS(A → B); only
-the SS outputs B are summed). The physics is :mod:`sushi_prt.dipole`; this module connects it to
+the SS outputs B are summed). The physics is :mod:`sushi_prt.sss.dipole`; this module connects it to
 scene objects and surface samples:
 
 - :func:`dipole_material` resolves a receiver's coefficients: the scene file's ``sss_material``,
@@ -14,7 +14,7 @@ scene objects and surface samples:
 - :func:`scatter` turns irradiance transfer at a member's samples ``(N, n²)`` or ``(N, 3, n²)``
   into exit transfer ``(N, 3, n²)``: T = Σ K(|x_o − x_i|, A_i) t_E(x_i) over the member's own
   samples (light does not scatter from one object into another), in millimetres via the scene's
-  ``mm_per_unit``, with the dipole's energy cut-off (:func:`sushi_prt.dipole.cutoff_radius`).
+  ``mm_per_unit``, with the dipole's energy cut-off (:func:`sushi_prt.sss.dipole.cutoff_radius`).
 
 Public names: :func:`dipole_material`, :func:`media`, :func:`sample_areas`, :func:`scatter`.
 """
@@ -25,25 +25,26 @@ import logging
 
 import numpy as np
 
+from ..base import materials
+from ..base.errors import InputError
+from ..base.mesh import transform_points
+from ..config.header import PrtMaterial
+from ..config.scene import Scene, SceneObject
+from ..surface.samples import SurfaceSamples
 from . import dipole
-from .config.header import PrtMaterial
-from .config.scene import Scene, SceneObject
-from .errors import InputError
-from .mesh import transform_points
-from .samples import SurfaceSamples
 
 __all__ = ["dipole_material", "media", "sample_areas", "scatter"]
 
 log = logging.getLogger(__name__)
 
 
-def dipole_material(obj: SceneObject, material: PrtMaterial) -> dipole.DipoleMaterial:
+def dipole_material(obj: SceneObject, material: PrtMaterial) -> materials.DipoleMaterial:
     """The dipole coefficients (per mm) of ``obj``'s SSS(1) receiver ``material`` (module
     docstring for the order of precedence). Raises a located :class:`InputError` when there
     are none or they are not physical (σs' must be > 0)."""
     if obj.sss_material is not None:
-        return dipole.material(obj.sss_material)
-    base = dipole.material(material.sss_material) if material.sss_material else None
+        return materials.material(obj.sss_material)
+    base = materials.material(material.sss_material) if material.sss_material else None
     sigma_s = material.scattering_coef
     sigma_a = material.absorption_coef
     if base is not None:
@@ -74,10 +75,10 @@ def dipole_material(obj: SceneObject, material: PrtMaterial) -> dipole.DipoleMat
             line=material.line,
             field="ScatteringCoef",
         )
-    return dipole.DipoleMaterial(np.array(sigma_s), np.array(sigma_a), eta)
+    return materials.DipoleMaterial(np.array(sigma_s), np.array(sigma_a), eta)
 
 
-def media(scene: Scene, index: int) -> dict[str, dipole.DipoleMaterial]:
+def media(scene: Scene, index: int) -> dict[str, materials.DipoleMaterial]:
     """The dipole material of every SSS(1) receiver of PRT material ``index``, by object name."""
     receivers, _ = scene.members(index)
     return {
@@ -118,7 +119,7 @@ def scatter(
     obj: SceneObject,
     samples: SurfaceSamples,
     irradiance: np.ndarray,
-    material: dipole.DipoleMaterial,
+    material: materials.DipoleMaterial,
     mm_per_unit: float,
 ) -> np.ndarray:
     """Exit transfer ``(N, 3, n²)`` of irradiance transfer ``(N, n²)`` (the same for every

@@ -14,7 +14,7 @@ Public names and shapes:
 - :class:`Texture`: ``image (H, W, C) float32`` (linear for colour maps, raw stored values for
   normal and data maps), ``name``, ``file``, ``kind``.
 - :func:`load_texture` ``(path, kind="color"|"normal"|"data") -> Texture``. EXR is read as
-  linear floats. PNG colour maps are sRGB-decoded (:func:`~sushi_prt.imageio.read_png_linear`);
+  linear floats. PNG colour maps are sRGB-decoded (:func:`~sushi_prt.base.imageio.read_png_linear`);
   PNG normal and data maps are NOT: their stored 8/16-bit codes are read with ``mi.Bitmap`` and
   divided by 255 / 65535, because a normal map's bytes encode vectors, not light.
 - :func:`resolve_texture` ``(name, base_dir, textures) -> Path``: a shader texture name (e.g.
@@ -39,7 +39,7 @@ you'll down-sample them right? But what happens to gutter regions of normal map?
 with 1:1 mapping of normal map texels to PRT texels." Hence: equal size is the identity (1:1),
 integer multiples are reduced over covered texels only, and any other ratio is refused.
 
-Every failure raises :class:`~sushi_prt.errors.InputError`, with ``file`` set to the texture's
+Every failure raises :class:`~sushi_prt.base.errors.InputError`, with ``file`` set to the texture's
 file where there is one.
 """
 
@@ -55,8 +55,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import InputError
-from .imageio import read_exr, read_png_linear
+from ..base.errors import InputError
+from ..base.imageio import read_exr, read_png_linear
 
 __all__ = [
     "Texture",
@@ -412,7 +412,7 @@ def _read_png_codes(file: str) -> NDArray[np.float32]:
     """A PNG's stored codes scaled to [0, 1] ``(H, W, C) float32``, with no sRGB decoding."""
     if not Path(file).is_file():
         raise InputError("PNG file not found", file=file)
-    from .backend import configure_llvm
+    from ..base.backend import configure_llvm
 
     configure_llvm()
     import mitsuba as mi

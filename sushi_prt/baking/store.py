@@ -7,7 +7,7 @@ Layout of a bake folder::
 
 ``transfer[v, c, i]`` is coefficient i = l² + l + m of channel c (C = 3 with Spectral(1), else 1)
 at vertex v of the object's mesh, in the mesh's own vertex order, world space; normalisation in
-:mod:`sushi_prt.transfer`. For a receiver with TexTargets, N counts texels instead and the file
+:mod:`sushi_prt.sh.transfer`. For a receiver with TexTargets, N counts texels instead and the file
 also holds the layout: ``texel_xy (N, 2)`` (x right, y down), ``texel_resolution (2,)`` (W, H),
 ``layout_uvs (V2, 2)``, ``layout_faces (F, 3)`` and ``layout_vmap (V2,)`` (the mesh vertex of
 each layout vertex; the identity unless the mesh was unwrapped with xatlas, which ``meta``
@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_write
-from .errors import InputError
+from ..base.atomic import atomic_write
+from ..base.errors import InputError
 
 __all__ = ["SCHEMA_VERSION", "TransferSet", "load_sets", "save_sets", "versions"]
 

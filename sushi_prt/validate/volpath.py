@@ -6,10 +6,10 @@ the dipole approximates: the object's closed mesh with a smooth ``dielectric`` b
 function, scattering σs = σs' (the reduced coefficient used as the real one: isotropic
 scattering with σs' has the same diffusion limit), albedo α' = σs' / σt' and extinction
 σt' = σs' + σa, rendered with the ``volpath`` integrator. The other members of the PRT index
-stay diffuse with their per-vertex (or texture) albedo, as in :mod:`sushi_prt.reference`, under
-the same distant environment (a constant, a lat-long image, or :class:`~sushi_prt.reference.SHSky`).
+stay diffuse with their per-vertex (or texture) albedo, as in :mod:`sushi_prt.validate.reference`, under
+the same distant environment (a constant, a lat-long image, or :class:`~sushi_prt.validate.reference.SHSky`).
 
-Units. :class:`~sushi_prt.dipole.DipoleMaterial` coefficients are per mm; the medium gets
+Units. :class:`~sushi_prt.sss.dipole.DipoleMaterial` coefficients are per mm; the medium gets
 σt' · ``mm_per_unit`` per scene unit. Mitsuba reads an RGB ``sigma_t`` as a reflectance and
 rejects values above 1 at load, so the medium is given ``sigma_t`` normalised to a maximum of 1
 and that maximum as its (non-differentiable) ``scale``.
@@ -57,10 +57,10 @@ Mitsuba; -1 is unbounded.
 Comparison with the dipole. For a flat semi-infinite slab under a uniform sky of radiance L the
 dipole predicts, along the normal, L_o = F_t(η, 1) (1 − F_dr,ext) R_d,total L
 (:func:`dipole_slab_radiance`, with 1 − F_dr,ext = 2 ∫_0^1 F_t(η, μ) μ dμ from
-:func:`sushi_prt.transfer.diffuse_transmittance`); the smooth boundary adds its mirror reflection
+:func:`sushi_prt.sh.transfer.diffuse_transmittance`); the smooth boundary adds its mirror reflection
 (1 − F_t(η, 1)) L, which the dipole does not model, and the volumetric path tracer includes
 single scattering, which the dipole's diffusion profile does not separate out.
-``benchmarks/sss_reference.py`` tabulates the two for :data:`~sushi_prt.dipole.MATERIALS`.
+``benchmarks/sss_reference.py`` tabulates the two for :data:`~sushi_prt.sss.dipole.MATERIALS`.
 
 Public names: :func:`volpath_radiance`, :func:`volpath_image`, :func:`dipole_slab_radiance`.
 
@@ -78,13 +78,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config.scene import Camera, Scene, SceneObject
-from .dipole import DipoleMaterial, fresnel_transmittance
-from .pixels import camera_rays
-from .reference import ReferenceRadiance, SHSky, _off_surface, _trace
-from .samples import albedo_of, albedo_texture
-from .simulate import mitsuba_mesh, world_shape
-from .transfer import diffuse_transmittance
+from ..base.materials import DipoleMaterial, fresnel_transmittance
+from ..base.mitsuba_scene import camera_rays, mitsuba_mesh
+from ..config.scene import Camera, Scene, SceneObject, world_shape
+from ..sh.transfer import diffuse_transmittance
+from ..surface.samples import albedo_of, albedo_texture
+from .reference import ReferenceRadiance, SHSky, off_surface_points, trace_radiance
 
 __all__ = [
     "dipole_slab_radiance",
@@ -124,11 +123,11 @@ def volpath_radiance(
     ===================  ====================================================================
     Argument             Meaning
     ===================  ====================================================================
-    ``subsurface``       object name → :class:`~sushi_prt.dipole.DipoleMaterial` (per mm);
+    ``subsurface``       object name → :class:`~sushi_prt.sss.dipole.DipoleMaterial` (per mm);
                          each must be a member (receiver or blocker) of ``prt_index``
     ``mm_per_unit``      millimetres per scene unit, > 0 (default: the scene's)
     ``environment``      constant radiance, lat-long image (H, W, 3) or
-                         :class:`~sushi_prt.reference.SHSky`
+                         :class:`~sushi_prt.validate.reference.SHSky`
     ``spp``              samples per point, >= 1
     ``max_depth``        Mitsuba's path depth (all interactions + camera segment), -1: none
     ``rr_depth``         depth where Russian roulette starts; None: never (module docstring)
@@ -139,7 +138,7 @@ def volpath_radiance(
     ===================  ====================================================================
 
     Returns mean and standard error ``(P, 3)`` over the ``spp`` samples."""
-    from .backend import mitsuba
+    from ..base.backend import mitsuba
 
     mi = mitsuba()
     import drjit as dr
@@ -177,7 +176,7 @@ def volpath_radiance(
     )
     work = build.to_work(points)
     lifted = lift * build.extent  # working units
-    off = _off_surface(mi, build.passes[0][0], work, normals, lifted)
+    off = off_surface_points(mi, build.passes[0][0], work, normals, lifted)
     if len(off) and off_surface == "raise":
         raise ValueError(
             f"{len(off)} query points are not on a front surface seen along their normal "
@@ -207,11 +206,11 @@ def volpath_image(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Volumetric path-traced radiance through the centre of every pixel of ``camera``:
     ``(H, W, 3)`` mean and standard error. The rays are those of
-    :func:`sushi_prt.pixels.camera_rays` (Mitsuba's sensor at pixel centres, no pixel filter),
-    so the image lines up with per-pixel PRT and :func:`sushi_prt.reference.path_traced_image`.
+    :func:`sushi_prt.validate.pixels.camera_rays` (Mitsuba's sensor at pixel centres, no pixel filter),
+    so the image lines up with per-pixel PRT and :func:`sushi_prt.validate.reference.path_traced_image`.
     The camera must be outside every translucent object. Arguments as in
     :func:`volpath_radiance`; members are flat-shaded."""
-    from .backend import mitsuba
+    from ..base.backend import mitsuba
 
     mi = mitsuba()
     import drjit as dr
@@ -349,7 +348,7 @@ def _trace_passes(mi, dr, passes, origins, directions, spp, seed, batch):
     for mscene, channels in passes:
         # the same seed in every pass: paths that never enter a medium are identical across
         # the passes, so the diffuse parts of an image have no chroma noise
-        m, e = _trace(mi, dr, mscene, origins, directions, int(spp), int(seed), int(batch))
+        m, e = trace_radiance(mi, dr, mscene, origins, directions, int(spp), int(seed), int(batch))
         mean[:, channels] = m[:, channels]
         stderr[:, channels] = e[:, channels]
     return mean, stderr
@@ -417,7 +416,7 @@ def _medium_dict(material: DipoleMaterial, mm_per_unit: float, channel: int | No
 
 def _translucent_mesh(mi, name: str, vertices, faces, material: DipoleMaterial, medium: dict):
     """Flat-shaded ``mi.Mesh`` with a smooth dielectric boundary of ``material.eta`` and
-    ``medium`` inside (what :func:`sushi_prt.simulate.mitsuba_mesh` does, plus the medium)."""
+    ``medium`` inside (what :func:`sushi_prt.base.mitsuba_scene.mitsuba_mesh` does, plus the medium)."""
     props = mi.Properties()
     props["bsdf"] = mi.load_dict({"type": "dielectric", "int_ior": material.eta, "ext_ior": 1.0})
     props["interior"] = mi.load_dict(medium)
@@ -430,7 +429,7 @@ def _translucent_mesh(mi, name: str, vertices, faces, material: DipoleMaterial, 
 
 
 def _diffuse_mesh(mi, obj: SceneObject, vertices, faces, prt_index: int):
-    """Flat-shaded diffuse ``mi.Mesh`` of ``obj``'s albedo, as :mod:`sushi_prt.reference`
+    """Flat-shaded diffuse ``mi.Mesh`` of ``obj``'s albedo, as :mod:`sushi_prt.validate.reference`
     builds it (per-vertex attribute, or the albedo map through the UVs)."""
     material = obj.shader.material(prt_index)
     if material.diffuse_coef.kind == "texture":
@@ -448,7 +447,7 @@ def _diffuse_mesh(mi, obj: SceneObject, vertices, faces, prt_index: int):
 
 
 def _environment_dict(mi, environment) -> dict:
-    """The distant light as :mod:`sushi_prt.reference` gives it: ``constant``, ``envmap`` of a
+    """The distant light as :mod:`sushi_prt.validate.reference` gives it: ``constant``, ``envmap`` of a
     lat-long image, or the ``sh_emitter`` of :class:`SHSky` coefficients."""
     if isinstance(environment, SHSky):
         from mitsuba_plugins.sh_emitter import sh_emitter_dict

@@ -1,11 +1,11 @@
 """``sushi-prt fit``: recover an SSS receiver's scattering coefficients from target images.
 
-Connects a scene to the differentiable dipole of :mod:`sushi_prt.fit`. For one ``SSS(1)``
+Connects a scene to the differentiable dipole of :mod:`sushi_prt.fitting.model`. For one ``SSS(1)``
 receiver of one PRT index, seen by the scene's camera under the light group of that index:
 
 1. the irradiance transfer t_E at the object's vertices (the direct pass of the bake, with
    entry Fresnel and the shadows of everything in the simulation) is computed once and lit:
-   E[i, c] = L_c·t_E (the transfer normalisation of :mod:`sushi_prt.transfer`: the exit
+   E[i, c] = L_c·t_E (the transfer normalisation of :mod:`sushi_prt.sh.transfer`: the exit
    radiance is F_t Σ K E);
 2. the (exit, sample) pairs are found once with a cut-off wide enough for every material the
    fit may visit (:data:`CUTOFF_MARGIN` × the start's and the scene's energy cut-off), so the
@@ -14,11 +14,11 @@ receiver of one PRT index, seen by the scene's camera under the light group of t
    vertices, times the outgoing Fresnel factor F_t(η, n·ω_o) (and the header's DiffuseCoef
    tint); the boundary's mirror reflection of the sky, which does not depend on the
    coefficients, is subtracted from the target
-   (:func:`sushi_prt.transfer.boundary_view_terms` gives both).
+   (:func:`sushi_prt.sh.transfer.boundary_view_terms` gives both).
 
 Targets: image files (EXR linear, PNG sRGB-decoded) at the camera's resolution, or rendered
 here: by sushi-prt's own dipole at known coefficients (:func:`render_target`), or by Mitsuba's
-volumetric path tracer (:func:`sushi_prt.volpath.volpath_image`) of the scene's own material.
+volumetric path tracer (:func:`sushi_prt.validate.volpath.volpath_image`) of the scene's own material.
 :func:`run_fit` writes ``fit.json`` (fitted and start coefficients, the loss, a header line to
 paste), ``loss.png`` (the loss curve) and ``target / start / fitted`` images (EXR and PNG).
 
@@ -35,17 +35,21 @@ from pathlib import Path
 
 import numpy as np
 
-from . import dipole, fit
-from .atomic import atomic_write
-from .config.scene import Camera, Scene, SceneObject
-from .errors import InputError
-from .imageio import read_exr, read_png_linear, write_exr, write_png
-from .pixels import camera_rays, primary_hits
-from .relight import index_lighting
-from .samples import world_normals
-from .simulate import direct_transfer, plan_simulation
-from .subsurface import dipole_material, sample_areas
-from .transfer import boundary_view_terms
+from ..baking.passes import direct_transfer
+from ..baking.plan import plan_simulation
+from ..base import materials
+from ..base.atomic import atomic_write
+from ..base.errors import InputError
+from ..base.imageio import read_exr, read_png_linear, write_exr, write_png
+from ..base.mitsuba_scene import camera_rays
+from ..config.scene import Camera, Scene, SceneObject
+from ..runtime.relight import index_lighting
+from ..sh.transfer import boundary_view_terms
+from ..sss import dipole
+from ..sss.subsurface import dipole_material, sample_areas
+from ..surface.samples import world_normals
+from ..validate.pixels import primary_hits
+from . import model as fit
 
 __all__ = [
     "CUTOFF_MARGIN",
@@ -88,10 +92,10 @@ def fit_problem(
     name: str,
     index: int,
     camera: Camera,
-    start: dipole.DipoleMaterial,
+    start: materials.DipoleMaterial,
     seed: int = 0,
 ) -> tuple[fit.FitProblem, np.ndarray]:
-    """The :class:`~sushi_prt.fit.FitProblem` of object ``name`` (module docstring), with a
+    """The :class:`~sushi_prt.fitting.model.FitProblem` of object ``name`` (module docstring), with a
     zero target (set one with :func:`with_target`), and the mirror term ``(H, W, 3)``."""
     obj = sss_receiver(scene, name, index)
     material = obj.shader.receiver(index)
@@ -181,7 +185,7 @@ def with_target(
 def _pixel_map(scene, index, camera, obj):
     """Pixels on ``obj``: flat index (Q,), triangle corners (Q, 3), barycentrics (Q, 3), unit
     shading normals (Q, 3) and view directions (Q, 3)."""
-    from .backend import mitsuba
+    from ..base.backend import mitsuba
 
     receivers, blockers = scene.members(index)
     hits = primary_hits(scene, index, camera)
@@ -211,10 +215,10 @@ def read_target(path: str | Path) -> np.ndarray:
 
 def run_fit(
     problem: fit.FitProblem,
-    start: dipole.DipoleMaterial,
+    start: materials.DipoleMaterial,
     out: str | Path,
     header: str,
-    truth: dipole.DipoleMaterial | None = None,
+    truth: materials.DipoleMaterial | None = None,
     iterations: int = 100,
     refine_iterations: int = 30,
 ) -> dict:
@@ -277,7 +281,7 @@ def run_fit(
     return summary
 
 
-def _coefficients(material: dipole.DipoleMaterial) -> dict:
+def _coefficients(material: materials.DipoleMaterial) -> dict:
     return {
         "sigma_s_prime": material.sigma_s_prime.tolist(),
         "sigma_a": material.sigma_a.tolist(),

@@ -29,8 +29,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .errors import InputError
-from .mesh import face_normals, vertex_normals
+from ..base.errors import InputError
+from ..base.mesh import face_normals, vertex_normals
 
 __all__ = [
     "ClosestPoints",
@@ -128,7 +128,7 @@ def closest_points(
     the triangle size (a radius query gathers the faces of a cap that wide): meant for queries on
     or near the surface.
 
-    Raises :class:`~sushi_prt.errors.InputError` (a ``ValueError``) naming the bad array.
+    Raises :class:`~sushi_prt.base.errors.InputError` (a ``ValueError``) naming the bad array.
     """
     v = _points("vertices", vertices)
     f = _faces("faces", faces, len(v))

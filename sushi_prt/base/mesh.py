@@ -9,13 +9,13 @@ how PLY and OBJ files keep their vertex order.
 colours are taken as linear.
 
 Degenerate input (repairs, exercised by ``tests/test_stress.py``): non-finite positions are an
-:class:`~sushi_prt.errors.InputError` naming the vertex. A triangle is *degenerate* when
+:class:`~sushi_prt.base.errors.InputError` naming the vertex. A triangle is *degenerate* when
 ``|2 * area| <= 1e-12 * (longest edge)**2`` (:func:`degenerate_faces`: repeated indices,
 coincident or collinear corners, including collinear up to float rounding); degenerate triangles
 stay in the mesh (they cast no shadow) but give no normal to their vertices and are left out of
 the convexity test, so rounding noise in their cross product cannot tilt or flip a vertex
 normal. A vertex no proper triangle touches (unreferenced, or only on degenerate triangles) has
-a zero normal, and zero transfer (:func:`sushi_prt.transfer.unoccluded_transfer`).
+a zero normal, and zero transfer (:func:`sushi_prt.sh.transfer.unoccluded_transfer`).
 
 Public names: :class:`MeshData`, :func:`load_mesh`, :func:`vertex_normals`,
 :func:`degenerate_faces`, :func:`transform_points`, :func:`transform_normals`,
@@ -53,7 +53,7 @@ log = logging.getLogger(__name__)
 
 _CONVEXITY_WORK_LIMIT = 2e8
 # A triangle with |2 area| <= this fraction of its longest edge squared is degenerate (the
-# criterion sushi_prt.texel uses in texture space): a sliver of aspect ratio 1e-12.
+# criterion sushi_prt.surface.texel uses in texture space): a sliver of aspect ratio 1e-12.
 _DEGENERATE_RATIO = 1e-12
 
 

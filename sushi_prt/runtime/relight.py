@@ -20,17 +20,18 @@ from pathlib import Path
 
 import numpy as np
 
-from . import texel, textures
-from .atomic import atomic_write
-from .config.scene import Camera, LightGroup, Scene
-from .errors import InputError, SceneError
+from ..baking.preprocess import BakeResult
+from ..base.atomic import atomic_write
+from ..base.errors import InputError, SceneError
+from ..base.imageio import write_exr, write_png
+from ..base.mesh import transform_points
+from ..config.lights import light_from_dict
+from ..config.scene import Camera, LightGroup, Scene
+from ..sh import lights as sh_lights
+from ..sh import projection as sh_projection
+from ..sh.transfer import exit_factor, exit_radiance
+from ..surface import texel, textures
 from .export import texel_samples_of
-from .imageio import write_exr, write_png
-from .mesh import transform_points
-from .preprocess import BakeResult
-from .sh import lights as sh_lights
-from .sh import projection as sh_projection
-from .transfer import exit_factor, exit_radiance
 
 __all__ = [
     "Relit",
@@ -46,7 +47,7 @@ log = logging.getLogger(__name__)
 
 def light_group_signals(group: LightGroup, order: int) -> np.ndarray:
     """One SH signal ``(3, order**2)``: the sum of the group's lights, windowed as asked."""
-    lights = [sh_lights.light_from_dict(x, order, base_dir=group.base_dir) for x in group.lights]
+    lights = [light_from_dict(x, order, base_dir=group.base_dir) for x in group.lights]
     signal = sh_lights.sum_lights(lights, order=order)
     if group.window == "hann":
         signal = sh_projection.apply_window(signal, sh_projection.hann_window(order))
@@ -58,7 +59,7 @@ def light_group_signals(group: LightGroup, order: int) -> np.ndarray:
 
 def index_lighting(scene: Scene, index: int, order: int) -> np.ndarray:
     """The SH signal ``(3, order**2)`` of the light group that lights PRT material ``index``
-    (a located :class:`~sushi_prt.errors.InputError` when none does)."""
+    (a located :class:`~sushi_prt.base.errors.InputError` when none does)."""
     for group in scene.light_groups:
         if index in group.prt_indices:
             return light_group_signals(group, order)
@@ -197,14 +198,13 @@ def render_preview(
     """Render the relit objects through the scene's camera; writes a PNG, returns linear RGB.
 
     Each object becomes an emitter of its relit radiance (per-vertex colours, or its radiance
-    image through the layout's UVs) displayed by the ``prt_transfer`` integrator."""
-    from .backend import mitsuba
-    from .pixels import sensor_dict
-    from .simulate import mitsuba_mesh
+    image through the layout's UVs) shown by Mitsuba's ``path`` integrator at depth 1 (emitted radiance only)."""
+    from ..base.backend import mitsuba
+    from ..base.mitsuba_scene import mitsuba_mesh, sensor_dict
 
     mi = mitsuba()
     camera = camera or scene.camera or Camera()
-    desc = {"type": "scene", "integrator": {"type": "prt_transfer"}}
+    desc = {"type": "scene", "integrator": {"type": "path", "max_depth": 1}}  # emitters only
     desc["sensor"] = sensor_dict(mi, camera, spp)
     for k, (name, lit) in enumerate(relit.items()):
         obj = scene.objects[name]

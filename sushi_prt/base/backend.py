@@ -92,7 +92,10 @@ _MITSUBA = None
 
 
 def mitsuba():
-    """Import Mitsuba with sushi-prt's variant set and its plugins registered; return ``mi``."""
+    """Import Mitsuba with sushi-prt's variant set; return ``mi``.
+
+    sushi-prt's own plugins register when their modules are imported
+    (:mod:`mitsuba_plugins`)."""
     global _MITSUBA
     if _MITSUBA is not None:
         return _MITSUBA
@@ -106,8 +109,5 @@ def mitsuba():
     if name not in mi.variants():
         raise SetupError(f"Mitsuba variant {name!r} is not available; have {mi.variants()}")
     mi.set_variant(name)
-    import mitsuba_plugins
-
-    mitsuba_plugins.register()
     _MITSUBA = mi
     return mi

@@ -1,0 +1,227 @@
+"""Simulation planning: which samples of which members trace which rays, cut into units.
+
+For each PRT material index the receivers and blockers of that index form one *simulation*:
+every shape in it can occlude every receiver sample (receivers shadow each other and
+themselves; blockers only cast shadows). A member's samples are its vertices in world space, or
+the texels of its UV layout with ``TexTargets`` (:mod:`sushi_prt.surface.samples`).
+
+Work a scene doesn't need is skipped before any ray is traced: a sample none of whose possible
+occluders reaches above its tangent plane (and whose own mesh cannot shadow itself, e.g. a
+convex receiver) gets the exact analytic transfer.
+
+Public names: :data:`DEFAULT_CHUNK_POINTS`, :class:`SamplePlan`, :class:`MemberPlan`,
+:class:`SimulationPlan`, :func:`plan_simulation`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..base.errors import NotSupportedYetError
+from ..base.materials import DipoleMaterial
+from ..base.mesh import can_occlude, is_self_occlusion_free
+from ..base.mitsuba_scene import Shape
+from ..config.header import PrtMaterial
+from ..config.scene import Scene, SceneObject, world_shape
+from ..sss import subsurface as sss
+from ..surface.samples import SurfaceSamples, texel_samples, vertex_samples
+from .units import SimulationUnit
+
+__all__ = ["DEFAULT_CHUNK_POINTS", "MemberPlan", "SamplePlan", "SimulationPlan", "plan_simulation"]
+
+DEFAULT_CHUNK_POINTS = 32768
+
+
+@dataclass(eq=False)
+class SamplePlan:
+    """One set of surface samples of a member and which of them need rays."""
+
+    samples: SurfaceSamples
+    traced: np.ndarray  # (N,) bool
+    units: list[SimulationUnit] = field(default_factory=list)  # direct-pass units
+    rows: list[np.ndarray] = field(default_factory=list)  # sample rows of each unit
+
+    def chunks(self):
+        """``(unit, rows)`` pairs: each direct-pass unit and the sample rows it covers."""
+        return zip(self.units, self.rows, strict=True)
+
+
+@dataclass(eq=False)
+class MemberPlan:
+    """One shape of a simulation and its sample sets.
+
+    ``sets["vertex"]`` (vertex targets, and every member when bounces are gathered) and
+    ``sets["texel"]`` (receivers with TexTargets).
+    """
+
+    obj: SceneObject
+    material: PrtMaterial  # its PRT material of this index (receiver or blocker)
+    sets: dict[str, SamplePlan]
+    subsurface: DipoleMaterial | None = None  # SSS(1) receivers: the medium's coefficients
+
+    @property
+    def is_receiver(self) -> bool:
+        return self.material.is_receiver
+
+    @property
+    def target(self) -> str:
+        """Where the output goes: ``"texel"`` with TexTargets, else ``"vertex"``."""
+        return "texel" if self.material.tex_targets else "vertex"
+
+
+@dataclass(eq=False)
+class SimulationPlan:
+    """All work of one PRT material index.
+
+    ``members`` are the receivers, then the blockers, in the order of ``shapes``. With
+    ``bounces`` > 1 every member's vertices are simulated at ``sh_order`` (the largest of the
+    receivers') with ``channels`` (3 when a receiver is Spectral(1), else 1), so that bounces can
+    gather from any of them; with 1 bounce only receivers are simulated, each at its own order.
+    """
+
+    prt_index: int
+    shapes: tuple[Shape, ...]
+    members: list[MemberPlan]
+    bounces: int
+    sh_order: int
+    channels: int
+    extra: dict[str, SamplePlan] = field(default_factory=dict)  # e.g. camera-pixel samples
+    mm_per_unit: float = 1.0  # the scene's length scale (subsurface coefficients are per mm)
+
+    @property
+    def receivers(self) -> list[MemberPlan]:
+        return [m for m in self.members if m.is_receiver]
+
+    @property
+    def blockers(self) -> list[SceneObject]:
+        return [m.obj for m in self.members if not m.is_receiver]
+
+    @property
+    def digest(self) -> str:
+        """SHA-256 over the digests of every shape in the simulation."""
+        h = hashlib.sha256()
+        for shape in self.shapes:
+            h.update(shape.digest.encode())
+        return h.hexdigest()
+
+    def order_of(self, member: MemberPlan) -> int:
+        return self.sh_order if self.bounces > 1 else member.material.sh_order
+
+    def channels_of(self, member: MemberPlan) -> int:
+        if self.bounces > 1:
+            return self.channels
+        return 3 if member.material.spectral else 1
+
+
+def plan_simulation(
+    scene: Scene,
+    prt_index: int,
+    seed: int = 0,
+    chunk_points: int = DEFAULT_CHUNK_POINTS,
+    extra: dict[str, SurfaceSamples] | None = None,
+    extra_rays: int | None = None,
+) -> SimulationPlan:
+    """Group the members of ``prt_index``, take their surface samples, find the samples that
+    need rays, and cut those into units. Raises input errors before any ray is traced.
+
+    ``extra`` sample sets not tied to a member (e.g. the primary hits of camera pixels) are
+    simulated like a receiver with the simulation's order, channels and bounces, with
+    ``extra_rays`` rays (default: the largest receiver's)."""
+    receivers, blockers = scene.members(prt_index)
+    members = receivers + blockers
+    shapes = tuple(world_shape(obj) for obj in members)
+    boxes = np.stack([s.bbox() for s in shapes])
+    materials = [r.shader.receiver(prt_index) for r in receivers]
+    bounces = max(m.bounces for m in materials)
+    sh_order = max(m.sh_order for m in materials)
+    channels = 3 if any(m.spectral for m in materials) else 1
+    blocker_rays = max(m.rays for m in materials)
+    plans = []
+    for k, obj in enumerate(members):
+        material = obj.shader.material(prt_index)
+        translucent = material.is_receiver and material.sss
+        medium = sss.dipole_material(obj, material) if translucent else None
+        kinds = []
+        if bounces > 1 or (material.is_receiver and not material.tex_targets):
+            kinds.append("vertex")
+        if material.is_receiver and material.tex_targets:
+            kinds.append("texel")
+        self_free = bool(kinds) and is_self_occlusion_free(shapes[k].vertices, shapes[k].faces)
+        others = np.delete(boxes, k, axis=0)
+        sets = {}
+        for kind in kinds:
+            samples = (vertex_samples if kind == "vertex" else texel_samples)(obj, material)
+            if self_free:
+                traced = can_occlude(samples.positions, samples.normals, others)
+            else:
+                traced = np.ones(len(samples), dtype=bool)
+            traced &= np.linalg.norm(samples.normals, axis=1) > 0.5  # undefined: zero transfer
+            plan = _sample_plan(
+                samples,
+                traced,
+                prt_index,
+                obj.name if kind == "vertex" else f"{obj.name}/texels",
+                shapes,
+                sh_order if bounces > 1 else material.sh_order,
+                material.rays if material.is_receiver else blocker_rays,
+                seed,
+                chunk_points,
+                0.0 if medium is None else medium.eta,
+            )
+            sets[kind] = plan
+        plans.append(MemberPlan(obj, material, sets, medium))
+    plan = SimulationPlan(
+        prt_index, shapes, plans, bounces, sh_order, channels, mm_per_unit=scene.mm_per_unit
+    )
+    if extra and any(m.subsurface is not None for m in plans):
+        raise NotSupportedYetError(
+            f"PRT {prt_index}: per-point transfer at extra samples (camera pixels) is not "
+            "supported yet for SSS(1) receivers (the dipole sums over a member's own surface "
+            "samples); use the baked transfer there"
+        )
+    for name, samples in (extra or {}).items():
+        traced = np.linalg.norm(samples.normals, axis=1) > 0.5
+        plan.extra[name] = _sample_plan(
+            samples,
+            traced,
+            prt_index,
+            name,
+            shapes,
+            sh_order,
+            extra_rays or blocker_rays,
+            seed,
+            chunk_points,
+        )
+    return plan
+
+
+def _sample_plan(
+    samples, traced, prt_index, name, shapes, sh_order, rays, seed, chunk_points, eta=0.0
+):
+    """A :class:`SamplePlan` of ``samples`` with direct-pass units for the ``traced`` ones."""
+    plan = SamplePlan(samples, traced)
+    ids = np.flatnonzero(traced)
+    for start in range(0, len(ids), chunk_points):
+        chunk = ids[start : start + chunk_points]
+        plan.rows.append(chunk)
+        plan.units.append(
+            SimulationUnit(
+                prt_index=prt_index,
+                receiver=name,
+                shapes=shapes,
+                positions=samples.positions[chunk],
+                normals=samples.normals[chunk],
+                offsets=samples.offsets[chunk],
+                point_ids=samples.ids[chunk],
+                sh_order=sh_order,
+                rays=rays,
+                seed=seed,
+                eta=eta,
+            )
+        )
+    return plan
+
+

@@ -1,0 +1,79 @@
+"""Running simulation units on this machine.
+
+A :class:`~sushi_prt.baking.units.SimulationUnit` is self-contained (shapes, points, SH order,
+rays, seed and, for a bounce, the previous pass); :func:`run_unit` loads the ``prt_transfer``
+integrator (:mod:`mitsuba_plugins.prt_transfer`) and traces it on the variant chosen in
+:mod:`sushi_prt.base.backend`. Chunks of one simulation share one Mitsuba scene
+(:func:`sushi_prt.base.mitsuba_scene.mitsuba_scene` caches it) and, for bounces, one set of
+device buffers of the previous pass (cached here, matched by identity).
+
+Public names: :func:`make_integrator`, :func:`run_unit`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..base.backend import mitsuba
+from ..base.mitsuba_scene import mitsuba_scene
+from .units import SimulationUnit, UnitResult
+
+__all__ = ["make_integrator", "run_unit"]
+
+
+def make_integrator(
+    sh_order: int, rays: int, seed: int, sampling: str = "lattice", eta: float = 0.0
+):
+
+    from mitsuba_plugins import prt_transfer
+
+    mi = mitsuba()
+    return mi.load_dict(
+        {
+            "type": prt_transfer.PLUGIN_NAME,
+            "sh_order": sh_order,
+            "rays": rays,
+            "seed": seed,
+            "sampling": sampling,
+            "eta": float(eta),
+        }
+    )
+
+
+def run_unit(unit: SimulationUnit) -> UnitResult:
+    """Trace one unit on this machine."""
+    integrator = make_integrator(unit.sh_order, unit.rays, unit.seed, eta=unit.eta)
+    scene = mitsuba_scene(unit.shapes)
+    args = (scene, unit.positions, unit.normals, unit.point_ids, unit.offsets, unit.stream)
+    if unit.bounce == 1:
+        values = integrator.occluded_projection(*args)
+    else:
+        values = integrator.gather_bounce(*args, _bounce_surface(scene, unit))
+    return UnitResult(values, integrator.rays_traced)
+
+
+_SURFACE_CACHE: list = []  # [(scene, previous, surface)]: the last pass's device buffers
+
+
+def _bounce_surface(scene, unit: SimulationUnit):
+    """The device buffers a bounce gathers from, shared by the chunks of one pass. The cache
+    holds the scene and the previous-pass array themselves and matches them by identity (an
+    ``id()`` key could be reused by a later pass's array once the earlier one is freed)."""
+    from mitsuba_plugins.prt_transfer import BounceSurface
+
+    if _SURFACE_CACHE and _SURFACE_CACHE[0][0] is scene and _SURFACE_CACHE[0][1] is unit.previous:
+        return _SURFACE_CACHE[0][2]
+    counts = [len(s.vertices) for s in unit.shapes]
+    vertex_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    face_start = np.concatenate([[0], np.cumsum([len(s.faces) for s in unit.shapes])[:-1]])
+    surface = BounceSurface(
+        scene,
+        [f"shape{k}" for k in range(len(unit.shapes))],
+        np.concatenate([s.vertices for s in unit.shapes]),
+        np.concatenate([s.faces + v0 for s, v0 in zip(unit.shapes, vertex_start, strict=True)]),
+        face_start,
+        unit.previous,
+    )
+    _SURFACE_CACHE[:] = [(scene, unit.previous, surface)]
+    return surface
+

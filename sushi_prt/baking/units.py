@@ -1,0 +1,119 @@
+"""Simulation units: the independent, serialisable pieces of work of a bake.
+
+A :class:`SimulationUnit` is one pass of one simulation (PRT index) over one chunk of one
+member's points, with everything it needs to run anywhere: the shapes that can occlude, the
+points, SH order, rays, seed and, for a bounce, the previous pass. ``to_arrays``/``from_arrays``
+serialise it (a farm ships these); :class:`UnitResult` is what running one gives back.
+
+Public names: :class:`SimulationUnit`, :class:`UnitResult`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..base.mitsuba_scene import Shape
+
+__all__ = ["SimulationUnit", "UnitResult"]
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationUnit:
+    """One pass of one simulation (PRT index) over one chunk of one member's points.
+
+    ``bounce`` 1 is the direct pass (the occluded part of the transfer, ``(P, n²)``); bounce
+    k >= 2 gathers ``previous``, the pass k − 1 transfer of every vertex of every shape in
+    shape order, ``(ΣV, channels·n²)``, giving ``(P, channels·n²)``.
+    """
+
+    prt_index: int
+    receiver: str  # the member whose points these are (receivers and, with bounces, blockers)
+    shapes: tuple[Shape, ...]  # everything that can occlude in this simulation
+    positions: np.ndarray  # (P, 3) world space
+    normals: np.ndarray  # (P, 3) unit
+    offsets: np.ndarray  # (P,) ray-origin lift along the normal
+    point_ids: np.ndarray  # (P,) vertex indices in the member's mesh (seed the sequences)
+    sh_order: int
+    rays: int
+    seed: int
+    bounce: int = 1
+    previous: np.ndarray | None = None
+    eta: float = 0.0  # > 0: rays are weighted by the Fresnel transmittance (SSS receivers)
+
+    @property
+    def stream(self) -> int:
+        """Decorrelates the sequences of different (member, index, bounce) triples."""
+        suffix = "" if self.bounce == 1 else f"/bounce{self.bounce}"
+        return zlib.crc32(f"{self.receiver}/{self.prt_index}{suffix}".encode())
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Flat dict of numpy arrays (for ``np.savez``) describing the unit completely."""
+        meta = [self.prt_index, self.sh_order, self.rays, self.seed, len(self.shapes), self.bounce]
+        arrays = {
+            "meta": np.array(meta, dtype=np.int64),
+            "receiver": np.array(self.receiver),
+            "positions": self.positions,
+            "normals": self.normals,
+            "offsets": self.offsets,
+            "point_ids": self.point_ids,
+            "eta": np.array(self.eta, dtype=np.float64),
+        }
+        if self.previous is not None:
+            arrays["previous"] = self.previous
+        for k, shape in enumerate(self.shapes):
+            arrays[f"shape{k}_name"] = np.array(shape.name)
+            arrays[f"shape{k}_vertices"] = shape.vertices
+            arrays[f"shape{k}_faces"] = shape.faces
+        return arrays
+
+    @classmethod
+    def from_arrays(cls, arrays) -> SimulationUnit:
+        prt_index, sh_order, rays, seed, n_shapes, bounce = (int(v) for v in arrays["meta"])
+        shapes = tuple(
+            Shape(
+                str(arrays[f"shape{k}_name"]),
+                arrays[f"shape{k}_vertices"],
+                arrays[f"shape{k}_faces"],
+            )
+            for k in range(n_shapes)
+        )
+        return cls(
+            prt_index,
+            str(arrays["receiver"]),
+            shapes,
+            arrays["positions"],
+            arrays["normals"],
+            arrays["offsets"],
+            arrays["point_ids"],
+            sh_order,
+            rays,
+            seed,
+            bounce,
+            arrays["previous"] if "previous" in arrays else None,
+            float(arrays["eta"]),
+        )
+
+    def with_pass(self, bounce: int, previous: np.ndarray) -> SimulationUnit:
+        """The same points and rays for a bounce pass over ``previous``."""
+        return dataclasses.replace(self, bounce=bounce, previous=previous)
+
+
+@dataclass(frozen=True, eq=False)
+class UnitResult:
+    """Output of a unit, ``values (P, K) float32`` (see :class:`SimulationUnit`), and statistics."""
+
+    values: np.ndarray
+    rays_traced: int
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return {"values": self.values, "rays_traced": np.array(self.rays_traced, np.int64)}
+
+    @classmethod
+    def from_arrays(cls, arrays) -> UnitResult:
+        return cls(np.asarray(arrays["values"]), int(arrays["rays_traced"]))
+
+
