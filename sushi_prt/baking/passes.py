@@ -4,8 +4,11 @@ The direct pass estimates the occluded part of each traced sample's transfer and
 from the analytic unoccluded transfer (:mod:`sushi_prt.sh.transfer`); each bounce gathers the
 previous pass at the hits of cosine-weighted rays. SSS(1) receivers weight their rays by the
 boundary's Fresnel transmittance and follow every pass with the dipole's SS pass
-(:mod:`sushi_prt.sss.subsurface`). Units run through a *runner* (default: this machine,
-:func:`sushi_prt.baking.runner.run_unit`), so a farm changes only the scheduling.
+(:mod:`sushi_prt.sss.subsurface`). Each pass multiplies the receiving point's ρ in — the light
+it sends on to the next bounce — and the output of a receiver whose ρ is applied at run time
+(:func:`sushi_prt.sh.transfer.albedo_at_runtime`) keeps the light arriving instead. Units run
+through a *runner* (default: this machine, :func:`sushi_prt.baking.runner.run_unit`), so a farm
+changes only the scheduling.
 
 Public names: :func:`simulate`, :func:`direct_transfer`.
 """
@@ -17,7 +20,13 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..sh.transfer import albedo_channels, diffuse_transmittance, shadowed_transfer, to_channels
+from ..sh.transfer import (
+    albedo_at_runtime,
+    albedo_channels,
+    diffuse_transmittance,
+    shadowed_transfer,
+    to_channels,
+)
 from ..sss import subsurface as sss
 from .plan import MemberPlan, SamplePlan, SimulationPlan
 from .runner import run_unit
@@ -38,10 +47,17 @@ def simulate(
     """Run every pass of ``plan``.
 
     Returns, per receiver name (and per name of ``plan.extra``), the transfer of each pass at
-    its target samples
-    ``[(N, C, n²) float64, ...]`` with ρ multiplied in (C and n² as
-    :meth:`SimulationPlan.channels_of` / :meth:`~SimulationPlan.order_of` say), and per receiver
-    the number of rays its samples traced. ``run`` runs one unit (default: :func:`run_unit`).
+    its target samples ``[(N, C, n²) float64, ...]``, and per receiver the number of rays its
+    samples traced. ``run`` runs one unit (default: :func:`run_unit`).
+
+    A receiver's passes have ρ multiplied in (C and n² as :meth:`SimulationPlan.channels_of` /
+    :meth:`~SimulationPlan.order_of` say), except where ρ is applied at run time
+    (:func:`~sushi_prt.sh.transfer.albedo_at_runtime`: mono opaque receivers), whose passes are
+    the mono (C = 1) transfer of the light *arriving* — its own ρ left out, the luminance of the
+    ρ of the points a bounce gathers from kept in. The passes of ``plan.extra`` samples are the
+    light arriving too, C = 1 or ``plan.channels``: whoever asked for them multiplies their
+    samples' RGB ρ in. (What the bounces gather from always has ρ inside: the light a point
+    sends on.)
     """
     run = run or run_unit
     rays: dict[str, int] = {m.obj.name: 0 for m in plan.members}
@@ -68,7 +84,17 @@ def simulate(
         )
         return to_channels(albedo_channels(samples.albedo, 3)[:, :, None] * exit_transfer, channels)
 
-    passes: dict[tuple[str, str], list[np.ndarray]] = {}
+    def kept(member: MemberPlan | None, arriving, sent):
+        """What the output keeps of a pass: ``sent`` (ρ inside), or the light ``arriving``
+        where ρ is applied at run time (mono for a receiver)."""
+        if member is None:
+            return arriving
+        if albedo_at_runtime(member.material.spectral, member.subsurface is not None):
+            return to_channels(arriving, 1)
+        return sent
+
+    passes: dict[tuple[str, str], list[np.ndarray]] = {}  # ρ inside: what bounces gather
+    outputs: dict[tuple[str, str], list[np.ndarray]] = {}  # what the output keeps
     for member, kind, sample_plan in work:
         order = plan.sh_order if member is None else plan.order_of(member)
         channels = plan.channels if member is None else plan.channels_of(member)
@@ -76,7 +102,9 @@ def simulate(
         visibility = direct_transfer(
             member, sample_plan, order, lambda unit, m=member: execute(m, unit)
         )
-        passes[key] = [finish(member, sample_plan, visibility[:, None, :], channels)]
+        arriving = visibility[:, None, :]
+        passes[key] = [finish(member, sample_plan, arriving, channels)]
+        outputs[key] = [kept(member, arriving, passes[key][-1])]
 
     for bounce in range(2, plan.bounces + 1):
         previous = np.concatenate(
@@ -94,10 +122,11 @@ def simulate(
                 values = execute(member, unit.with_pass(bounce, previous))
                 gathered[rows] = values.reshape(len(unit.point_ids), plan.channels, -1)
             passes[key].append(finish(member, sample_plan, gathered, plan.channels))
+            outputs[key].append(kept(member, gathered, passes[key][-1]))
 
-    outputs = {m.obj.name: passes[(m.obj.name, m.target)] for m in plan.receivers}
-    outputs.update({name: passes[("", name)] for name in plan.extra})
-    return outputs, {m.obj.name: rays[m.obj.name] for m in plan.receivers}
+    result = {m.obj.name: outputs[(m.obj.name, m.target)] for m in plan.receivers}
+    result.update({name: outputs[("", name)] for name in plan.extra})
+    return result, {m.obj.name: rays[m.obj.name] for m in plan.receivers}
 
 
 def direct_transfer(
@@ -125,5 +154,3 @@ def _leaving(member: MemberPlan, transfer: np.ndarray) -> np.ndarray:
     if member.subsurface is None:
         return transfer
     return diffuse_transmittance(member.subsurface.eta) * transfer
-
-

@@ -5,12 +5,16 @@ every shape in it can occlude every receiver sample (receivers shadow each other
 themselves; blockers only cast shadows). A member's samples are its vertices in world space, or
 the texels of its UV layout with ``TexTargets`` (:mod:`sushi_prt.surface.samples`).
 
+A plan is made from a resolved simulation (:mod:`sushi_prt.baking.resolve`, where every input is
+loaded and checked): :func:`plan_resolved`; :func:`plan_simulation` resolves a scene's index
+first.
+
 Work a scene doesn't need is skipped before any ray is traced: a sample none of whose possible
 occluders reaches above its tangent plane (and whose own mesh cannot shadow itself, e.g. a
 convex receiver) gets the exact analytic transfer.
 
 Public names: :data:`DEFAULT_CHUNK_POINTS`, :class:`SamplePlan`, :class:`MemberPlan`,
-:class:`SimulationPlan`, :func:`plan_simulation`.
+:class:`SimulationPlan`, :func:`plan_simulation`, :func:`plan_resolved`.
 """
 
 from __future__ import annotations
@@ -26,11 +30,18 @@ from ..base.mesh import can_occlude, is_self_occlusion_free
 from ..base.mitsuba_scene import Shape
 from ..config.header import PrtMaterial
 from ..config.scene import Scene, SceneObject, world_shape
-from ..sss import subsurface as sss
 from ..surface.samples import SurfaceSamples, texel_samples, vertex_samples
+from .resolve import ResolvedMember, ResolvedSimulation, resolve_simulation
 from .units import SimulationUnit
 
-__all__ = ["DEFAULT_CHUNK_POINTS", "MemberPlan", "SamplePlan", "SimulationPlan", "plan_simulation"]
+__all__ = [
+    "DEFAULT_CHUNK_POINTS",
+    "MemberPlan",
+    "SamplePlan",
+    "SimulationPlan",
+    "plan_resolved",
+    "plan_simulation",
+]
 
 DEFAULT_CHUNK_POINTS = 32768
 
@@ -51,16 +62,28 @@ class SamplePlan:
 
 @dataclass(eq=False)
 class MemberPlan:
-    """One shape of a simulation and its sample sets.
+    """One shape of a simulation (``resolved``) and its sample sets.
 
     ``sets["vertex"]`` (vertex targets, and every member when bounces are gathered) and
-    ``sets["texel"]`` (receivers with TexTargets).
+    ``sets["texel"]`` (receivers with TexTargets), as ``resolved.kinds`` says.
     """
 
-    obj: SceneObject
-    material: PrtMaterial  # its PRT material of this index (receiver or blocker)
+    resolved: ResolvedMember
     sets: dict[str, SamplePlan]
-    subsurface: DipoleMaterial | None = None  # SSS(1) receivers: the medium's coefficients
+
+    @property
+    def obj(self) -> SceneObject:
+        return self.resolved.obj
+
+    @property
+    def material(self) -> PrtMaterial:
+        """Its PRT material of this index (receiver or blocker)."""
+        return self.resolved.material
+
+    @property
+    def subsurface(self) -> DipoleMaterial | None:
+        """SSS(1) receivers: the medium's coefficients."""
+        return self.resolved.medium
 
     @property
     def is_receiver(self) -> bool:
@@ -69,7 +92,7 @@ class MemberPlan:
     @property
     def target(self) -> str:
         """Where the output goes: ``"texel"`` with TexTargets, else ``"vertex"``."""
-        return "texel" if self.material.tex_targets else "vertex"
+        return self.resolved.target
 
 
 @dataclass(eq=False)
@@ -90,6 +113,7 @@ class SimulationPlan:
     channels: int
     extra: dict[str, SamplePlan] = field(default_factory=dict)  # e.g. camera-pixel samples
     mm_per_unit: float = 1.0  # the scene's length scale (subsurface coefficients are per mm)
+    resolved: ResolvedSimulation | None = None  # what it was planned from (its key: .key)
 
     @property
     def receivers(self) -> list[MemberPlan]:
@@ -124,42 +148,45 @@ def plan_simulation(
     extra: dict[str, SurfaceSamples] | None = None,
     extra_rays: int | None = None,
 ) -> SimulationPlan:
-    """Group the members of ``prt_index``, take their surface samples, find the samples that
-    need rays, and cut those into units. Raises input errors before any ray is traced.
+    """Resolve ``prt_index`` of ``scene`` (:func:`~sushi_prt.baking.resolve.resolve_simulation`,
+    raising input errors before any ray is traced) and plan it (:func:`plan_resolved`)."""
+    resolved = resolve_simulation(scene, prt_index, seed)
+    return plan_resolved(resolved, chunk_points, extra, extra_rays)
+
+
+def plan_resolved(
+    simulation: ResolvedSimulation,
+    chunk_points: int = DEFAULT_CHUNK_POINTS,
+    extra: dict[str, SurfaceSamples] | None = None,
+    extra_rays: int | None = None,
+) -> SimulationPlan:
+    """Take the surface samples of a resolved simulation's members, find the samples that need
+    rays, and cut those into units.
 
     ``extra`` sample sets not tied to a member (e.g. the primary hits of camera pixels) are
     simulated like a receiver with the simulation's order, channels and bounces, with
     ``extra_rays`` rays (default: the largest receiver's)."""
-    receivers, blockers = scene.members(prt_index)
-    members = receivers + blockers
-    shapes = tuple(world_shape(obj) for obj in members)
+    prt_index, seed = simulation.prt_index, simulation.seed
+    bounces, sh_order = simulation.bounces, simulation.sh_order
+    blocker_rays = simulation.blocker_rays
+    shapes = tuple(world_shape(m.obj) for m in simulation.members)
     boxes = np.stack([s.bbox() for s in shapes])
-    materials = [r.shader.receiver(prt_index) for r in receivers]
-    bounces = max(m.bounces for m in materials)
-    sh_order = max(m.sh_order for m in materials)
-    channels = 3 if any(m.spectral for m in materials) else 1
-    blocker_rays = max(m.rays for m in materials)
     plans = []
-    for k, obj in enumerate(members):
-        material = obj.shader.material(prt_index)
-        translucent = material.is_receiver and material.sss
-        medium = sss.dipole_material(obj, material) if translucent else None
-        kinds = []
-        if bounces > 1 or (material.is_receiver and not material.tex_targets):
-            kinds.append("vertex")
-        if material.is_receiver and material.tex_targets:
-            kinds.append("texel")
+    for k, member in enumerate(simulation.members):
+        obj, material, medium = member.obj, member.material, member.medium
+        kinds = member.kinds
         self_free = bool(kinds) and is_self_occlusion_free(shapes[k].vertices, shapes[k].faces)
         others = np.delete(boxes, k, axis=0)
         sets = {}
         for kind in kinds:
-            samples = (vertex_samples if kind == "vertex" else texel_samples)(obj, material)
+            sampler = vertex_samples if kind == "vertex" else texel_samples
+            samples = sampler(obj, material, member.surface)
             if self_free:
                 traced = can_occlude(samples.positions, samples.normals, others)
             else:
                 traced = np.ones(len(samples), dtype=bool)
             traced &= np.linalg.norm(samples.normals, axis=1) > 0.5  # undefined: zero transfer
-            plan = _sample_plan(
+            sets[kind] = _sample_plan(
                 samples,
                 traced,
                 prt_index,
@@ -171,10 +198,16 @@ def plan_simulation(
                 chunk_points,
                 0.0 if medium is None else medium.eta,
             )
-            sets[kind] = plan
-        plans.append(MemberPlan(obj, material, sets, medium))
+        plans.append(MemberPlan(member, sets))
     plan = SimulationPlan(
-        prt_index, shapes, plans, bounces, sh_order, channels, mm_per_unit=scene.mm_per_unit
+        prt_index,
+        shapes,
+        plans,
+        bounces,
+        sh_order,
+        simulation.channels,
+        mm_per_unit=simulation.mm_per_unit,
+        resolved=simulation,
     )
     if extra and any(m.subsurface is not None for m in plans):
         raise NotSupportedYetError(
@@ -223,5 +256,3 @@ def _sample_plan(
             )
         )
     return plan
-
-

@@ -7,18 +7,28 @@ As in the talk::
         results = simulate(receivers, blockers)
         save(results)
 
-:func:`bake` checks that every option used is implemented (failing loudly otherwise), plans each
-simulation (:mod:`sushi_prt.baking.passes`), runs its units, turns the occluded estimates into
-transfer (:mod:`sushi_prt.sh.transfer`), multiplies in the diffuse reflectance and returns a
-:class:`BakeResult`, saved with :mod:`sushi_prt.baking.store` when ``out`` is given.
+:func:`bake` runs the stages in order:
 
-Public names: :class:`BakeResult`, :func:`bake`, :func:`check_scene`, :func:`simulation_key`.
+1. resolution (:func:`sushi_prt.baking.resolve.resolve_scene`): every PRT index's members with
+   their options, albedo, textures, normal maps and media loaded and checked, before any work
+   (unimplemented options fail loudly, input errors name file, line and field);
+2. reuse (:func:`reusable_sets`): the indices whose saved sets in ``out`` carry the same
+   simulation key (:func:`~sushi_prt.baking.resolve.simulation_key`, a hash of the resolved
+   inputs) are taken from the earlier bake;
+3. planning (:func:`sushi_prt.baking.plan.plan_resolved`) and simulation
+   (:func:`sushi_prt.baking.passes.simulate`) of the others;
+4. result building (:func:`transfer_sets`): each receiver's passes summed into its stored
+   :class:`~sushi_prt.baking.store.TransferSet` with its metadata;
+
+and returns a :class:`BakeResult`, saved with :mod:`sushi_prt.baking.store` when ``out`` is
+given.
+
+Public names: :class:`BakeResult`, :func:`bake`, :func:`reusable_sets`, :func:`transfer_sets`,
+:func:`simulation_key` (from :mod:`sushi_prt.baking.resolve`).
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import os
 import time
@@ -27,16 +37,21 @@ from pathlib import Path
 
 import numpy as np
 
-from ..base.errors import InputError, SushiPrtError
-from ..config.header import PrtMaterial, check_supported, ignored_options
+from ..base.errors import SushiPrtError
+from ..config.header import PrtMaterial
 from ..config.scene import Scene, SceneObject
-from ..sh.transfer import to_channels
-from ..surface import texel
+from ..sh.transfer import (
+    ALBEDO_AT_RUNTIME,
+    ALBEDO_IN_TRANSFER,
+    albedo_at_runtime,
+    to_channels,
+)
 from . import store
 from .passes import simulate
-from .plan import DEFAULT_CHUNK_POINTS, MemberPlan, plan_simulation
+from .plan import DEFAULT_CHUNK_POINTS, MemberPlan, SimulationPlan, plan_resolved
+from .resolve import ESTIMATOR_VERSION, ResolvedSimulation, resolve_scene, simulation_key
 
-__all__ = ["BakeResult", "bake", "check_scene", "simulation_key"]
+__all__ = ["BakeResult", "bake", "reusable_sets", "simulation_key", "transfer_sets"]
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +74,15 @@ class BakeResult:
         self.reused: list[int] = reused or []  # PRT indices taken from an earlier bake
 
     def transfer(self, name: str, index: int = 0) -> np.ndarray:
-        """``(V, C, order**2) float32`` transfer of object ``name`` for PRT material ``index``."""
+        """``(V, C, order**2) float32`` transfer of object ``name`` for PRT material ``index``
+        (V vertices, or texels with TexTargets; C = 3 with Spectral(1), else 1).
+
+        Spectral(1) and SSS(1) sets hold ρ inside (exit radiance L·T, per channel). A mono
+        opaque set (Spectral(0), the default) holds the transfer *without the receiver's own
+        ρ*, for shading to multiply the RGB albedo in at run time: exit radiance ρ_rgb (L·T)
+        (:mod:`sushi_prt.sh.transfer`; where ρ comes from: :mod:`sushi_prt.runtime.albedo`).
+        ``sets[(name, index)].meta["settings"]["albedo"]["applied"]`` says which:
+        ``"transfer"`` or ``"runtime"``."""
         try:
             return self.sets[(name, index)].transfer
         except KeyError:
@@ -82,26 +105,6 @@ class BakeResult:
         return cls(sets, meta)
 
 
-def check_scene(scene: Scene) -> None:
-    """Before any work: raise :class:`~sushi_prt.base.errors.NotSupportedYetError` for any
-    unimplemented option; log a warning for options that have no effect. (Inputs such as
-    albedo sources and textures are checked while planning, also before any ray.)"""
-    for obj in scene.objects.values():
-        for material in obj.shader:
-            check_supported(material)
-            if material.is_receiver and material.tex_targets:
-                try:
-                    texel.check_target_count(
-                        material.tex_targets, 3 if material.spectral else 1, material.sh_order**2
-                    )
-                except InputError as exc:
-                    raise InputError(
-                        exc.message, file=material.file, line=material.line, field="TexTargets"
-                    ) from exc
-            for note in ignored_options(material):
-                log.warning("%s (object %r): %s", material.file, obj.name, note)
-
-
 def bake(
     scene: Scene,
     out: str | os.PathLike | None = None,
@@ -117,28 +120,23 @@ def bake(
     each unit with counts of traced points. Wall-clock seconds per set are in
     ``result.seconds`` (kept out of the saved metadata so that bakes are reproducible).
 
-    With ``reuse`` (the default) and an earlier bake in ``out``, a simulation whose content
-    hash (:func:`simulation_key`) matches the saved one is not run again: its sets are taken
-    from the earlier bake (``result.reused`` lists those PRT indices). Changing a mesh,
-    transform, header, variable, texture or blocker changes the hash of exactly the simulations
-    the object takes part in.
+    Every input is resolved and checked first (:mod:`sushi_prt.baking.resolve`), before any
+    work. With ``reuse`` (the default) and an earlier bake in ``out``, a simulation whose key
+    (:func:`simulation_key`: a hash of its resolved inputs, the library versions and
+    :data:`~sushi_prt.baking.resolve.ESTIMATOR_VERSION`) matches the saved one is not run
+    again: its sets are taken from the earlier bake (``result.reused`` lists those PRT
+    indices). Any change to what a simulation consumes — a mesh, transform, option, an artist
+    variable's value (in the scene file or the shader), a texture's pixels, a blocker — changes
+    the key of exactly the simulations the object takes part in; whitespace and comments do
+    not.
     """
-    check_scene(scene)
-    if not isinstance(seed, int) or not 0 <= seed < 2**32:
-        raise ValueError(f"seed must be an integer in [0, 2^32), got {seed!r}")
-    keys = {index: simulation_key(scene, index, seed) for index in scene.prt_indices()}
-    previous = _previous_sets(out) if reuse else {}
-    sets, reused = [], []
-    for index, key in keys.items():
-        names = [obj.name for obj in scene.members(index)[0]]
-        old = [previous.get((name, index)) for name in names]
-        if all(ts is not None and ts.meta.get("input_hash") == key for ts in old):
-            sets += old
-            reused.append(index)
+    simulations = resolve_scene(scene, seed)
+    previous = store.load_previous(out) if reuse else {}
+    taken = reusable_sets(simulations, previous)
     plans = [
-        plan_simulation(scene, index, seed=seed, chunk_points=chunk_points)
-        for index in keys
-        if index not in reused
+        plan_resolved(simulation, chunk_points)
+        for index, simulation in simulations.items()
+        if index not in taken and simulation.receivers
     ]
     total = sum(
         len(unit.point_ids) * plan.bounces
@@ -147,7 +145,6 @@ def bake(
         for sample_plan in member.sets.values()
         for unit in sample_plan.units
     )
-    versions = store.versions()
     done = 0
 
     def advance(points: int) -> None:
@@ -156,55 +153,92 @@ def bake(
         if progress is not None:
             progress(done, total)
 
+    sets = [ts for reused in taken.values() for ts in reused]
     seconds = {}
     for plan in plans:
         start = time.perf_counter()
         passes, rays = simulate(plan, progress=advance)
         elapsed = time.perf_counter() - start
-        for member in plan.receivers:
-            obj, material = member.obj, member.material
-            n2 = material.sh_order**2
-            total_transfer = sum(passes[obj.name][: material.bounces])[:, :, :n2]
-            channels = 3 if material.spectral else 1
-            transfer = to_channels(total_transfer, channels).astype(np.float32)
-            _check_finite(transfer, obj, material)
-            target = member.sets[member.target]
-            stats = {
-                "target": member.target,
-                "points": len(target.samples),
-                "traced_points": int(target.traced.sum()),
-                "analytic_points": int((~target.traced).sum()),
-                "rays_traced": rays[obj.name],
-                "bounces": material.bounces,
-            }
-            seconds[(obj.name, plan.prt_index)] = elapsed
-            meta = {
-                "schema_version": store.SCHEMA_VERSION,
-                "versions": versions,
-                "seed": seed,
-                "object": obj.name,
-                "prt_index": plan.prt_index,
-                "header": material.header_text(),
-                "settings": _settings(member, scene.mm_per_unit),
-                "blockers": [b.name for b in plan.blockers],
-                "receivers": [r.obj.name for r in plan.receivers],
-                "input_hash": keys[plan.prt_index],
-                "stats": stats,
-            }
-            log.info("%s / PRT %d: %s", obj.name, plan.prt_index, stats)
-            layout = target.samples.layout
-            if layout is not None:
-                meta["uv_source"] = layout.uv_source
-                meta["texel_resolution"] = list(layout.texels.resolution)
-            sets.append(
-                store.TransferSet(obj.name, plan.prt_index, transfer, meta, _layout_arrays(layout))
-            )
-    sets.sort(key=lambda ts: (ts.prt_index, list(scene.objects).index(ts.object)))
-    meta = {"seed": seed, "scene": scene.name, "versions": versions}
-    result = BakeResult(sets, meta, seconds, reused)
+        built = transfer_sets(plan, passes, rays)
+        seconds.update({(ts.object, ts.prt_index): elapsed for ts in built})
+        sets += built
+    order = list(scene.objects)
+    sets.sort(key=lambda ts: (ts.prt_index, order.index(ts.object)))
+    meta = {"seed": seed, "scene": scene.name, "versions": store.versions()}
+    result = BakeResult(sets, meta, seconds, sorted(taken))
     if out is not None:
         result.save(out)
     return result
+
+
+def reusable_sets(
+    simulations: dict[int, ResolvedSimulation],
+    previous: dict[tuple[str, int], store.TransferSet],
+) -> dict[int, list[store.TransferSet]]:
+    """The PRT indices whose results can be taken from an earlier bake's sets ``previous``
+    (:func:`~sushi_prt.baking.store.load_previous`), with those sets: every receiver of the
+    simulation has a saved set whose ``input_hash`` is the simulation's key. A simulation
+    without receivers has nothing to take."""
+    taken = {}
+    for index, simulation in simulations.items():
+        key = simulation.key
+        old = [previous.get((m.name, index)) for m in simulation.receivers]
+        if old and all(ts is not None and ts.meta.get("input_hash") == key for ts in old):
+            taken[index] = old
+    return taken
+
+
+def transfer_sets(
+    plan: SimulationPlan, passes: dict[str, list[np.ndarray]], rays: dict[str, int]
+) -> list[store.TransferSet]:
+    """One simulation's results as stored sets: per receiver of ``plan``, the sum of its first
+    ``Bounces`` passes (``passes`` and ``rays`` from :func:`~sushi_prt.baking.passes.simulate`)
+    at its own SH order and channels, ``(N, C, n²) float32``, with its metadata (origin,
+    settings, the simulation key as ``input_hash``, statistics) and texel layout. Raises
+    :class:`~sushi_prt.base.errors.SushiPrtError` on non-finite transfer."""
+    if plan.resolved is None:
+        raise ValueError(f"PRT {plan.prt_index}: the plan does not say what it was resolved from")
+    versions = store.versions()
+    sets = []
+    for member in plan.receivers:
+        obj, material = member.obj, member.material
+        n2 = material.sh_order**2
+        total_transfer = sum(passes[obj.name][: material.bounces])[:, :, :n2]
+        channels = 3 if material.spectral else 1
+        transfer = to_channels(total_transfer, channels).astype(np.float32)
+        _check_finite(transfer, obj, material)
+        target = member.sets[member.target]
+        stats = {
+            "target": member.target,
+            "points": len(target.samples),
+            "traced_points": int(target.traced.sum()),
+            "analytic_points": int((~target.traced).sum()),
+            "rays_traced": rays[obj.name],
+            "bounces": material.bounces,
+        }
+        meta = {
+            "schema_version": store.SCHEMA_VERSION,
+            "estimator_version": ESTIMATOR_VERSION,
+            "versions": versions,
+            "seed": plan.resolved.seed,
+            "object": obj.name,
+            "prt_index": plan.prt_index,
+            "header": material.header_text(),
+            "settings": _settings(member, plan.mm_per_unit),
+            "blockers": [b.name for b in plan.blockers],
+            "receivers": [r.obj.name for r in plan.receivers],
+            "input_hash": plan.resolved.key,
+            "stats": stats,
+        }
+        log.info("%s / PRT %d: %s", obj.name, plan.prt_index, stats)
+        layout = target.samples.layout
+        if layout is not None:
+            meta["uv_source"] = layout.uv_source
+            meta["texel_resolution"] = list(layout.texels.resolution)
+        sets.append(
+            store.TransferSet(obj.name, plan.prt_index, transfer, meta, _layout_arrays(layout))
+        )
+    return sets
 
 
 def _layout_arrays(layout) -> dict[str, np.ndarray] | None:
@@ -225,8 +259,30 @@ def _layout_arrays(layout) -> dict[str, np.ndarray] | None:
 
 def _settings(member: MemberPlan, mm_per_unit: float) -> dict:
     """The receiver's effective settings, for the metadata (and the runtime: ``subsurface``
-    tells shading to apply the outgoing Fresnel factor)."""
+    tells shading to apply the outgoing Fresnel factor; ``albedo`` whether shading multiplies
+    the RGB albedo in — ``applied`` ``"runtime"``, by
+    :func:`~sushi_prt.sh.transfer.albedo_at_runtime` — or ρ is inside the transfer
+    (``"transfer"``), and where the albedo comes from: ``kind`` ``"constant"`` with ``rgb``,
+    ``"vertex_color"``, or ``"texture"`` with the shader's ``texture`` name, its ``file``
+    (relative to the object's folder) and the ``uv`` it is read through, ``"mesh"`` or
+    ``"layout"`` (the set's texel layout))."""
     material, medium = member.material, member.subsurface
+    source = member.resolved.surface.albedo  # resolved once, before any work
+    texture = source.texture
+    albedo = {
+        "applied": (
+            ALBEDO_AT_RUNTIME
+            if albedo_at_runtime(material.spectral, medium is not None)
+            else ALBEDO_IN_TRANSFER
+        ),
+        "kind": source.kind,
+        "rgb": None if source.rgb is None else [float(v) for v in source.rgb],
+        "texture": None if texture is None else material.diffuse_coef.name,
+        "file": None
+        if texture is None or texture.file is None
+        else Path(os.path.relpath(texture.file, member.obj.base_dir)).as_posix(),
+        "uv": None if texture is None else ("layout" if material.tex_targets else "mesh"),
+    }
     subsurface = None
     if medium is not None:
         subsurface = {
@@ -247,52 +303,8 @@ def _settings(member: MemberPlan, mm_per_unit: float) -> dict:
         "dilation": material.dilation or 0,
         "channels": 3 if material.spectral else 1,
         "subsurface": subsurface,
+        "albedo": albedo,
     }
-
-
-def simulation_key(scene: Scene, prt_index: int, seed: int) -> str:
-    """Content hash of everything that affects the simulation of ``prt_index``: the schema and
-    code versions, the seed, and for every member its name, header line (every explicit
-    option), artist variables, mesh (geometry, normals, colours, UVs), transform, texel settings,
-    subsurface material and length scale, and the bytes of every texture file its header
-    names."""
-    from ..surface.textures import resolve_texture
-
-    receivers, blockers = scene.members(prt_index)
-    h = hashlib.sha256()
-    h.update(json.dumps([store.SCHEMA_VERSION, store.versions()["sushi-prt"], seed, prt_index]).encode())
-    for obj in receivers + blockers:
-        material = obj.shader.material(prt_index)
-        entry = [
-            obj.name,
-            material.header_text(),
-            sorted(obj.variables.items()),
-            obj.mesh.digest,
-            obj.world_from_object.tolist(),
-            list(obj.texel_resolution) if material.tex_targets else None,
-            obj.unwrap if material.tex_targets else None,
-            [obj.sss_material, scene.mm_per_unit] if material.sss else None,
-        ]
-        h.update(json.dumps(entry).encode())
-        names = [material.ws_normals]
-        if material.diffuse_coef.kind == "texture":
-            names.append(material.diffuse_coef.name)
-        for name in filter(None, names):
-            path = resolve_texture(name, obj.base_dir, obj.textures, source=material.file)
-            h.update(hashlib.sha256(path.read_bytes()).digest())
-    return h.hexdigest()
-
-
-def _previous_sets(out: str | os.PathLike | None) -> dict[tuple[str, int], store.TransferSet]:
-    """The sets of an earlier bake in ``out`` (empty when there is none or it is unreadable)."""
-    if out is None or not (Path(out) / store.MANIFEST).is_file():
-        return {}
-    try:
-        sets, _ = store.load_sets(out)
-    except (InputError, OSError, ValueError, KeyError) as exc:
-        log.warning("%s: earlier bake not reusable (%s); simulating again", out, exc)
-        return {}
-    return {(ts.object, ts.prt_index): ts for ts in sets}
 
 
 def _check_finite(transfer: np.ndarray, obj: SceneObject, material: PrtMaterial) -> None:

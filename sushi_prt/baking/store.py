@@ -11,18 +11,24 @@ at vertex v of the object's mesh, in the mesh's own vertex order, world space; n
 also holds the layout: ``texel_xy (N, 2)`` (x right, y down), ``texel_resolution (2,)`` (W, H),
 ``layout_uvs (V2, 2)``, ``layout_faces (F, 3)`` and ``layout_vmap (V2,)`` (the mesh vertex of
 each layout vertex; the identity unless the mesh was unwrapped with xatlas, which ``meta``
-records as ``uv_source``). ``meta`` holds the schema version, sushi-prt/Mitsuba/Dr.Jit versions,
-the seed, the material's header settings, the content hash of every input that affects the set
-and bake statistics. Each file is written to a temporary name and renamed into place; the
-manifest is written last, so a reader that goes through it never sees a half-written bake.
+records as ``uv_source``). ``meta`` holds the schema version, the versions of sushi-prt and of
+the libraries that compute numbers (:func:`versions`), the seed, the material's header settings,
+``input_hash`` — the simulation's key, a hash of its resolved inputs
+(:mod:`sushi_prt.baking.resolve`) — and bake statistics. Each file is written to a temporary
+name and renamed into place; the manifest is written last, so a reader that goes through it
+never sees a half-written bake.
 
-Public names: :data:`SCHEMA_VERSION`, :class:`TransferSet`, :func:`save_sets`, :func:`load_sets`,
-:func:`versions`.
+A later bake into the same folder takes a simulation's sets from :func:`load_previous` when
+every receiver's ``input_hash`` equals its new key.
+
+Public names: :data:`SCHEMA_VERSION`, :data:`MANIFEST`, :class:`TransferSet`, :func:`save_sets`,
+:func:`load_sets`, :func:`load_previous`, :func:`versions`.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -33,10 +39,23 @@ import numpy as np
 from ..base.atomic import atomic_write
 from ..base.errors import InputError
 
-__all__ = ["SCHEMA_VERSION", "TransferSet", "load_sets", "save_sets", "versions"]
+__all__ = [
+    "MANIFEST",
+    "SCHEMA_VERSION",
+    "TransferSet",
+    "load_previous",
+    "load_sets",
+    "save_sets",
+    "versions",
+]
+
+log = logging.getLogger(__name__)
 
 SCHEMA_VERSION = 1
 MANIFEST = "manifest.json"
+# Packages whose version can change a stored number: sushi-prt, the ray tracer and its JIT, and
+# the libraries of the numpy side (analytic transfer, the dipole's k-d tree, xatlas unwraps).
+_VERSIONED = ("sushi-prt", "mitsuba", "drjit", "numpy", "scipy", "xatlas")
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,11 +74,12 @@ class TransferSet:
 
 
 def versions() -> dict[str, str]:
-    """Versions of sushi-prt and the libraries that affect results."""
+    """Versions of sushi-prt and the libraries that affect results (``"unknown"`` when a package
+    has no metadata)."""
     from importlib.metadata import PackageNotFoundError, version
 
     out = {}
-    for package in ("sushi-prt", "mitsuba", "drjit", "numpy"):
+    for package in _VERSIONED:
         try:
             out[package] = version(package)
         except PackageNotFoundError:
@@ -136,3 +156,16 @@ def load_sets(out: str | os.PathLike) -> tuple[list[TransferSet], dict]:
                 )
             )
     return sets, manifest
+
+
+def load_previous(out: str | os.PathLike | None) -> dict[tuple[str, int], TransferSet]:
+    """The sets of an earlier bake in ``out`` by ``(object, prt_index)``; empty when there is
+    none, or when it cannot be read (logged: the bake then simulates again)."""
+    if out is None or not (Path(out) / MANIFEST).is_file():
+        return {}
+    try:
+        sets, _ = load_sets(out)
+    except (InputError, OSError, ValueError, KeyError) as exc:
+        log.warning("%s: earlier bake not reusable (%s); simulating again", out, exc)
+        return {}
+    return {(ts.object, ts.prt_index): ts for ts in sets}

@@ -40,10 +40,10 @@ Artist variables are globals of the shader outside the header, with a literal in
 The qualifiers ``uniform static const extern shared volatile``, one ``: SEMANTIC`` and one
 ``<annotation>`` block are tolerated; numbers may carry an HLSL ``f``/``h`` suffix. ``float3`` takes
 ``{r, g, b}``, ``float3(r, g, b)`` or one number (grey); ``float`` takes ``v``, ``{v}`` or
-``float(v)``. A braced or constructor initialiser of the wrong shape (``float3 c = {1, 2};``) is a
-:class:`~sushi_prt.base.errors.HeaderError`; a global initialised by an expression (``1.0 / 3.0``) is
-not an artist variable and is skipped. Declarations inside braces or parentheses (function
-bodies and parameters) are not globals.
+``float(v)``. A braced or constructor initialiser of the wrong shape (``float3 c = {1, 2};``) is
+a :class:`~sushi_prt.base.errors.HeaderError`; a global initialised by an expression
+(``1.0 / 3.0``) is not an artist variable and is skipped. Declarations inside braces or
+parentheses (function bodies and parameters) are not globals.
 
 For API convenience :func:`parse_shader_text` also takes a bare header: a text without a
 ``/*PRT`` marker whose first token starts with ``Prt`` is read as the block's contents.
@@ -85,13 +85,14 @@ ScatteringCoef, AbsorptionCoef and Refraction given beside it override its value
 ``SSS(1)`` receiver with neither (and no ``sss_material`` in the scene file) is an error at bake
 time, located at the material.
 
-Errors are :class:`~sushi_prt.base.errors.HeaderError` located by file, line and column (both from 1,
-counted in the whole file; a tab is one column), with ``field`` the canonical option name where
-there is one and ``suggestion`` the nearest valid name for a misspelt option or type.
+Errors are :class:`~sushi_prt.base.errors.HeaderError` located by file, line and column (both
+from 1, counted in the whole file; a tab is one column), with ``field`` the canonical option
+name where there is one and ``suggestion`` the nearest valid name for a misspelt option or type.
 
 Public names: :func:`parse_shader_file`, :func:`parse_shader_text`, :class:`ShaderHeader`,
 :class:`PrtMaterial`, :class:`DiffuseSource`, :func:`unsupported_features`,
-:func:`ignored_options`, :func:`check_supported`, :func:`format_option`, :data:`OPTION_NAMES`,
+:func:`ignored_options`, :func:`check_supported`, :func:`format_option`, :func:`option_values`,
+:data:`OPTION_NAMES`,
 :data:`OPTION_ALIASES`, :data:`MAX_PRT_MATERIALS`.
 
 Reference: C. Oat, "Adding Spherical Harmonic Lighting to the Sushi Engine", ATI Research
@@ -122,6 +123,7 @@ __all__ = [
     "check_supported",
     "format_option",
     "ignored_options",
+    "option_values",
     "parse_shader_file",
     "parse_shader_text",
     "unsupported_features",
@@ -334,6 +336,22 @@ def format_option(material: PrtMaterial, name: str) -> str:
     else:
         text = repr(value)
     return f"{option.name}({text})"
+
+
+def option_values(material: PrtMaterial) -> dict[str, object]:
+    """Every option of ``material`` by canonical name with its effective value, defaults
+    included, as JSON values (numbers, booleans, strings, lists, ``None``; ``DiffuseCoef`` as its
+    header text, e.g. ``cBase``: the value a variable resolves to is the caller's to add). Made
+    from the option table, so an option added to the language is in it at once."""
+    values: dict[str, object] = {}
+    for option in _OPTIONS:
+        value = getattr(material, option.field)
+        if isinstance(value, DiffuseSource):
+            value = value.header_text()
+        elif isinstance(value, tuple):
+            value = list(value)
+        values[option.name] = value
+    return values
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,16 @@ reads those results and
 - writes the per-vertex transfer of every vertex-target set as ``<out>/vertex/<object>.prt<i>.npy``
   ``(V, C, n²) float32`` (the runtime mesh's vertices when it has one).
 
-``<out>/export.json`` lists every file written, with the resampling reports.
+``<out>/export.json`` lists every file written, with the resampling reports. Each entry's
+``albedo`` says what shading does with the set (:mod:`sushi_prt.runtime.albedo`):
+``{"applied": "transfer"}`` — ρ is inside the transfer, exit radiance L·T — or
+``{"applied": "runtime", "kind": ...}`` — exit radiance ρ_rgb (L·T), with ρ (linear RGB) given as
+``"constant"`` (``rgb``), ``"vertex_color"`` (``file``: ``<out>/albedo/<object>.prt<i>.npy``,
+``(V, 3) float32`` at the mesh's vertices; for a vertex set with a ``runtime_mesh``, resampled
+onto it like the transfer) or
+``"texture"`` (``file``: ``<out>/albedo/<object>.prt<i>.exr``, the albedo map at its own
+resolution as linear float RGB, to be sampled bilinearly with clamped edges through the ``uv``
+named: ``"mesh"``, the mesh's UVs, or ``"layout"``, the texel targets' layout).
 
 Public names: :func:`export`, :func:`texel_samples_of`.
 """
@@ -29,14 +38,22 @@ import numpy as np
 from ..baking.preprocess import BakeResult
 from ..baking.store import TransferSet
 from ..base.atomic import atomic_write
+from ..base.imageio import write_exr
 from ..base.mesh import transform_normals, transform_points, vertex_normals
 from ..config.scene import Scene
+from ..sh.transfer import ALBEDO_AT_RUNTIME, ALBEDO_IN_TRANSFER
 from ..surface import texel
 from ..surface.resample import resample_vertex_data
+from .albedo import runtime_albedo
 
-__all__ = ["export", "texel_samples_of"]
+__all__ = ["ALBEDO_CONVENTION", "export", "texel_samples_of"]
 
 log = logging.getLogger(__name__)
+
+ALBEDO_CONVENTION = (
+    "albedo.applied == 'transfer': exit radiance = L.T (rho inside the transfer); "
+    "albedo.applied == 'runtime': exit radiance = rho_rgb * (L.T), rho linear RGB from albedo.kind"
+)
 
 
 def texel_samples_of(ts: TransferSet) -> texel.TexelSamples:
@@ -59,10 +76,16 @@ def texel_samples_of(ts: TransferSet) -> texel.TexelSamples:
 def export(scene: Scene, result: BakeResult, out: str | os.PathLike) -> dict:
     """Write the runtime data of ``result`` into folder ``out``; returns the export manifest."""
     out = Path(out)
-    manifest: dict = {"texel_targets": [], "vertex": [], "resampled": []}
+    manifest: dict = {
+        "texel_targets": [],
+        "vertex": [],
+        "resampled": [],
+        "albedo_convention": ALBEDO_CONVENTION,
+    }
     for (name, index), ts in sorted(result.sets.items()):
         obj = scene.objects[name]
         settings = ts.meta["settings"]
+        albedo = _export_albedo(scene, ts, out)
         if ts.layout is not None:
             samples = texel_samples_of(ts)
             images = texel.pack_channels(ts.transfer, samples)
@@ -81,6 +104,7 @@ def export(scene: Scene, result: BakeResult, out: str | os.PathLike) -> dict:
                     "resolution": list(samples.resolution),
                     "dilation": settings["dilation"],
                     "uv_source": ts.meta.get("uv_source", "mesh"),
+                    "albedo": albedo,
                 }
             )
             continue
@@ -100,6 +124,7 @@ def export(scene: Scene, result: BakeResult, out: str | os.PathLike) -> dict:
                 "prt_index": index,
                 "file": str(path.relative_to(out)),
                 "shape": list(data.shape),
+                "albedo": albedo,
             }
         )
     text = json.dumps(manifest, indent=2, sort_keys=True)
@@ -107,8 +132,39 @@ def export(scene: Scene, result: BakeResult, out: str | os.PathLike) -> dict:
     return manifest
 
 
+def _export_albedo(scene: Scene, ts: TransferSet, out: Path) -> dict:
+    """The ``albedo`` entry of set ``ts`` (module docstring), writing its file if it has one."""
+    albedo = runtime_albedo(scene, ts)
+    if albedo is None:
+        return {"applied": ALBEDO_IN_TRANSFER}
+    entry: dict = {"applied": ALBEDO_AT_RUNTIME, "kind": albedo.kind}
+    stem = f"{ts.object}.prt{ts.prt_index}"
+    if albedo.kind == "constant":
+        entry["rgb"] = [float(v) for v in albedo.albedo.rgb]
+    elif albedo.kind == "texture":
+        path = out / "albedo" / f"{stem}.exr"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_exr(path, np.asarray(albedo.texture.image[..., :3], dtype=np.float32))
+        entry.update(
+            file=str(path.relative_to(out)),
+            resolution=list(albedo.texture.resolution),
+            uv=albedo.uv,
+        )
+    else:
+        obj = scene.objects[ts.object]
+        rho = albedo.at_vertices(obj.mesh)
+        if ts.layout is None and obj.runtime_mesh is not None:
+            rho, _ = _to_runtime_mesh(obj, rho)
+        path = out / "albedo" / f"{stem}.npy"
+        data = np.ascontiguousarray(rho, dtype=np.float32)
+        atomic_write(path, lambda tmp, data=data: np.save(open(tmp, "wb"), data))
+        entry.update(file=str(path.relative_to(out)), shape=list(data.shape))
+    return entry
+
+
 def _to_runtime_mesh(obj, transfer: np.ndarray):
-    """Resample per-vertex transfer from the simulation mesh onto the runtime mesh."""
+    """Resample per-vertex transfer (or any per-vertex data) from the simulation mesh onto the
+    runtime mesh."""
     sim = obj.mesh
     runtime = obj.runtime_mesh
     world = obj.world_from_object

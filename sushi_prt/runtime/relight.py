@@ -3,9 +3,10 @@
 Each light group's lights are projected into SH and summed into one signal per SH order
 (:mod:`sushi_prt.sh.lights`). An object's exit radiance is the sum, over its receiver materials
 i, of L_g(i) · T_i, where g(i) is the light group that lights PRT index i (the talk's indoor +
-outdoor sum). The results are written as PLY meshes with 8-bit sRGB vertex colours (and the
-linear radiance as float properties) and as a preview PNG rendered by Mitsuba through the
-scene's camera with the ``prt_transfer`` integrator's display of per-vertex radiance.
+outdoor sum), times the RGB albedo of the sets whose ρ is applied at run time
+(:mod:`sushi_prt.runtime.albedo`). The results are written as PLY meshes with 8-bit sRGB vertex
+colours (and the linear radiance as float properties) and as a preview PNG rendered by Mitsuba
+through the scene's camera, each relit object an emitter of its radiance.
 
 Public names: :func:`light_group_signals`, :func:`relight`, :func:`write_outputs`,
 :func:`render_preview`.
@@ -31,6 +32,7 @@ from ..sh import lights as sh_lights
 from ..sh import projection as sh_projection
 from ..sh.transfer import exit_factor, exit_radiance
 from ..surface import texel, textures
+from .albedo import RuntimeAlbedo, resample_image, runtime_albedo, shade_texel_image
 from .export import texel_samples_of
 
 __all__ = [
@@ -69,7 +71,8 @@ def index_lighting(scene: Scene, index: int, order: int) -> np.ndarray:
 @dataclass(frozen=True, eq=False)
 class Relit:
     """Exit radiance of one object: ``vertex (V, 3)`` linear RGB at its mesh vertices, and for
-    objects with texel targets ``image (H, W, 3)`` over ``layout`` (the set's UV layout)."""
+    objects with texel targets ``image (H, W, 3)`` over ``layout`` (the set's UV layout) — at
+    the transfer's texel resolution, or finer where a run-time albedo map is (:func:`relight`)."""
 
     vertex: np.ndarray
     image: np.ndarray | None = None
@@ -79,9 +82,19 @@ class Relit:
 def relight(scene: Scene, result: BakeResult) -> dict[str, Relit]:
     """Light every receiving object with its light groups (pure blockers get no entry).
 
-    Vertex-target sets add L·T at the vertices; texel-target sets add L·T per texel into the
-    object's radiance image, which is also sampled at the vertices (through the layout's UVs)
-    for the PLY; vertex contributions are interpolated into the image, so both views agree.
+    Each set's exit radiance is L·T, times its RGB albedo where ρ is applied at run time
+    (:mod:`sushi_prt.runtime.albedo`; mono opaque sets). Vertex-target sets add it at the
+    vertices; texel-target sets add it per texel into the object's radiance image (dilated by 2
+    texels), which is sampled (bilinearly, through the layout's UVs) at the vertices for the
+    PLY; vertex contributions are interpolated into the image, so both views agree, and each
+    set is counted once in each view.
+
+    A texel-target set whose run-time albedo is a texture is not resampled to the transfer's
+    texel grid: its dilated L·T image is sampled bilinearly at the texel centres of the radiance
+    image and multiplied by the map there, and the radiance image takes the finer of the two
+    resolutions in each axis (the albedo map's own, when it is at least as fine); the other
+    parts are upsampled bilinearly to it. At the vertices such a set gives the L·T image times
+    the map, each sampled at the vertex's UV.
     """
     group_of: dict[int, LightGroup] = {}
     for group in scene.light_groups:
@@ -102,6 +115,7 @@ def relight(scene: Scene, result: BakeResult) -> dict[str, Relit]:
             continue
         vertex = np.zeros((len(obj.mesh.vertices), 3))
         texel_sum, samples, layout = None, None, None
+        textured: list[tuple[np.ndarray, RuntimeAlbedo]] = []  # (L·T per texel, albedo map)
         for material in receivers:
             group = group_of.get(material.index)
             if group is None:
@@ -116,21 +130,24 @@ def relight(scene: Scene, result: BakeResult) -> dict[str, Relit]:
             # an SSS receiver's outgoing Fresnel factor, averaged over views (no camera here)
             subsurface = ts.meta["settings"].get("subsurface")
             radiance = exit_radiance(ts.transfer, cache[key]) * exit_factor(subsurface)
+            albedo = runtime_albedo(scene, ts)  # None: ρ is inside the transfer
             if ts.layout is None:
+                if albedo is not None:
+                    radiance = radiance * albedo.at_vertices(obj.mesh)
                 vertex += radiance
                 continue
             if samples is not None and not np.array_equal(ts.layout["texel_xy"], samples.xy):
                 raise SceneError(f"object {obj.name!r}: texel sets of different layouts")
             samples, layout = texel_samples_of(ts), ts.layout
+            if albedo is not None and albedo.texture is not None:
+                textured.append((radiance, albedo))
+                continue
+            if albedo is not None:
+                radiance = radiance * albedo.at_texels(samples, layout)
             texel_sum = radiance if texel_sum is None else texel_sum + radiance
         image = None
-        if texel_sum is not None:
-            faces, vmap = layout["layout_faces"], layout["layout_vmap"]
-            texel_sum = texel_sum + texel.interpolate(vertex[vmap], faces, samples)
-            image, valid = texel.dilate(
-                texel.samples_to_image(texel_sum, samples), samples.coverage, 2
-            )
-            vertex = vertex + _image_at_vertices(image, valid, layout, len(vertex))
+        if samples is not None:
+            vertex, image = _with_texel_sets(vertex, texel_sum, textured, samples, layout)
         if not np.all(np.isfinite(vertex)) or (
             image is not None and not np.all(np.isfinite(image))
         ):
@@ -139,10 +156,53 @@ def relight(scene: Scene, result: BakeResult) -> dict[str, Relit]:
     return relit
 
 
-def _image_at_vertices(image, valid, layout, count: int) -> np.ndarray:
+def _with_texel_sets(vertex, texel_sum, textured, samples, layout):
+    """An object's vertex radiance and radiance image once its texel-target sets are added:
+    ``vertex (V, 3)`` holds the vertex-target sets, ``texel_sum (T, 3)`` (or None) the texel
+    sets shaded per texel, ``textured`` the (L·T per texel, albedo) of texel sets with an
+    albedo map (:func:`relight`). Each part is dilated on the transfer grid, so a sum of parts
+    is the dilation of their sum; every set is counted once at the vertices and once in the
+    image."""
+    faces, vmap = layout["layout_faces"], layout["layout_vmap"]
+
+    def dilated(values):
+        return texel.dilate(texel.samples_to_image(values, samples), samples.coverage, 2)[0]
+
+    from_vertices = dilated(texel.interpolate(vertex[vmap], faces, samples))
+    texel_image = None if texel_sum is None else dilated(texel_sum)
+    image = from_vertices if texel_image is None else texel_image + from_vertices
+    if texel_image is not None:  # the vertex part is already exact at the vertices
+        vertex = vertex + _image_at_vertices(texel_image, layout, len(vertex))
+    lit = []
+    for radiance, albedo in textured:
+        light = dilated(radiance)
+        uvs = layout["layout_uvs"]
+        at_uvs = _sample(light, uvs) * albedo.at(None, None, uvs)
+        vertex = vertex + _layout_to_vertices(at_uvs, layout, len(vertex))
+        lit.append((light, albedo))
+    if lit:
+        height, width = image.shape[:2]
+        for _, albedo in lit:
+            width = max(width, albedo.texture.resolution[0])
+            height = max(height, albedo.texture.resolution[1])
+        image = resample_image(image, (width, height))
+        for light, albedo in lit:
+            image = image + shade_texel_image(light, albedo, (width, height))
+    return vertex, image
+
+
+def _image_at_vertices(image, layout, count: int) -> np.ndarray:
     """The radiance image sampled (bilinear) at each layout vertex, averaged per mesh vertex."""
+    return _layout_to_vertices(_sample(image, layout["layout_uvs"]), layout, count)
+
+
+def _sample(image, uvs) -> np.ndarray:
     tex = textures.Texture(image=image.astype(np.float32), name="radiance")
-    values = textures.sample_bilinear(tex, layout["layout_uvs"])
+    return textures.sample_bilinear(tex, uvs)
+
+
+def _layout_to_vertices(values, layout, count: int) -> np.ndarray:
+    """Per-layout-vertex ``values (L, 3)`` averaged per mesh vertex: ``(count, 3)``."""
     total = np.zeros((count, 3))
     hits = np.zeros(count)
     np.add.at(total, layout["layout_vmap"], values)
@@ -198,7 +258,8 @@ def render_preview(
     """Render the relit objects through the scene's camera; writes a PNG, returns linear RGB.
 
     Each object becomes an emitter of its relit radiance (per-vertex colours, or its radiance
-    image through the layout's UVs) shown by Mitsuba's ``path`` integrator at depth 1 (emitted radiance only)."""
+    image through the layout's UVs) shown by Mitsuba's ``path`` integrator at depth 1 (emitted
+    radiance only)."""
     from ..base.backend import mitsuba
     from ..base.mitsuba_scene import mitsuba_mesh, sensor_dict
 

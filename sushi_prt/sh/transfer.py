@@ -8,17 +8,29 @@ so the exit radiance under distant lighting L(s) = Σ_i L_i Y_i(s) is Σ_i L_i t
 unoccluded point with ρ = 1 under L ≡ 1 gives exactly 1 (D3DX: "the simulator divides the
 transfer coefficients by π").
 
+Where ρ goes (D3DX leaves it to ``MultiplyAlbedo``; :func:`albedo_at_runtime` is the rule):
+Spectral(1) and SSS(1) receivers store ρ inside the transfer, per channel, as above. A mono
+(Spectral(0)) opaque receiver stores the transfer *without its own ρ* — computed without it, not
+divided by it afterwards, so a black albedo is fine — and shading multiplies its RGB albedo in at
+run time, R = ρ_rgb (L·T) (:mod:`sushi_prt.runtime.albedo` says where ρ comes from). Its direct
+part is then exact in colour; the light it gathers in a bounce still carries the luminance of the
+ρ of the points it comes from, so only the bounced light's chroma is approximate. A stored set
+records which of the two it holds in ``settings["albedo"]`` (:func:`set_albedo_at_runtime`).
+
 Shadowed transfer is the analytic unoccluded transfer minus the estimated occluded part (a
 control variate, estimated by :mod:`mitsuba_plugins.prt_transfer`):
 
     t_i = ρ [ u_i(n) − o_i ],   u_i(n) = Â_l Y_i(n) / π,   o_i = (1/π) ∫ Y_i (1 − V) max(n·s, 0) ds
 
 Shapes: visibility transfer ``(P, n²)``; transfer with albedo ``(P, C, n²)`` with C = 3 for
-Spectral(1) and C = 1 otherwise (ρ reduced to luminance with D3DX's weights).
+Spectral(1) and C = 1 otherwise (ρ reduced to luminance with D3DX's weights: what a mono point
+sends on in a bounce, and what the stored transfer of a mono SSS receiver holds).
 
 Interreflection (``Bounces(n)``, the direct pass is bounce 1): pass k gathers the previous pass
 at the points its cosine-weighted rays hit, t⁽ᵏ⁾(x) = (ρ/π) ∫ t⁽ᵏ⁻¹⁾(h(x, s)) max(n·s, 0) ds, per
-channel; the transfer is the sum of the passes.
+channel; the transfer is the sum of the passes. (For a receiver whose ρ is applied at run time
+its stored transfer sums what *arrives* in each pass, t⁽ᵏ⁾/ρ without the division: the gathered
+t⁽ᵏ⁻¹⁾ still holds the ρ of the points it was gathered from.)
 
 Subsurface scattering (``SSS(1)``, :mod:`sushi_prt.sss.subsurface`). Light enters through a smooth
 boundary of relative index η, so the direct pass of a translucent receiver computes the
@@ -37,7 +49,8 @@ tints the exit of an SSS receiver (white by default). With bounces (D3DX): direc
 SS(A → B); bounce: gather B → A, SS(A → B); only the SS outputs B are summed.
 
 Public names: :data:`LUMINANCE_WEIGHTS`, :func:`unoccluded_transfer`,
-:func:`shadowed_transfer`, :func:`albedo_channels`, :func:`apply_albedo`, :func:`to_channels`,
+:func:`shadowed_transfer`, :func:`albedo_at_runtime`, :func:`set_albedo_at_runtime`,
+:func:`albedo_channels`, :func:`apply_albedo`, :func:`to_channels`,
 :func:`exit_radiance`, :func:`exit_factor`, :func:`exit_fresnel`,
 :func:`boundary_view_terms`, :func:`diffuse_transmittance`.
 """
@@ -45,13 +58,17 @@ Public names: :data:`LUMINANCE_WEIGHTS`, :func:`unoccluded_transfer`,
 from __future__ import annotations
 
 import functools
+from collections.abc import Mapping
 
 import numpy as np
 
 from .. import sh
 
 __all__ = [
+    "ALBEDO_AT_RUNTIME",
+    "ALBEDO_IN_TRANSFER",
     "LUMINANCE_WEIGHTS",
+    "albedo_at_runtime",
     "albedo_channels",
     "apply_albedo",
     "boundary_view_terms",
@@ -59,12 +76,35 @@ __all__ = [
     "exit_factor",
     "exit_fresnel",
     "exit_radiance",
+    "set_albedo_at_runtime",
     "shadowed_transfer",
     "to_channels",
     "unoccluded_transfer",
 ]
 
 LUMINANCE_WEIGHTS = np.array([0.2125, 0.7154, 0.0721])  # D3DX's RGB -> luminance
+
+# values of a stored set's ``settings["albedo"]["applied"]``
+ALBEDO_AT_RUNTIME = "runtime"  # the transfer leaves the receiver's own ρ out; shading applies it
+ALBEDO_IN_TRANSFER = "transfer"  # ρ is multiplied into the transfer (per channel, or luminance)
+
+
+def albedo_at_runtime(spectral: bool, translucent: bool) -> bool:
+    """The rule (module docstring): does a receiver's stored transfer leave its own ρ out, for
+    shading to multiply its RGB albedo in at run time? True for mono (``spectral`` False),
+    opaque (``translucent`` False: no SSS) receivers."""
+    return not spectral and not translucent
+
+
+def set_albedo_at_runtime(settings: Mapping) -> bool:
+    """Whether shading a stored set multiplies its RGB albedo in, from the set's
+    ``meta["settings"]``; sets saved before the ``albedo`` entry existed hold ρ inside."""
+    applied = (settings.get("albedo") or {}).get("applied", ALBEDO_IN_TRANSFER)
+    if applied not in (ALBEDO_AT_RUNTIME, ALBEDO_IN_TRANSFER):
+        raise ValueError(
+            f"settings['albedo']['applied'] must be 'runtime' or 'transfer', got {applied!r}"
+        )
+    return applied == ALBEDO_AT_RUNTIME
 
 
 def unoccluded_transfer(normals: np.ndarray, order: int, eta: float | None = None) -> np.ndarray:

@@ -12,7 +12,8 @@ so texel centres sit at integer ``(px, py)``.
 Public names and shapes:
 
 - :class:`Texture`: ``image (H, W, C) float32`` (linear for colour maps, raw stored values for
-  normal and data maps), ``name``, ``file``, ``kind``.
+  normal and data maps), ``name``, ``file``, ``kind``; ``digest``, a SHA-256 of the loaded
+  content (what a bake consumes, so a reuse key made of it cannot go stale).
 - :func:`load_texture` ``(path, kind="color"|"normal"|"data") -> Texture``. EXR is read as
   linear floats. PNG colour maps are sRGB-decoded (:func:`~sushi_prt.base.imageio.read_png_linear`);
   PNG normal and data maps are NOT: their stored 8/16-bit codes are read with ``mi.Bitmap`` and
@@ -22,7 +23,8 @@ Public names and shapes:
   else ``<base_dir>/<name>.exr``, else ``<base_dir>/<name>.png``.
 - :func:`sample_bilinear`, :func:`sample_nearest` ``(texture, uvs (N, 2), wrap) -> (N, C)``
   float64; ``wrap`` is ``"clamp"`` (to the edge texels) or ``"repeat"``.
-- :func:`albedo_from_texture` ``(texture, uvs (N, 2)) -> (N, 3)`` linear RGB albedo >= 0.
+- :func:`albedo_from_texture` ``(texture, uvs (N, 2)) -> (N, 3)`` linear RGB albedo >= 0;
+  :func:`check_albedo_map` raises, before any sampling, what it would raise.
 - :func:`decode_normals` ``(values (N, 3), encoding) -> (normals (N, 3), valid (N,))``:
   ``"unsigned"`` ([0, 1] codes, ``n = 2 x - 1``; the usual PNG encoding) or ``"signed"``
   (already in [-1, 1]; EXR). Zero-length normals come back as the zero vector with
@@ -32,7 +34,8 @@ Public names and shapes:
   is reduced by averaging only the covered (in-chart) texels of each block, never the gutter.
 - :func:`normals_at_texels` ``(texture, coverage_hi, (W, H), xy (T, 2), encoding) ->
   ((T, 3), (T,))`` for texel bakes, :func:`normals_at_uvs` ``(texture, uvs (N, 2), encoding)
-  -> ((N, 3), (N,))`` for vertex bakes (bilinear, then renormalised).
+  -> ((N, 3), (N,))`` for vertex bakes (bilinear, then renormalised); :func:`check_normal_map`
+  ``(texture, target_resolution=None)`` raises, before any sampling, what they would raise.
 
 On normal maps larger than the PRT map the talk warns: "If they're bigger than PRT maps...
 you'll down-sample them right? But what happens to gutter regions of normal map? Badness. Start
@@ -46,9 +49,11 @@ file where there is one.
 from __future__ import annotations
 
 import difflib
+import hashlib
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Literal
 
@@ -61,6 +66,8 @@ from ..base.imageio import read_exr, read_png_linear
 __all__ = [
     "Texture",
     "albedo_from_texture",
+    "check_albedo_map",
+    "check_normal_map",
     "decode_normals",
     "default_normal_encoding",
     "downsample_normals",
@@ -109,6 +116,14 @@ class Texture:
     def resolution(self) -> tuple[int, int]:
         """``(W, H)``."""
         return int(self.image.shape[1]), int(self.image.shape[0])
+
+    @cached_property
+    def digest(self) -> str:
+        """SHA-256 of ``kind``, shape and the loaded pixels (computed once). Hashing what was
+        read, not the file, means the digest always describes the pixels a bake used."""
+        h = hashlib.sha256(f"{self.kind} {self.image.shape} {self.image.dtype}".encode())
+        h.update(np.ascontiguousarray(self.image).tobytes())
+        return h.hexdigest()
 
 
 # --------------------------------------------------------------------------------------------
@@ -225,22 +240,28 @@ def albedo_from_texture(texture: Texture, uvs: ArrayLike, wrap: Wrap = "clamp") 
     """Linear RGB albedo ``(N, 3) float64`` at ``uvs (N, 2)``, bilinearly filtered.
 
     One channel (or grey + alpha) is grey; alpha is dropped; negative values are clamped to 0.
-    Raises :class:`InputError` (``file=texture.file``) if the texture holds NaN or Inf.
+    Raises :class:`InputError` (``file=texture.file``) as :func:`check_albedo_map` does.
     """
-    _check_finite(texture)
+    check_albedo_map(texture)
     values = sample_bilinear(texture, uvs, wrap)
-    n_channels = values.shape[1]
-    if n_channels in (1, 2):
+    if values.shape[1] in (1, 2):
         rgb = np.repeat(values[:, :1], 3, axis=1)
-    elif n_channels in (3, 4):
-        rgb = values[:, :3]
     else:
+        rgb = values[:, :3]
+    return np.maximum(rgb, 0.0)
+
+
+def check_albedo_map(texture: Texture) -> None:
+    """Raise :class:`InputError` (``file=texture.file``) unless ``texture`` can be an albedo
+    map: finite, with 1 (grey), 2 (grey + alpha), 3 (RGB) or 4 (RGBA) channels."""
+    _check_finite(texture)
+    n_channels = texture.image.shape[2] if texture.image.ndim == 3 else 0
+    if n_channels not in (1, 2, 3, 4):
         raise InputError(
             f"albedo texture {texture.name!r} has {n_channels} channels",
             file=texture.file,
             expected="1 (grey), 2 (grey + alpha), 3 (RGB) or 4 (RGBA)",
         )
-    return np.maximum(rgb, 0.0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -306,19 +327,10 @@ def downsample_normals(
             f"normal_map must have shape (Hn, Wn, 3), got {hi.shape}", field="normal_map"
         )
     width, height = (int(n) for n in target_resolution)
-    if width < 1 or height < 1:
-        raise InputError(f"target_resolution must be positive, got {target_resolution}")
     hn, wn = hi.shape[:2]
+    _check_ratio((wn, hn), (width, height))
     if (wn, hn) == (width, height):
         return _normalise(hi.reshape(-1, 3), shape=(height, width))
-    if wn % width or hn % height:
-        raise InputError(
-            f"normal map of {wn}x{hn} texels cannot be mapped onto a {width}x{height} PRT map: "
-            f"use a normal map of the same size (1:1, preferred) or an integer multiple of it "
-            f"(e.g. {2 * width}x{2 * height}); other ratios would filter gutter texels into the "
-            "charts",
-            field="normal_map",
-        )
     if coverage_hi is None:
         raise InputError(
             f"a {wn}x{hn} normal map for a {width}x{height} PRT map needs coverage_hi, so that "
@@ -340,6 +352,19 @@ def downsample_normals(
     valid &= use.reshape(height, ky, width, kx).any(axis=(1, 3))
     normals[~valid] = 0.0
     return normals, valid
+
+
+def check_normal_map(texture: Texture, target_resolution: tuple[int, int] | None = None) -> None:
+    """Raise :class:`InputError` (``file=texture.file``) unless ``texture`` can be a normal map:
+    finite, x, y, z in its first three channels, and with a PRT map of ``target_resolution
+    (W, H)`` (texel bakes) the same size or an integer multiple of it."""
+    _check_finite(texture)
+    _normal_channels(texture)
+    if target_resolution is not None:
+        try:
+            _check_ratio(texture.resolution, target_resolution)
+        except InputError as exc:
+            raise _with_file(exc, texture) from exc
 
 
 def normals_at_texels(
@@ -472,6 +497,22 @@ def _normalise(
     if shape is not None:
         return unit.reshape(*shape, 3), valid.reshape(shape)
     return unit, valid
+
+
+def _check_ratio(normal_resolution: tuple[int, int], target_resolution: tuple[int, int]) -> None:
+    """A normal map of ``(Wn, Hn)`` maps onto a PRT map of ``(W, H)`` 1:1 or by integer factors."""
+    wn, hn = normal_resolution
+    width, height = (int(n) for n in target_resolution)
+    if width < 1 or height < 1:
+        raise InputError(f"target_resolution must be positive, got {target_resolution}")
+    if wn % width or hn % height:
+        raise InputError(
+            f"normal map of {wn}x{hn} texels cannot be mapped onto a {width}x{height} PRT map: "
+            f"use a normal map of the same size (1:1, preferred) or an integer multiple of it "
+            f"(e.g. {2 * width}x{2 * height}); other ratios would filter gutter texels into the "
+            "charts",
+            field="normal_map",
+        )
 
 
 def _normal_channels(texture: Texture) -> NDArray[np.float32]:

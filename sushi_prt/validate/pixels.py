@@ -5,8 +5,12 @@ the image is pixel-aligned with a Mitsuba render of the same camera) are interse
 simulation's shapes; each hit on a receiver becomes a surface sample (position, interpolated
 vertex normal, interpolated albedo, ray lift) and is simulated exactly like a receiver's vertex
 — direct pass and bounces, with the simulation's settings (:func:`sushi_prt.baking.passes.simulate`,
-``extra`` samples). The result separates the transfer's own error from interpolation error:
-render per-vertex or per-texel results through the same camera to see the latter.
+``extra`` samples). As for a receiver whose ρ is applied at run time, the pixel's transfer is
+that of the light arriving there and the pixel's RGB albedo (the albedo map at the hit's UV,
+else the vertices' albedo interpolated) multiplies L·T: exact per channel for RGB transfer, and
+the D3DX run-time-albedo model for mono transfer. The result separates the transfer's own error
+from interpolation error: render per-vertex or per-texel results through the same camera to see
+the latter.
 
 Public names: :class:`PixelImage`, :class:`PrimaryHits`, :func:`camera_rays`,
 :func:`mitsuba_rays`, :func:`primary_hits`, :func:`pixel_samples`, :func:`render_pixels`,
@@ -124,7 +128,8 @@ def render_pixels(
     rays: int | None = None,
     seed: int = 0,
 ) -> PixelImage:
-    """The per-pixel PRT image of ``prt_index`` under ``lighting (3, m²)`` SH radiance.
+    """The per-pixel PRT image of ``prt_index`` under ``lighting (3, m²)`` SH radiance:
+    ρ_rgb (L·T) with T the transfer of the light arriving at the pixel's hit (module docstring).
 
     Uses the simulation's settings (largest SH order and bounces of its receivers; RGB when one
     is Spectral(1)); ``rays`` per pixel (default: the largest receiver's).
@@ -136,5 +141,5 @@ def render_pixels(
     transfer = sum(passes["pixels"])
     width, height = camera.resolution
     image = np.zeros((height * width, 3))
-    image[samples.ids] = exit_radiance(transfer, lighting)
+    image[samples.ids] = exit_radiance(transfer, lighting) * samples.albedo  # ρ left out so far
     return PixelImage(image.reshape(height, width, 3), maps["valid"], maps["object_index"])

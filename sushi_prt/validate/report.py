@@ -234,9 +234,13 @@ def _baked_image(scene, result, index, signal, camera, hits) -> np.ndarray:
     """The baked per-vertex / per-texel radiance interpolated at each pixel's primary hit
     (``hits``, :func:`~sushi_prt.validate.pixels.primary_hits` of ``camera``); SSS
     receivers' pixels get the outgoing Fresnel factor and the boundary's mirror reflection of
-    the (unshadowed) SH sky (module docstring)."""
+    the (unshadowed) SH sky (module docstring). Sets whose ρ is applied at run time get their
+    RGB albedo at the hit (:mod:`sushi_prt.runtime.albedo`: an albedo map at the hit's UV at its
+    own resolution, vertex colours interpolated) times the interpolated L·T, as a pixel shader
+    would."""
     from ..base.backend import mitsuba
     from ..base.mitsuba_scene import camera_rays
+    from ..runtime.albedo import runtime_albedo
     from ..runtime.export import texel_samples_of
     from ..sh.transfer import boundary_view_terms, exit_radiance
     from ..surface.samples import world_normals
@@ -252,12 +256,22 @@ def _baked_image(scene, result, index, signal, camera, hits) -> np.ndarray:
         radiance = exit_radiance(ts.transfer, signal)
         if ts.layout is None:
             values, mine = _at_hits(hits, member, obj.mesh.faces, radiance)
+            uv_faces, uv_values = obj.mesh.faces, obj.mesh.uvs
         else:
             baked = samples_to_image(radiance, texel_samples_of(ts)).astype(np.float32)
             layout = ts.layout
             uv, mine = _at_hits(hits, member, layout["layout_faces"], layout["layout_uvs"])
             values = np.zeros((len(uv), 3))
             values[mine] = sample_bilinear(Texture(image=baked, name="baked"), uv[mine])
+            uv_faces, uv_values = layout["layout_faces"], layout["layout_uvs"]
+        albedo = runtime_albedo(scene, ts)  # None: ρ is inside the transfer
+        if albedo is not None:
+            corners = np.asarray(obj.mesh.faces)[hits.prim[mine]]
+            weights = hits.barycentric[mine]
+            uvs = None
+            if albedo.texture is not None:
+                uvs = _at_hits(hits, member, uv_faces, uv_values)[0][mine]
+            values[mine] *= albedo.at(corners, weights, uvs)
         subsurface = ts.meta["settings"].get("subsurface")
         if subsurface:
             if directions is None:

@@ -1,0 +1,276 @@
+"""Resolution: a PRT material index of a scene, turned into what its simulation consumes.
+
+The one step between the configuration and the simulation. :func:`resolve_simulation` takes a
+scene and a PRT index and gives a :class:`ResolvedSimulation`, immutable: per member (the
+receivers, then the blockers, in scene order) a :class:`ResolvedMember` with its material's
+effective options, the sample sets it gets (``"vertex"``, ``"texel"``), its albedo (a constant
+linear RGB — an artist variable's value, not its name —, the mesh's vertex colours, or the albedo
+map, loaded), its world-space normal map, loaded, the source of its UV layout, its dipole medium
+(``SSS(1)`` receivers), its world transform and mesh. Planning
+(:mod:`sushi_prt.baking.plan`), the passes and the results store read the resolved simulation,
+not the scene.
+
+Every input check happens here, before any sample is taken or ray traced, and raises the error
+located at the option at fault (file, line, field):
+
+- options parsed but not implemented (:class:`~sushi_prt.base.errors.NotSupportedYetError`);
+  options that have no effect log a warning;
+- ``TexTargets`` that do not hold ``SHOrder`` × channels coefficients;
+- albedo sources, textures, normal maps and UV layouts
+  (:func:`sushi_prt.surface.samples.surface_inputs`);
+- subsurface coefficients (:func:`sushi_prt.sss.subsurface.dipole_material`);
+- the seed.
+
+(Checks that need the rasterised texel layout — UVs outside the unit square, a layout that
+covers no texel — run while planning, still before any ray.)
+
+The **simulation key** (:attr:`ResolvedSimulation.key`, :func:`simulation_key`) is the SHA-256 of
+the simulation's canonical content (:meth:`ResolvedSimulation.content`, JSON with sorted keys):
+the schema version, :data:`ESTIMATOR_VERSION`, the versions of sushi-prt, Mitsuba, Dr.Jit and
+the numpy-side libraries, the seed, the PRT index, the length scale (with an ``SSS(1)``
+receiver), and per member its name, kind, the digest of its mesh (positions, faces, normals,
+colours, UVs) and its world transform; and for a member with sample sets (every receiver, and
+blockers where bounces gather from them) every option's effective value, its sample sets, its
+resolved albedo (the RGB value, or the albedo map's content digest), its normal map (content
+digest and encoding), its texel resolution and UV source, and its medium (σs', σa, η). A bake
+reuses a saved set only when its key is the same, so an edit that can change a number changes
+the key (editing ``float3 cBase`` in the shader changes the albedo value, not the header line),
+and an edit that cannot does not (whitespace, comments, a moved shader file, the ``DiffuseCoef``
+of a blocker no bounce reads).
+
+Public names: :data:`ESTIMATOR_VERSION`, :class:`ResolvedMember`, :class:`ResolvedSimulation`,
+:func:`resolve_simulation`, :func:`resolve_scene`, :func:`simulation_key`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from dataclasses import dataclass
+from functools import cached_property
+
+from ..base.errors import InputError
+from ..base.materials import DipoleMaterial
+from ..config.header import PrtMaterial, check_supported, ignored_options, option_values
+from ..config.scene import Scene, SceneObject
+from ..sss.subsurface import dipole_material
+from ..surface import texel
+from ..surface.samples import Albedo, SampleKind, SurfaceInputs, surface_inputs
+from ..surface.textures import default_normal_encoding
+from . import store
+
+__all__ = [
+    "ESTIMATOR_VERSION",
+    "ResolvedMember",
+    "ResolvedSimulation",
+    "resolve_scene",
+    "resolve_simulation",
+    "simulation_key",
+]
+
+log = logging.getLogger(__name__)
+
+# Bump whenever an estimator changes the numbers a bake stores for the same inputs: the
+# integrator's kernels and ray lattice (mitsuba_plugins/prt_transfer.py), the analytic part and
+# the channel reduction (sushi_prt/sh/transfer.py), the passes and the albedo they apply
+# (sushi_prt/baking/passes.py), the dipole (sushi_prt/sss), sample positions, normals and
+# ray-origin lifts (sushi_prt/surface), the skipping of rays (sushi_prt/baking/plan.py).
+# Earlier bakes are then simulated again instead of being reused.
+ESTIMATOR_VERSION = 1
+
+
+@dataclass(frozen=True, eq=False)
+class ResolvedMember:
+    """One object of a simulation with its PRT material of that index, resolved.
+
+    ``kinds`` are the sample sets it gets: ``"vertex"`` (vertex targets, and every member of a
+    simulation with bounces, which gather from vertices) and ``"texel"`` (receivers with
+    ``TexTargets``); none for a blocker without bounces, which only casts shadows. ``surface``
+    (albedo, normal map, UV source) is resolved for those sets only, ``None`` without any.
+    """
+
+    obj: SceneObject
+    material: PrtMaterial
+    kinds: tuple[SampleKind, ...]
+    surface: SurfaceInputs | None
+    medium: DipoleMaterial | None  # SSS(1) receivers: σs', σa (per mm) and η
+
+    @property
+    def name(self) -> str:
+        return self.obj.name
+
+    @property
+    def is_receiver(self) -> bool:
+        return self.material.is_receiver
+
+    @property
+    def target(self) -> SampleKind:
+        """Where a receiver's output goes: ``"texel"`` with TexTargets, else ``"vertex"``."""
+        return "texel" if self.material.tex_targets else "vertex"
+
+    def content(self) -> dict:
+        """The member's canonical content for the simulation key (JSON values only): what the
+        simulation reads of it. A blocker without sample sets is read as a shape only."""
+        obj, surface, medium = self.obj, self.surface, self.medium
+        shape = {
+            "object": obj.name,
+            "kind": self.material.kind,
+            "mesh": obj.mesh.digest,
+            "world_from_object": obj.world_from_object.tolist(),
+        }
+        if not self.kinds:
+            return shape
+        texels = None
+        if "texel" in self.kinds:
+            texels = {"resolution": list(obj.texel_resolution), "uv_source": surface.uv_source}
+        return {
+            **shape,
+            "options": option_values(self.material),
+            "samples": list(self.kinds),
+            "albedo": _albedo_content(surface.albedo),
+            "normal_map": _normal_map_content(surface),
+            "texels": texels,
+            "medium": None if medium is None else _medium_content(medium, self),
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class ResolvedSimulation:
+    """Everything one PRT material index's simulation consumes, checked.
+
+    ``members`` are the receivers, then the blockers, in scene order. ``bounces`` and
+    ``sh_order`` are the largest of the receivers', ``channels`` 3 when a receiver is
+    Spectral(1), else 1, ``blocker_rays`` the largest receiver's ``Rays`` (what blockers'
+    vertices trace with bounces); with no receiver, 1, 1, 1 and 0.
+    """
+
+    prt_index: int
+    seed: int
+    members: tuple[ResolvedMember, ...]
+    bounces: int
+    sh_order: int
+    channels: int
+    blocker_rays: int
+    mm_per_unit: float  # the scene's length scale (subsurface coefficients are per mm)
+
+    @property
+    def receivers(self) -> tuple[ResolvedMember, ...]:
+        return tuple(m for m in self.members if m.is_receiver)
+
+    @property
+    def blockers(self) -> tuple[ResolvedMember, ...]:
+        return tuple(m for m in self.members if not m.is_receiver)
+
+    def content(self) -> dict:
+        """The canonical content the key hashes (module docstring), as JSON values."""
+        translucent = any(m.medium is not None for m in self.members)
+        return {
+            "schema_version": store.SCHEMA_VERSION,
+            "estimator_version": ESTIMATOR_VERSION,
+            "versions": store.versions(),
+            "seed": self.seed,
+            "prt_index": self.prt_index,
+            "mm_per_unit": self.mm_per_unit if translucent else None,
+            "members": [m.content() for m in self.members],
+        }
+
+    @cached_property
+    def key(self) -> str:
+        """SHA-256 (hex) of :meth:`content`: the reuse key of the simulation's sets."""
+        text = json.dumps(self.content(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+def resolve_simulation(scene: Scene, prt_index: int, seed: int = 0) -> ResolvedSimulation:
+    """Resolve and check every member of ``prt_index`` (module docstring); raises the located
+    input errors, and :class:`~sushi_prt.base.errors.NotSupportedYetError`, before any work."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
+        raise ValueError(f"seed must be an integer in [0, 2^32), got {seed!r}")
+    receivers, blockers = scene.members(prt_index)
+    materials = [obj.shader.material(prt_index) for obj in receivers + blockers]
+    for obj, material in zip(receivers + blockers, materials, strict=True):
+        _check_options(obj, material)
+    settings = _simulation_settings([m for m in materials if m.is_receiver])
+    members = tuple(
+        _resolve_member(obj, material, settings[0])
+        for obj, material in zip(receivers + blockers, materials, strict=True)
+    )
+    return ResolvedSimulation(prt_index, seed, members, *settings, scene.mm_per_unit)
+
+
+def resolve_scene(scene: Scene, seed: int = 0) -> dict[int, ResolvedSimulation]:
+    """Every PRT material index of ``scene``, resolved (:func:`resolve_simulation`), ascending."""
+    return {index: resolve_simulation(scene, index, seed) for index in scene.prt_indices()}
+
+
+def simulation_key(scene: Scene, prt_index: int, seed: int) -> str:
+    """The reuse key of ``prt_index``'s simulation: :attr:`ResolvedSimulation.key`."""
+    return resolve_simulation(scene, prt_index, seed).key
+
+
+def _check_options(obj: SceneObject, material: PrtMaterial) -> None:
+    """Unimplemented options fail, options without effect warn, TexTargets must fit."""
+    check_supported(material)
+    for note in ignored_options(material):
+        log.warning("%s (object %r): %s", material.file, obj.name, note)
+    if material.is_receiver and material.tex_targets:
+        try:
+            texel.check_target_count(
+                material.tex_targets, 3 if material.spectral else 1, material.sh_order**2
+            )
+        except InputError as exc:
+            raise InputError(
+                exc.message,
+                file=material.file,
+                line=material.line,
+                field="TexTargets",
+                expected=exc.expected,
+            ) from exc
+
+
+def _resolve_member(obj: SceneObject, material: PrtMaterial, bounces: int) -> ResolvedMember:
+    kinds: list[SampleKind] = []
+    if bounces > 1 or (material.is_receiver and not material.tex_targets):
+        kinds.append("vertex")
+    if material.is_receiver and material.tex_targets:
+        kinds.append("texel")
+    surface = surface_inputs(obj, material, kinds) if kinds else None
+    medium = dipole_material(obj, material) if material.is_receiver and material.sss else None
+    return ResolvedMember(obj, material, tuple(kinds), surface, medium)
+
+
+def _simulation_settings(receivers: list[PrtMaterial]) -> tuple[int, int, int, int]:
+    """``(bounces, sh_order, channels, blocker_rays)`` of a simulation of these receivers."""
+    if not receivers:
+        return 1, 1, 1, 0
+    return (
+        max(m.bounces for m in receivers),
+        max(m.sh_order for m in receivers),
+        3 if any(m.spectral for m in receivers) else 1,
+        max(m.rays for m in receivers),
+    )
+
+
+def _albedo_content(albedo: Albedo) -> dict:
+    if albedo.kind == "constant":
+        return {"kind": "constant", "rgb": list(albedo.rgb)}
+    if albedo.kind == "texture":
+        return {"kind": "texture", "digest": albedo.texture.digest}
+    return {"kind": albedo.kind}  # vertex colours: in the mesh digest
+
+
+def _normal_map_content(surface: SurfaceInputs) -> dict | None:
+    tex = surface.normal_map
+    if tex is None:
+        return None
+    return {"digest": tex.digest, "encoding": default_normal_encoding(tex)}
+
+
+def _medium_content(medium: DipoleMaterial, member: ResolvedMember) -> dict:
+    return {
+        "sigma_s_prime": medium.sigma_s_prime.tolist(),
+        "sigma_a": medium.sigma_a.tolist(),
+        "eta": float(medium.eta),
+        "material": member.obj.sss_material or member.material.sss_material,
+    }
