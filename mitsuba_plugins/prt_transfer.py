@@ -1,63 +1,9 @@
 """``prt_transfer``: sushi-prt's SH transfer integrator for Mitsuba 3 (Python, Dr.Jit kernels).
 
-.. list-table:: Plugin parameters
-   :header-rows: 1
-
-   * - Parameter
-     - Type
-     - Default
-     - Description
-   * - ``sh_order``
-     - int
-     - 3
-     - SH order n (n² coefficients), 1..30.
-   * - ``rays``
-     - int
-     - 1024
-     - Cosine-weighted rays per surface point, >= 1.
-   * - ``seed``
-     - int
-     - 0
-     - Seed of the per-point sequence rotation; same seed, same bits.
-   * - ``launch_budget_mb``
-     - int
-     - 256
-     - Bound on the accumulator memory of one kernel launch; points are chunked to fit.
-   * - ``eta``
-     - float
-     - 0
-     - Relative index of refraction of a smooth boundary the light enters through (SSS
-       receivers): each ray is weighted by the Fresnel transmittance F_t(η, n·s). 0: no
-       boundary (weight 1).
-   * - ``sampling``
-     - string
-     - ``lattice``
-     - ``lattice``: the estimator above. ``uniform``: the plain Monte Carlo baseline that
-       benchmarks compare against — independent uniform hemisphere directions, no control
-       variate (what common PRT bakers do).
-
-The simulation entry point is :meth:`PrtTransferIntegrator.occluded_projection`: for points
-``x_p`` with normals ``n_p`` it returns the Monte Carlo estimate of
-
-    o_pi = (1/π) ∫ Y_i(s) (1 − V_p(s)) max(n_p·s, 0) ds        (P, sh_order**2)
-
-(with ``eta`` > 0 the integrand carries the Fresnel transmittance F_t(η, n_p·s) as well)
-
-i.e. the occluded part of the unoccluded transfer. The caller subtracts it from the analytic
-unoccluded transfer (a control variate, see :mod:`sushi_prt.sh.transfer`): points whose rays all
-escape get the exact analytic result, and the error shrinks with the occluded fraction.
-
-Kernel layout: 16 lanes per point (one Embree packet holds rays of one point), each lane loops
-over rays k = 16·i + lane in a symbolic loop and accumulates Y(s_k) of its occluded rays in
-registers (Kahan-compensated, so 2^20 rays per point do not drift); the accumulators are
-evaluated together once and reduced with ``dr.block_sum``.
-Directions: a rank-1 lattice ((k + ½)/N, k·φ⁻¹ mod 1) with a per-point Cranley–Patterson shift
-hashed from (seed, stream, point id), mapped to the cosine-weighted hemisphere. Every value that
-changes between launches (ray count, seed, offsets) enters the kernel as an opaque variable, so
-a kernel compiles once per SH order and scene.
-
-Displaying baked radiance is not this plugin's job: relit objects become area emitters of their
-radiance and Mitsuba's own ``path`` integrator at ``max_depth = 1`` shows them.
+The plugin's manual — its parameters, what it computes and how to call it — is the docstring of
+:class:`PrtTransferIntegrator`. :class:`BounceSurface` carries what a bounce gathers from.
+Importing this module sets sushi-prt's variant (:func:`sushi_prt.base.backend.mitsuba`) and
+registers the plugin (last line).
 """
 
 from __future__ import annotations
@@ -84,7 +30,94 @@ _GOLDEN_U32 = 2654435769  # 2^32 / golden ratio
 
 
 class PrtTransferIntegrator(mi.SamplingIntegrator):
-    """SH transfer simulation and baked-radiance display (see the module docstring)."""
+    r"""SH transfer simulation: the occluded part of each surface point's SH transfer, and
+    interreflection bounces, traced with Dr.Jit kernels.
+
+    .. list-table:: Plugin parameters
+       :header-rows: 1
+
+       * - Parameter
+         - Type
+         - Default
+         - Description
+       * - ``sh_order``
+         - int
+         - 3
+         - SH order n (n² coefficients), 1..30.
+       * - ``rays``
+         - int
+         - 1024
+         - Cosine-weighted rays per surface point, >= 1.
+       * - ``seed``
+         - int
+         - 0
+         - Seed of the per-point sequence rotation, 0..2³² − 1; same seed, same bits.
+       * - ``launch_budget_mb``
+         - int
+         - 256
+         - Bound on the accumulator memory of one kernel launch; points are chunked to fit.
+       * - ``eta``
+         - float
+         - 0
+         - Relative index of refraction of a smooth boundary the light enters through (SSS
+           receivers): each ray is weighted by the Fresnel transmittance F_t(η, n·s). 0: no
+           boundary (weight 1).
+       * - ``sampling``
+         - string
+         - ``lattice``
+         - ``lattice``: the estimator below. ``uniform``: the plain Monte Carlo baseline that
+           benchmarks compare against — independent uniform hemisphere directions, no control
+           variate (what common PRT bakers do); not with ``eta``.
+
+    Every parameter is read and checked once, in ``__init__``; a bad value raises
+    ``ValueError`` naming the parameter and the value.
+
+    The simulation entry point is :meth:`occluded_projection`: for points ``x_p`` with normals
+    ``n_p`` it returns the Monte Carlo estimate of ::
+
+        o_pi = (1/π) ∫ Y_i(s) (1 − V_p(s)) max(n_p·s, 0) ds        (P, sh_order**2)
+
+    (with ``eta`` > 0 the integrand carries the Fresnel transmittance F_t(η, n_p·s) as well),
+    i.e. the occluded part of the unoccluded transfer. The caller subtracts it from the analytic
+    unoccluded transfer (a control variate, :func:`sushi_prt.sh.transfer.unoccluded_transfer`):
+    points whose rays all escape get the exact analytic result, and the error shrinks with the
+    occluded fraction. :meth:`gather_bounce` gathers one interreflection bounce from a
+    :class:`BounceSurface` along the same kind of rays; :meth:`packet_rays` materialises the
+    rays (benchmarks, tests).
+
+    Kernel layout: 16 lanes per point (one Embree packet holds rays of one point), each lane
+    loops over rays k = 16·i + lane in a symbolic loop and accumulates Y(s_k) of its occluded
+    rays in registers (Kahan-compensated, so 2^20 rays per point do not drift); the accumulators
+    are evaluated together once and reduced with ``dr.block_sum``. Directions: a rank-1 lattice
+    ((k + ½)/N, k·φ⁻¹ mod 1) with a per-point Cranley–Patterson shift hashed from (seed, stream,
+    point id), mapped to the cosine-weighted hemisphere. Every value that changes between
+    launches (ray count, seed, offsets, η) enters the kernel as an opaque variable, so a kernel
+    compiles once per SH order and scene.
+
+    It computes transfer only and renders no image (there is no ``sample()``): sushi-prt shows
+    relit objects with Mitsuba's own ``path`` integrator at ``max_depth = 1``, the objects
+    being area emitters of their radiance (:mod:`sushi_prt.runtime.relight`).
+
+    Example (points on a floor under a ball)::
+
+        import numpy as np
+        from sushi_prt.base.backend import mitsuba
+        from sushi_prt.sh.transfer import unoccluded_transfer
+
+        mi = mitsuba()                      # sushi-prt's variant
+        import mitsuba_plugins.prt_transfer  # registers "prt_transfer"
+
+        integrator = mi.load_dict({"type": "prt_transfer", "sh_order": 6, "rays": 1024})
+        scene = mi.load_dict({
+            "type": "scene",
+            "floor": {"type": "rectangle"},  # z = 0, facing +z
+            "ball": {"type": "sphere", "center": [0, 0, 1], "radius": 0.5},
+        })
+        positions = np.array([[0.0, 0.0, 0.0], [0.9, 0.9, 0.0]])
+        normals = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+        occluded = integrator.occluded_projection(scene, positions, normals, np.arange(2))
+        transfer = unoccluded_transfer(normals, 6) - occluded  # (2, 36), ρ = 1
+    """
 
     def __init__(self, props: mi.Properties):
         super().__init__(props)
@@ -124,7 +157,7 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         offsets: np.ndarray | None = None,
         stream: int = 0,
     ) -> np.ndarray:
-        """Occluded part of the transfer, ``(P, sh_order**2) float32`` (module docstring).
+        """Occluded part of the transfer, ``(P, sh_order**2) float32`` (class docstring).
 
         ``positions, normals (P, 3)`` world space, unit normals; ``point_ids (P,)`` stable ids
         that, with ``stream`` and the seed, fix each point's directions (independent of
@@ -286,12 +319,19 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         dr.eval(sums)
         return sums
 
+    def ray_lanes(self, positions, normals, point_ids, offsets=None, stream: int = 0):
+        """The ray generator of :meth:`occluded_projection` for these points (16 lanes per
+        point, lane ``16 p + j`` of point ``p``): its ``ray(i)`` returns ``(mi.Ray3f, active)``,
+        the rays k = 16 i + j of loop iteration ``i`` (a ``mi.UInt32`` per lane, so one launch
+        can cover many iterations), ``active`` where k < rays (for benchmarks and tests)."""
+        offsets = np.zeros(len(positions)) if offsets is None else offsets
+        key = _stream_key(self.seed, stream)
+        return _Lanes(*self._lane_inputs(positions, normals, point_ids, offsets, key))
+
     def packet_rays(self, positions, normals, point_ids, offsets=None, stream: int = 0):
         """The rays :meth:`occluded_projection` traces, materialised per loop iteration:
         a list of ``(mi.Ray3f, active)`` over 16 lanes per point (for benchmarks and tests)."""
-        offsets = np.zeros(len(positions)) if offsets is None else offsets
-        key = _stream_key(self.seed, stream)
-        lanes = _Lanes(*self._lane_inputs(positions, normals, point_ids, offsets, key))
+        lanes = self.ray_lanes(positions, normals, point_ids, offsets, stream)
         out = []
         for i in range((self.rays + LANES_PER_POINT - 1) // LANES_PER_POINT):
             ray, active = lanes.ray(mi.UInt32(i))

@@ -1,69 +1,9 @@
 """``sh_emitter``: a distant (environment) emitter whose radiance is an SH reconstruction.
 
-The radiance arriving from world direction ``ω`` (``L(ω)`` seen when looking towards ``ω``, i.e.
-``-si.wi`` on a ray that escapes the scene, the ``envmap`` convention) is
-
-    L(ω) = scale · Σ_i c_i Y_i(object_from_world ω)            c: (3, order**2), index l*l+l+m
-
-with the basis of :mod:`sushi_prt.sh` (D3DX / Condon–Shortley), evaluated in the traced kernel
-by :func:`sushi_prt.sh.eval_basis_drjit`, never from a table: Mitsuba's path tracer sees exactly
-the band-limited lighting that PRT integrates (exit radiance ``Σ_i L_i t_i`` with
-``L_i = ∫ L(ω) Y_i(ω) dω = scale · c_i``).
-
-.. list-table:: Plugin parameters
-   :header-rows: 1
-
-   * - Parameter
-     - Type
-     - Default
-     - Description
-   * - ``coefficients``
-     - string
-     - (required)
-     - The SH coefficients as whitespace- or comma-separated floats, channel-major: ``3 n²``
-       values (R's ``n²``, then G's, then B's, i.e. ``coeffs.ravel()`` of a ``(3, n²)`` array)
-       or ``n²`` values (grey, used for all three channels); order ``n`` in 1..30. Build it with
-       :func:`sh_emitter_dict` (``mi.Properties`` cannot carry arrays).
-   * - ``negative``
-     - string
-     - ``"clamp"``
-     - Where the reconstruction goes negative (ringing): ``"clamp"`` emits ``max(L, 0)`` per
-       channel and logs a warning naming :attr:`~ShEmitter.negative_fraction` and
-       :attr:`~ShEmitter.min_radiance`; ``"error"`` raises ``ValueError`` at construction when
-       the minimum is below ``-1e-6`` × the maximum (window the coefficients with
-       :func:`sushi_prt.sh.dering`); ``"allow"`` emits the signed reconstruction (exact linear
-       comparisons; importance sampling then follows ``|L|`` and sample weights can be < 0).
-   * - ``scale``
-     - float
-     - 1.0
-     - Factor on the radiance, >= 0 (also on the measured minimum and maximum).
-   * - ``to_world``
-     - transform
-     - identity
-     - Rotation from the emitter's (SH) frame to the world; scale or shear is rejected.
-   * - ``radius``
-     - float
-     - 1e4
-     - Radius of a sphere about the origin that bounds the scene. Mitsuba does not forward
-       ``set_scene`` to Python emitters, so the bounds are not known automatically: shadow rays
-       towards the sky end ``2 · radius`` away and :meth:`~ShEmitter.sample_ray` starts rays on
-       this sphere. Calling ``emitter.set_scene(scene)`` fits it to the loaded scene.
-
-Importance sampling (:meth:`~ShEmitter.sample_direction`, :meth:`~ShEmitter.pdf_direction`):
-piecewise constant over an equal-area grid in the emitter frame, :data:`GRID_ROWS` bands of
-equal ``Δz`` (``z = cos θ`` about the frame's +z) × :data:`GRID_COLS` equal ``Δφ``, every cell
-``4π / (rows · cols)`` sr. A cell's weight is the mean over its 4×4 stratified sub-cells of the
-channel mean of ``|L|`` as emitted (clamped, or signed for ``"allow"``), mixed with a
-:data:`UNIFORM_FRACTION` uniform share so that every direction has ``pdf > 0`` (unbiased even
-where the table misses a lobe). A cell is picked with ``mi.DiscreteDistribution2D``, the point
-inside it is uniform in ``(z, φ)`` (uniform in solid angle), so ``pdf = 4π⁻¹ rows cols pmf`` is
-exact and ``weight = L / pdf`` with ``L`` from the SH kernel.
-
-The statistics of the signed reconstruction are measured once at construction:
-:attr:`~ShEmitter.negative_fraction` (fraction of the sphere's solid angle where some channel is
-below ``-1e-6`` × the maximum, from the 131 072 equal-area sub-cell centres),
-:attr:`~ShEmitter.min_radiance` (the true minimum over channels and directions,
-:func:`sushi_prt.sh.min_reconstruction`) and :attr:`~ShEmitter.max_radiance`.
+The plugin's manual — its parameters, the radiance it emits, its importance sampling and how
+to build its scene entry — is the docstring of :class:`ShEmitter`; :func:`sh_emitter_dict`
+builds the ``mi.load_dict`` entry. Importing this module sets sushi-prt's variant
+(:func:`sushi_prt.base.backend.mitsuba`) and registers the plugin (last line).
 """
 
 from __future__ import annotations
@@ -94,7 +34,87 @@ _log = logging.getLogger(__name__)
 
 
 class ShEmitter(mi.Emitter):
-    """Environment emitter of an SH reconstruction (see the module docstring)."""
+    """Environment emitter of an SH reconstruction: Mitsuba's path tracer sees exactly the
+    band-limited lighting that PRT integrates.
+
+    The radiance arriving from world direction ``ω`` (``L(ω)`` seen when looking towards ``ω``, i.e.
+    ``-si.wi`` on a ray that escapes the scene, the ``envmap`` convention) is
+
+        L(ω) = scale · Σ_i c_i Y_i(object_from_world ω)            c: (3, order**2), index l*l+l+m
+
+    with the basis of :mod:`sushi_prt.sh` (D3DX / Condon–Shortley), evaluated in the traced kernel
+    by :func:`sushi_prt.sh.eval_basis_drjit`, never from a table: Mitsuba's path tracer sees exactly
+    the band-limited lighting that PRT integrates (exit radiance ``Σ_i L_i t_i`` with
+    ``L_i = ∫ L(ω) Y_i(ω) dω = scale · c_i``).
+
+    .. list-table:: Plugin parameters
+       :header-rows: 1
+
+       * - Parameter
+         - Type
+         - Default
+         - Description
+       * - ``coefficients``
+         - string
+         - (required)
+         - The SH coefficients as whitespace- or comma-separated floats, channel-major: ``3 n²``
+           values (R's ``n²``, then G's, then B's, i.e. ``coeffs.ravel()`` of a ``(3, n²)`` array)
+           or ``n²`` values (grey, used for all three channels); order ``n`` in 1..30. Build it with
+           :func:`sh_emitter_dict` (``mi.Properties`` cannot carry arrays).
+       * - ``negative``
+         - string
+         - ``"clamp"``
+         - Where the reconstruction goes negative (ringing): ``"clamp"`` emits ``max(L, 0)`` per
+           channel and logs a warning naming :attr:`~ShEmitter.negative_fraction` and
+           :attr:`~ShEmitter.min_radiance`; ``"error"`` raises ``ValueError`` at construction when
+           the minimum is below ``-1e-6`` × the maximum (window the coefficients with
+           :func:`sushi_prt.sh.dering`); ``"allow"`` emits the signed reconstruction (exact linear
+           comparisons; importance sampling then follows ``|L|`` and sample weights can be < 0).
+       * - ``scale``
+         - float
+         - 1.0
+         - Factor on the radiance, >= 0 (also on the measured minimum and maximum).
+       * - ``to_world``
+         - transform
+         - identity
+         - Rotation from the emitter's (SH) frame to the world; scale or shear is rejected.
+       * - ``radius``
+         - float
+         - 1e4
+         - Radius of a sphere about the origin that bounds the scene. Mitsuba does not forward
+           ``set_scene`` to Python emitters, so the bounds are not known automatically: shadow rays
+           towards the sky end ``2 · radius`` away and :meth:`~ShEmitter.sample_ray` starts rays on
+           this sphere. Calling ``emitter.set_scene(scene)`` fits it to the loaded scene.
+
+    Importance sampling (:meth:`~ShEmitter.sample_direction`, :meth:`~ShEmitter.pdf_direction`):
+    piecewise constant over an equal-area grid in the emitter frame, :data:`GRID_ROWS` bands of
+    equal ``Δz`` (``z = cos θ`` about the frame's +z) × :data:`GRID_COLS` equal ``Δφ``, every cell
+    ``4π / (rows · cols)`` sr. A cell's weight is the mean over its 4×4 stratified sub-cells of the
+    channel mean of ``|L|`` as emitted (clamped, or signed for ``"allow"``), mixed with a
+    :data:`UNIFORM_FRACTION` uniform share so that every direction has ``pdf > 0`` (unbiased even
+    where the table misses a lobe). A cell is picked with ``mi.DiscreteDistribution2D``, the point
+    inside it is uniform in ``(z, φ)`` (uniform in solid angle), so ``pdf = 4π⁻¹ rows cols pmf`` is
+    exact and ``weight = L / pdf`` with ``L`` from the SH kernel.
+
+    The statistics of the signed reconstruction are measured once at construction:
+    :attr:`~ShEmitter.negative_fraction` (fraction of the sphere's solid angle where some channel is
+    below ``-1e-6`` × the maximum, from the 131 072 equal-area sub-cell centres),
+    :attr:`~ShEmitter.min_radiance` (the true minimum over channels and directions,
+    :func:`sushi_prt.sh.min_reconstruction`) and :attr:`~ShEmitter.max_radiance`.
+
+    Example (a white sky, order 2, brighter towards +y)::
+
+        import numpy as np
+        from sushi_prt.base.backend import mitsuba
+
+        mi = mitsuba()                      # sushi-prt's variant
+        from mitsuba_plugins.sh_emitter import sh_emitter_dict  # registers "sh_emitter"
+
+        coeffs = np.zeros((3, 4))
+        coeffs[:, 0] = 1.0                  # Y_00 = 0.282: constant
+        coeffs[:, 1] = -0.5                 # Y_1,-1 = -0.489 y (Condon–Shortley): brighter above
+        scene = mi.load_dict({"type": "scene", "sky": sh_emitter_dict(coeffs)})
+    """
 
     def __init__(self, props: mi.Properties):
         super().__init__(props)

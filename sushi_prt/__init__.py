@@ -17,14 +17,22 @@ The pipeline, one subpackage per stage (each imports only the stages before it):
 packages are named for what they do (``baking``, ``fitting``), so that the functions
 :func:`bake` and :func:`fit` below keep their names.
 
-Python API::
+Python API (each stage a function of its inputs; the command line is a front end over these)::
 
     scene = sushi_prt.Scene.load("scenes/default/hall.toml")
+    scene = sushi_prt.Scene.from_dict({"object": [...], ...}, base_dir="scenes/default")
     result = sushi_prt.bake(scene, out="build/hall", seed=0)
     t = result.transfer("floor", index=0)          # (V, C, order**2) float32
     sushi_prt.export(scene, result, "build/hall/export")
     relit = sushi_prt.relight(scene, result)        # {object: Relit}
     sushi_prt.report(scene, "build/report", result=result)
+    summary = sushi_prt.fit(scene, "statue", "build/fit", index=2)  # σs', σa of the SSS statue
+
+:func:`bake` (:mod:`sushi_prt.baking.preprocess`), :func:`export`
+(:mod:`sushi_prt.runtime.export`), :func:`relight` (:mod:`sushi_prt.runtime.relight`),
+:func:`report` (:func:`sushi_prt.validate.report.make_report`), :func:`fit`
+(:mod:`sushi_prt.fitting.scene`), :class:`Scene` and :class:`Camera`
+(:mod:`sushi_prt.config.scene`).
 
 Importing the package points Dr.Jit at a usable libLLVM (see :mod:`sushi_prt.base.backend`)
 before anything imports drjit, and fails with one clear :class:`SetupError` where there is none.
@@ -44,6 +52,7 @@ _configure_llvm()
 
 from .baking.preprocess import BakeResult, bake  # noqa: E402
 from .config.scene import Camera, Scene  # noqa: E402
+from .fitting.scene import fit  # noqa: E402
 from .runtime.export import export  # noqa: E402
 from .runtime.relight import relight  # noqa: E402
 from .validate.report import make_report as report  # noqa: E402
@@ -62,6 +71,7 @@ __all__ = [
     "SushiPrtError",
     "bake",
     "export",
+    "fit",
     "relight",
     "report",
 ]

@@ -1,15 +1,35 @@
 """``sushi-prt``: the command-line front end over the library.
 
-Subcommands::
+Subcommands and their options::
 
-    sushi-prt bake SCENE.toml --out DIR [--seed N]      first pass: simulate and save transfer
-    sushi-prt export SCENE.toml DIR [--out DIR2]        second pass: texel targets, runtime meshes
-    sushi-prt relight SCENE.toml DIR [--out DIR2]       light the bake, write PLYs and preview.png
-    sushi-prt report SCENE.toml --out DIR [--bake B]    PRT vs Mitsuba's path tracer, HTML report
-    sushi-prt demo [--out DIR]                          bake, export and relight the default scene
+    sushi-prt [-v] bake SCENE.toml --out DIR [--seed N] [--no-progress] [--no-reuse]
+        first pass: simulate transfer and save it (reusing an earlier bake's unchanged
+        simulations in DIR unless --no-reuse)
+    sushi-prt [-v] export SCENE.toml BAKE_DIR [--out DIR]
+        second pass: texel targets and runtime meshes (default DIR: BAKE_DIR/export)
+    sushi-prt [-v] relight SCENE.toml BAKE_DIR [--out DIR]
+        light the bake with the scene's light groups, write PLYs and preview.png
+        (default DIR: BAKE_DIR/relit)
+    sushi-prt [-v] report SCENE.toml --out DIR [--bake BAKE_DIR] [--spp N] [--rays N] [--seed N]
+        PRT against Mitsuba's path tracer: report.html, EXR images, summary.json (without
+        --bake it bakes first; --spp: reference samples per pixel, default 512; --rays: rays
+        per pixel of the per-pixel PRT image, default the largest receiver's Rays)
+    sushi-prt [-v] fit SCENE.toml --object NAME --out DIR [--index N]
+              [--target IMAGE | --target-model sushi-prt|volpath]
+              [--truth MATERIAL | --truth-scattering R,G,B --truth-absorption R,G,B]
+              [--start MATERIAL | --start-scattering R,G,B --start-absorption R,G,B]
+              [--iterations N] [--resolution W H] [--spp N] [--seed N]
+        fit an SSS(1) receiver's σs' and σa to a target image (an EXR/PNG at the camera's
+        resolution, or rendered by sushi-prt's dipole, the default, or by volpath at --spp,
+        default 256); the truth defaults to the object's own material, the start to 2σs' and
+        σa/2 of the truth; --iterations: Adam steps before Levenberg–Marquardt (default 100);
+        writes fit.json, loss.png and target/start/fitted images (sushi_prt.fit)
+    sushi-prt [-v] demo [--out DIR] [--seed N]
+        bake, export and relight the default scene (default DIR: build/hall)
 
-Errors of the input (header, scene, mesh) print one located message and exit with status 2;
-options that are parsed but not implemented yet exit with status 3.
+``-v`` logs progress details. Errors of the input (header, scene, mesh) print one located
+message and exit with status 2; options that are parsed but not implemented yet exit with
+status 3.
 """
 
 from __future__ import annotations
@@ -20,10 +40,7 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
-from . import BakeResult, Scene, bake
-from .base import materials
+from . import BakeResult, Camera, Scene, bake
 from .base.errors import InputError, NotSupportedYetError, SushiPrtError
 
 DEFAULT_SCENE = Path(__file__).resolve().parents[1] / "scenes" / "default" / "hall.toml"
@@ -111,50 +128,24 @@ def _report(
 def _fit(args) -> None:
     import dataclasses
 
-    from .config.scene import Camera
-    from .fitting.model import render
-    from .fitting.scene import fit_problem, read_target, run_fit, sss_receiver, with_target
-    from .runtime.relight import index_lighting
-    from .sss.subsurface import dipole_material, media
-    from .validate.reference import traceable_sky
+    from .fitting.scene import fit
 
     scene = Scene.load(args.scene)
     camera = scene.camera or Camera()
     if args.resolution:
         camera = dataclasses.replace(camera, resolution=tuple(args.resolution))
-    obj = sss_receiver(scene, args.object, args.index)
-    material = obj.shader.receiver(args.index)
-    own = dipole_material(obj, material)
-    truth = _material_arg(args.truth, args.truth_scattering, args.truth_absorption, own)
-    if args.start or args.start_scattering:
-        start = _material_arg(args.start, args.start_scattering, args.start_absorption, own)
-    else:  # a clearly different start: twice the scattering, half the absorption
-        start = materials.DipoleMaterial(2.0 * truth.sigma_s_prime, 0.5 * truth.sigma_a, truth.eta)
-    problem, mirror = fit_problem(scene, args.object, args.index, camera, start, args.seed)
-    if args.target:
-        problem = with_target(problem, read_target(args.target), mirror)
-    elif args.target_model == "sushi-prt":  # sushi-prt's own image: no mirror term
-        problem = with_target(problem, render(problem, truth))
-    else:
-        from .validate.volpath import volpath_image
-
-        target, _ = volpath_image(
-            scene,
-            args.index,
-            camera,
-            subsurface={**media(scene, args.index), args.object: truth},
-            mm_per_unit=scene.mm_per_unit,
-            environment=traceable_sky(index_lighting(scene, args.index, material.sh_order))[0],
-            spp=args.spp,
-            seed=args.seed,
-        )
-        problem = with_target(problem, target, mirror)
-    summary = run_fit(
-        problem,
-        start,
+    summary = fit(
+        scene,
+        args.object,
         args.out,
-        material.header_text(),
-        truth=truth if args.target is None else None,
+        index=args.index,
+        target=args.target,
+        target_model=args.target_model,
+        truth=_material_arg(args.truth, args.truth_scattering, args.truth_absorption, "truth"),
+        start=_material_arg(args.start, args.start_scattering, args.start_absorption, "start"),
+        camera=camera,
+        seed=args.seed,
+        spp=args.spp,
         iterations=args.iterations,
     )
     print(
@@ -172,17 +163,19 @@ def _fit(args) -> None:
     print(f"fit -> {args.out}")
 
 
-def _material_arg(name, scattering, absorption, default):
+def _material_arg(name, scattering, absorption, which: str):
+    """``--WHICH NAME`` or ``--WHICH-scattering`` with ``--WHICH-absorption`` as the material
+    argument of :func:`sushi_prt.fitting.scene.fit`; None when neither is given."""
     if name:
-        try:
-            return materials.material(name)
-        except KeyError as exc:
-            raise InputError(str(exc.args[0])) from None
+        return name
     if scattering or absorption:
         if not (scattering and absorption):
-            raise InputError("give both --*-scattering and --*-absorption (r,g,b per mm)")
-        return materials.DipoleMaterial(np.array(scattering), np.array(absorption), default.eta)
-    return default
+            raise InputError(
+                f"give both --{which}-scattering and --{which}-absorption (r,g,b per mm)",
+                field=f"--{which}-scattering",
+            )
+        return scattering, absorption
+    return None
 
 
 def _rgb(text: str) -> tuple[float, float, float]:

@@ -7,27 +7,15 @@ import time
 
 import numpy as np
 import pytest
+from tolerances import FIT as TOL
 
+from sushi_prt.base.backend import array_namespace
 from sushi_prt.base.materials import MATERIALS, DipoleMaterial
 from sushi_prt.fitting import model as fit
 from sushi_prt.sss import dipole
 
 dr = pytest.importorskip("drjit")
-Float64 = pytest.importorskip("drjit.llvm.ad").Float64
-
-TOL = {
-    "kernel": 1e-12,  # Dr.Jit vs numpy kernel (relative) where ρ >= 0.3 mm
-    "kernel_terms": 1e-14,  # ... for any ρ, relative to the tails that cancel in D(r+ρ) − D(r−ρ)
-    "kernel_grad": 1e-6,  # AD derivative of the kernel vs central differences of numpy's
-    "scatter_sum": 1e-12,  # build_pairs + render vs dipole.scatter_sum (relative)
-    "render": 1e-12,  # render_dr vs render (relative to the largest pixel)
-    "round_trip": 1e-13,  # coefficients -> (u, v) -> coefficients (relative)
-    "params_dr": 1e-14,  # from_params_dr vs from_params (relative)
-    "gradient": 1e-5,  # loss gradient vs central differences (relative, per parameter)
-    "jacobian": 1e-10,  # forward-mode 2 Jᵀr vs reverse-mode gradient (relative)
-    "recovery": 5e-3,  # fitted σs', σa vs the truth (relative); the brief asks for 2 %
-    "fit_image": 1e-6,  # fitted image vs target (relative to the largest pixel)
-}
+Float64 = array_namespace().Float64  # the variant's Dr.Jit types, as sushi_prt.fitting uses
 
 DR_TEST_MATERIALS = ["skin1", "marble", "ketchup", "cream", "spectralon"]
 FITTABLE = sorted(name for name in MATERIALS if np.all(MATERIALS[name].sigma_a > 0))
@@ -291,14 +279,11 @@ def test_gradient_matches_finite_differences(small_problem):
 
 def test_forward_jacobian_matches_gradient(small_problem):
     """The Levenberg–Marquardt Jacobian (forward mode) gives the reverse-mode gradient."""
-    from sushi_prt.fitting.model import _Residual, _residuals_and_jacobian
-
     start = mixed_start(MATERIALS["skin1"])
-    theta = np.stack(fit.to_params(start))
-    _, grad_u, grad_v = fit.loss_and_gradient(small_problem, theta[0], theta[1], start.eta)
-    res, jac_u, jac_v, _ = _residuals_and_jacobian(
-        small_problem, _Residual(small_problem), theta, start.eta
-    )
+    u, v = fit.to_params(start)
+    value, grad_u, grad_v = fit.loss_and_gradient(small_problem, u, v, start.eta)
+    res, jac_u, jac_v = fit.residuals_and_jacobian(small_problem, u, v, start.eta)
+    assert float(np.sum(res * res)) == pytest.approx(value, rel=TOL["jacobian"])
     for name, got, ref in (
         ("u", 2 * np.sum(jac_u * res, 0), grad_u),
         ("v", 2 * np.sum(jac_v * res, 0), grad_v),

@@ -239,18 +239,31 @@ class Scene:
             raise SceneError(f"invalid TOML: {exc}", file=str(path), line=line) from exc
         return _SceneLoader(path, text).build(data)
 
+    @classmethod
+    def from_dict(cls, data: dict, base_dir: str | os.PathLike = ".") -> Scene:
+        """A scene from a dict with the content of a scene file (format in the module
+        docstring: ``{"scene": {...}, "object": [{...}, ...], "light_group": [...],
+        "camera": {...}}``), as :meth:`load` builds it from the parsed TOML; relative paths
+        (meshes, shaders, textures, environment maps) are relative to ``base_dir``. Errors are
+        :class:`SceneError` naming the field (there is no file or line)."""
+        if not isinstance(data, dict):
+            raise SceneError(f"a scene must be a dict of tables, got {type(data).__name__}")
+        return _SceneLoader(None, "", base_dir=Path(base_dir)).build(data)
+
 
 class _SceneLoader:
-    """Turns parsed TOML into a Scene, adding file and line to every error."""
+    """Turns parsed TOML (or a dict of the same content) into a Scene, adding file and line to
+    every error where there is a file."""
 
-    def __init__(self, path: Path, text: str):
+    def __init__(self, path: Path | None, text: str, base_dir: Path | None = None):
         self.path = path
-        self.base = path.parent
+        self.base = path.parent if base_dir is None else base_dir
         self.lines = text.splitlines()
 
     def error(self, message, key=None, section=None, occurrence=0, **extra) -> SceneError:
         line = self._locate(key, section, occurrence) if key else None
-        return SceneError(message, file=str(self.path), line=line, field=key, **extra)
+        file = None if self.path is None else str(self.path)
+        return SceneError(message, file=file, line=line, field=key, **extra)
 
     def relocate(
         self, exc: SceneError, section: str, occurrence: int, prefix: str = ""
@@ -300,10 +313,11 @@ class _SceneLoader:
         meta = data.get("scene", {})
         self.check_keys(meta, _SCENE_KEYS, "[scene]", "scene", 0)
         try:
-            scene = Scene(str(meta.get("name", self.path.stem)), meta.get("mm_per_unit", 1.0))
+            default_name = "scene" if self.path is None else self.path.stem
+            scene = Scene(str(meta.get("name", default_name)), meta.get("mm_per_unit", 1.0))
         except SceneError as exc:
             raise self.relocate(exc, "scene", 0) from exc
-        scene.file = str(self.path)
+        scene.file = None if self.path is None else str(self.path)
         objects = data.get("object", [])
         if not isinstance(objects, list) or not objects:
             raise self.error("a scene needs at least one [[object]] table", key="object")

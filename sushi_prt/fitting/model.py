@@ -14,18 +14,21 @@ with ``E`` the (lighting-applied, entry-Fresnel-weighted) irradiance, fixed whil
 
 Public names:
 
-- :func:`area_kernel_dr`: the kernel of :func:`dipole.area_kernel` in Dr.Jit
-  (``drjit.llvm.ad.Float64``), differentiable w.r.t. σs' and σa. It agrees with numpy to
-  ~1e-13 relative for ρ >= 0.3 mm; for discs far smaller than z_r = 1/σt' both lose digits
-  alike in the difference D(r + ρ) − D(r − ρ) (~1e-9 at ρ = 1 µm), and agree to ~1e-15 of the
-  terms that cancel (Dr.Jit's exp is within 2 ulp of libm's).
+- :func:`area_kernel_dr`: the kernel of :func:`dipole.area_kernel` in Dr.Jit (``Float64`` of
+  the variant's namespace, :func:`sushi_prt.base.backend.array_namespace`), differentiable
+  w.r.t. σs' and σa. It agrees with numpy to ~1e-13 relative for ρ >= 0.3 mm; for discs far
+  smaller than z_r = 1/σt' both lose digits alike in the difference D(r + ρ) − D(r − ρ) (~1e-9
+  at ρ = 1 µm), and agree to ~1e-15 of the terms that cancel (Dr.Jit's exp is within 2 ulp of
+  libm's).
 - :class:`FitProblem`: the fixed data (pairs, disc radii, irradiance, pixel map, target, mask);
   :func:`build_pairs` finds the pairs with a k-d tree.
 - :func:`render` (numpy, through :func:`dipole.area_kernel`: independent of Dr.Jit) and
   :func:`render_dr` (Dr.Jit): the image of a material, ``(H, W, 3)``.
 - :func:`to_params`, :func:`from_params` (numpy) and :func:`from_params_dr` (Dr.Jit): the fit's
   parameterisation (below).
-- :func:`loss`, :func:`loss_and_gradient`: the objective and its gradient (reverse-mode AD).
+- :func:`loss`, :func:`loss_and_gradient`: the objective and its gradient (reverse-mode AD);
+  :func:`residuals_and_jacobian`: the residuals and their Jacobian (forward mode, for
+  Levenberg–Marquardt).
 - :func:`fit` → :class:`FitResult`: Adam, then Levenberg–Marquardt.
 
 Parameterisation. Per channel the fit works on ::
@@ -79,18 +82,22 @@ from __future__ import annotations
 
 import functools
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import drjit as dr  # the package's __init__ has pointed Dr.Jit at a usable libLLVM
 import numpy as np
 import scipy.sparse
-from drjit.llvm.ad import Bool, Float64, UInt32
 from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
+from ..base.backend import array_namespace
 from ..base.errors import SetupError
 from ..base.materials import DipoleMaterial
 from ..sss import dipole
+
+# Dr.Jit array types of sushi-prt's variant (drjit.llvm.ad by default, drjit.cuda.ad on a GPU)
+_arrays = array_namespace()
+Bool, Float64, UInt32 = _arrays.Bool, _arrays.Float64, _arrays.UInt32
 
 __all__ = [
     "FitProblem",
@@ -104,6 +111,7 @@ __all__ = [
     "loss_and_gradient",
     "render",
     "render_dr",
+    "residuals_and_jacobian",
     "to_params",
 ]
 
@@ -536,6 +544,20 @@ def loss_and_gradient(
     return value, grad[0], grad[1]
 
 
+def residuals_and_jacobian(
+    problem: FitProblem, u: ArrayLike, v: ArrayLike, eta: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The residuals ``r (n, 3)`` over the n masked pixels (the loss is Σ r²) at parameters
+    ``u``, ``v`` ((3,) each) and their derivatives dr/du, dr/dv ((n, 3) each: channel c's
+    residuals depend on u[c] and v[c] only), by Dr.Jit's forward mode, as the
+    Levenberg–Marquardt refinement uses them."""
+    u, v = _check_params(u, v)
+    res, jac_u, jac_v, _ = _residuals_and_jacobian(
+        problem, _Residual(problem), np.stack([u, v]), eta
+    )
+    return res, jac_u, jac_v
+
+
 # ---------------------------------------------------------------------------------------------
 # Fitting
 # ---------------------------------------------------------------------------------------------
@@ -633,56 +655,96 @@ def fit(
     learning_rate = float(learning_rate)
     if not (np.isfinite(learning_rate) and learning_rate > 0):
         raise ValueError(f"fit: learning_rate must be finite and > 0, got {learning_rate}")
-    eta = start.eta
-    theta = _clamp(np.stack(to_params(start)))  # (2, 3): rows u, v
+    history = _History()
     residual = _Residual(problem)
-    losses: list[float] = []
-    params: list[np.ndarray] = []
-    start_image = None
+    theta = _clamp(np.stack(to_params(start)))  # (2, 3): rows u, v
+    theta = _adam(problem, residual, theta, start.eta, iterations, learning_rate, history)
+    theta, image, refined = _levenberg_marquardt(
+        problem, residual, theta, start.eta, refine_iterations, history
+    )
+    return _fit_result(problem, residual, start, theta, image, history, iterations, refined)
 
-    # --- Adam --------------------------------------------------------------------------------
+
+# --- the stages of fit(): Adam, Levenberg–Marquardt, the result ------------------------------
+
+
+@dataclass(eq=False)
+class _History:
+    """The iterates of a fit in order, start first: the loss and the parameters ``(2, 3)`` of
+    each, and the image of the start (the first image any stage computes)."""
+
+    losses: list[float] = field(default_factory=list)
+    params: list[np.ndarray] = field(default_factory=list)
+    start_image: np.ndarray | None = None
+
+    def record(self, value: float, theta: np.ndarray) -> None:
+        self.losses.append(value)
+        self.params.append(theta.copy())
+
+    def first_image(self, image: np.ndarray) -> None:
+        if self.start_image is None:
+            self.start_image = image
+
+
+def _adam(
+    problem: FitProblem,
+    residual: _Residual,
+    theta: np.ndarray,
+    eta: float,
+    iterations: int,
+    learning_rate: float,
+    history: _History,
+) -> np.ndarray:
+    """``iterations`` Adam steps from ``theta (2, 3)`` (gradients by reverse mode); each
+    iterate's loss and parameters go to ``history``. Returns the last iterate (not yet
+    evaluated)."""
+    beta1, beta2 = _ADAM_BETAS
     first = np.zeros_like(theta)  # first-moment estimate
     second = np.zeros_like(theta)  # second-moment estimate
-    beta1, beta2 = _ADAM_BETAS
     for step in range(1, iterations + 1):
         value, grad, image = _loss_and_gradient(problem, residual, theta, eta)
-        if start_image is None:
-            start_image = image
-        losses.append(value)
-        params.append(theta.copy())
+        history.first_image(image)
+        history.record(value, theta)
         first = beta1 * first + (1.0 - beta1) * grad
         second = beta2 * second + (1.0 - beta2) * grad * grad
         corrected = first / (1.0 - beta1**step)
         scale = np.sqrt(second / (1.0 - beta2**step)) + _ADAM_EPS
         theta = _clamp(theta - learning_rate * corrected / scale)
         log.debug("fit: Adam step %d, loss %.6g", step, value)
+    return theta
 
-    # --- Levenberg–Marquardt on the relative residuals, per channel --------------------------
+
+def _levenberg_marquardt(
+    problem: FitProblem,
+    residual: _Residual,
+    theta: np.ndarray,
+    eta: float,
+    max_steps: int,
+    history: _History,
+) -> tuple[np.ndarray, np.ndarray | None, int]:
+    """At most ``max_steps`` Levenberg–Marquardt steps on the relative residuals, per channel,
+    from ``theta (2, 3)`` — or from the best iterate in ``history`` when that is lower.
+
+    A channel's image depends only on its own (u, v): the Jacobian is block diagonal, each
+    channel solves a 2×2 system with its own damping and stops on its own
+    (:data:`_LM_REL_DECREASE`, :data:`_LM_MIN_STEP`, :data:`_LM_MAX_DAMPING`). Appends each
+    iterate to ``history``; returns the final parameters, their image (None where the last
+    step kept some channels' old values and it was not recomputed) and the number of steps.
+    """
     res, jac_u, jac_v, image = _residuals_and_jacobian(problem, residual, theta, eta)
-    if start_image is None:
-        start_image = image
+    history.first_image(image)
     channel = np.sum(res * res, axis=0)  # (3,) loss per channel (res is scaled: Σ = L)
+    losses = history.losses
     if losses and float(np.sum(channel)) > min(losses):  # Adam ended above its best iterate
-        theta = params[int(np.argmin(losses))].copy()
+        theta = history.params[int(np.argmin(losses))].copy()
         res, jac_u, jac_v, image = _residuals_and_jacobian(problem, residual, theta, eta)
         channel = np.sum(res * res, axis=0)
-    losses.append(float(np.sum(channel)))
-    params.append(theta.copy())
+    history.record(float(np.sum(channel)), theta)
     damping = np.full(3, _LM_DAMPING)
     done = np.zeros(3, dtype=bool)
     refined = 0
-    while refined < refine_iterations and not np.all(done):
-        trial = theta.copy()
-        for c in np.flatnonzero(~done):
-            jac = np.stack([jac_u[:, c], jac_v[:, c]], axis=1)  # (n, 2)
-            normal = jac.T @ jac
-            rhs = -jac.T @ res[:, c]
-            lhs = normal + damping[c] * np.diag(np.maximum(np.diag(normal), 1e-300))
-            try:
-                trial[:, c] = theta[:, c] + np.linalg.solve(lhs, rhs)
-            except np.linalg.LinAlgError:
-                done[c] = True
-        trial = _clamp(trial)
+    while refined < max_steps and not np.all(done):
+        trial = _lm_trial(theta, res, jac_u, jac_v, damping, done)
         trial_res, trial_image = _residuals(problem, residual, trial, eta)
         trial_channel = np.sum(trial_res * trial_res, axis=0)
         accept = (trial_channel < channel) & ~done
@@ -706,30 +768,66 @@ def fit(
             image = trial_image if np.all(accept) else None
             if not np.all(done):
                 res, jac_u, jac_v, image = _residuals_and_jacobian(problem, residual, theta, eta)
-        losses.append(float(np.sum(channel)))
-        params.append(theta.copy())
-        log.debug("fit: LM step %d, loss %.6g, damping %s", refined, losses[-1], damping)
+        history.record(float(np.sum(channel)), theta)
+        log.debug("fit: LM step %d, loss %.6g, damping %s", refined, history.losses[-1], damping)
+    return theta, image, refined
 
+
+def _lm_trial(
+    theta: np.ndarray,
+    res: np.ndarray,
+    jac_u: np.ndarray,
+    jac_v: np.ndarray,
+    damping: np.ndarray,
+    done: np.ndarray,
+) -> np.ndarray:
+    """The damped Gauss–Newton step of every channel not ``done``, ``(2, 3)`` clamped: solves
+    (JᵀJ + λ diag(JᵀJ)) δ = −Jᵀr per channel with J = [∂r/∂u, ∂r/∂v] ``(n, 2)``. A singular
+    system marks its channel ``done`` (in place) and leaves it where it is."""
+    trial = theta.copy()
+    for c in np.flatnonzero(~done):
+        jac = np.stack([jac_u[:, c], jac_v[:, c]], axis=1)  # (n, 2)
+        normal = jac.T @ jac
+        rhs = -jac.T @ res[:, c]
+        lhs = normal + damping[c] * np.diag(np.maximum(np.diag(normal), 1e-300))
+        try:
+            trial[:, c] = theta[:, c] + np.linalg.solve(lhs, rhs)
+        except np.linalg.LinAlgError:
+            done[c] = True
+    return _clamp(trial)
+
+
+def _fit_result(
+    problem: FitProblem,
+    residual: _Residual,
+    start: DipoleMaterial,
+    theta: np.ndarray,
+    image: np.ndarray | None,
+    history: _History,
+    adam_steps: int,
+    lm_steps: int,
+) -> FitResult:
+    """The :class:`FitResult` of the final parameters ``theta (2, 3)``: their material (η of
+    ``start``) and image (rendered here when ``image`` is None), and the history."""
     if image is None:
-        _, image = _residuals(problem, residual, theta, eta)
-    material = from_params(theta[0], theta[1], eta)
+        _, image = _residuals(problem, residual, theta, start.eta)
     result = FitResult(
-        material=material,
+        material=from_params(theta[0], theta[1], start.eta),
         start=start,
-        loss_history=losses,
-        param_history=np.array(params),
-        start_image=start_image,
+        loss_history=history.losses,
+        param_history=np.array(history.params),
+        start_image=history.start_image,
         final_image=image,
-        iterations=iterations + refined,
-        adam_iterations=iterations,
-        refine_iterations=refined,
+        iterations=adam_steps + lm_steps,
+        adam_iterations=adam_steps,
+        refine_iterations=lm_steps,
     )
     log.info(
         "fit: %d Adam + %d LM steps, loss %.4g -> %.4g; %s",
-        iterations,
-        refined,
-        losses[0],
-        losses[-1],
+        adam_steps,
+        lm_steps,
+        history.losses[0],
+        history.losses[-1],
         result.header_options(),
     )
     return result
@@ -761,10 +859,16 @@ class _PairLayout:
 
     @classmethod
     def build(cls, problem: FitProblem) -> _PairLayout:
-        if not dr.has_backend(dr.JitBackend.LLVM):
+        if not dr.is_diff_v(Float64):
             raise SetupError(
-                "sushi_prt.fitting.model needs Dr.Jit's llvm backend, which did not initialise; install "
-                "libllvm19 or set DRJIT_LIBLLVM_PATH (see sushi_prt.base.backend)"
+                f"sushi_prt.fitting.model needs an AD variant of Mitsuba/Dr.Jit, got "
+                f"{_arrays.__name__} (set SUSHI_PRT_VARIANT to e.g. 'llvm_ad_rgb')"
+            )
+        if not dr.has_backend(dr.backend_v(Float64)):
+            raise SetupError(
+                f"sushi_prt.fitting.model needs Dr.Jit's {dr.backend_v(Float64).name.lower()} "
+                "back end, which did not initialise; for llvm install libllvm19 or set "
+                "DRJIT_LIBLLVM_PATH (see sushi_prt.base.backend)"
             )
         n_exits = problem.n_exits
         order = np.lexsort((problem.pair_sample, problem.pair_exit))

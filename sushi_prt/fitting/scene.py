@@ -1,4 +1,4 @@
-"""``sushi-prt fit``: recover an SSS receiver's scattering coefficients from target images.
+"""Fitting from a scene: recover an SSS receiver's scattering coefficients from a target image.
 
 Connects a scene to the differentiable dipole of :mod:`sushi_prt.fitting.model`. For one ``SSS(1)``
 receiver of one PRT index, seen by the scene's camera under the light group of that index:
@@ -16,21 +16,28 @@ receiver of one PRT index, seen by the scene's camera under the light group of t
    coefficients, is subtracted from the target
    (:func:`sushi_prt.sh.transfer.boundary_view_terms` gives both).
 
-Targets: image files (EXR linear, PNG sRGB-decoded) at the camera's resolution, or rendered
-here: by sushi-prt's own dipole at known coefficients (:func:`render_target`), or by Mitsuba's
-volumetric path tracer (:func:`sushi_prt.validate.volpath.volpath_image`) of the scene's own material.
-:func:`run_fit` writes ``fit.json`` (fitted and start coefficients, the loss, a header line to
-paste), ``loss.png`` (the loss curve) and ``target / start / fitted`` images (EXR and PNG).
+Targets: an image (an array, or an EXR file, linear, or PNG, sRGB-decoded: :func:`read_target`)
+at the camera's resolution, or rendered here: by sushi-prt's own dipole at known coefficients
+(:func:`sushi_prt.fitting.model.render` of the problem: no mirror term), or by Mitsuba's
+volumetric path tracer (:func:`sushi_prt.validate.volpath.volpath_image`) of the scene with the
+known material in the object.
 
-Public names: :func:`fit_problem`, :func:`with_target`, :func:`read_target`,
-:func:`sss_receiver`,
-:func:`run_fit`, :data:`CUTOFF_MARGIN`.
+:func:`fit` (``sushi_prt.fit``, and ``sushi-prt fit`` on the command line) does all of it:
+builds the problem (:func:`fit_problem`), sets the target (:func:`with_target`) and runs
+:func:`run_fit`, which writes ``fit.json`` (fitted and start coefficients, the loss, a header
+line to paste), ``loss.png`` (the loss curve) and ``target / start / fitted`` images (EXR and
+PNG) and returns the same summary as a dict.
+
+Public names: :func:`fit`, :func:`fit_problem`, :func:`with_target`, :func:`read_target`,
+:func:`sss_receiver`, :func:`run_fit`, :data:`CUTOFF_MARGIN`, :data:`TARGET_MODELS`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -46,13 +53,15 @@ from ..config.scene import Camera, Scene, SceneObject
 from ..runtime.relight import index_lighting
 from ..sh.transfer import boundary_view_terms
 from ..sss import dipole
-from ..sss.subsurface import dipole_material, sample_areas
+from ..sss.subsurface import dipole_material, media, sample_areas
 from ..surface.samples import world_normals
 from ..validate.pixels import primary_hits
-from . import model as fit
+from . import model
 
 __all__ = [
     "CUTOFF_MARGIN",
+    "TARGET_MODELS",
+    "fit",
     "fit_problem",
     "read_target",
     "run_fit",
@@ -63,6 +72,111 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 CUTOFF_MARGIN = 2.0  # pairs out to this many times the largest energy cut-off of the start
+TARGET_MODELS = ("sushi-prt", "volpath")  # what renders a target when no image is given
+
+# A material argument of fit(): a DipoleMaterial, a measured material's name, or a pair
+# (σs' r,g,b; σa r,g,b) in mm⁻¹ with the η of the object's own material.
+MaterialSpec = materials.DipoleMaterial | str | tuple[Sequence[float], Sequence[float]]
+
+
+def fit(
+    scene: Scene,
+    name: str,
+    out: str | Path,
+    *,
+    index: int = 0,
+    target: np.ndarray | str | Path | None = None,
+    target_model: str = "sushi-prt",
+    truth: MaterialSpec | None = None,
+    start: MaterialSpec | None = None,
+    camera: Camera | None = None,
+    seed: int = 0,
+    spp: int = 256,
+    iterations: int = 100,
+    refine_iterations: int = 30,
+) -> dict:
+    """Fit the scattering coefficients of SSS receiver ``name`` to a target image and write the
+    results into ``out`` (module docstring); returns the summary that ``fit.json`` holds.
+
+    =====================  ==============  =================================================
+    Argument               Default         Meaning
+    =====================  ==============  =================================================
+    ``scene``                              the scene (:class:`~sushi_prt.config.scene.Scene`)
+    ``name``                               the object: an ``SSS(1)`` receiver of ``index``
+    ``out``                                folder for ``fit.json``, ``loss.png``, images
+    ``index``              0               its PRT material index
+    ``target``             None            an image ``(H, W, 3)`` of linear radiance at the
+                                           camera's resolution, or an EXR/PNG file, of the
+                                           real object (its boundary's mirror reflection of
+                                           the sky is subtracted); None: render one with
+                                           ``target_model``
+    ``target_model``       ``sushi-prt``   without ``target``: ``"sushi-prt"`` (the dipole
+                                           of the problem itself) or ``"volpath"``
+                                           (Mitsuba's volumetric path tracer, ``spp``)
+    ``truth``              None            the material of a rendered target (default: the
+                                           object's own, from its header or the scene);
+                                           given with a ``target`` image, the known answer:
+                                           either way the summary gets the errors
+    ``start``              None            where the fit starts (default: 2 σs' and σa / 2
+                                           of ``truth``)
+    ``camera``             None            the view (default: the scene's camera, else
+                                           :class:`~sushi_prt.config.scene.Camera`)
+    ``seed``               0               seed of the direct pass and of ``volpath``
+    ``spp``                256             samples per pixel of a ``volpath`` target
+    ``iterations``         100             Adam steps (:func:`sushi_prt.fitting.model.fit`)
+    ``refine_iterations``  30              at most this many Levenberg–Marquardt steps
+    =====================  ==============  =================================================
+
+    Materials (``truth``, ``start``) are a :class:`~sushi_prt.base.materials.DipoleMaterial`,
+    a measured material's name (``"skin1"``) or a pair ``(σs' (r, g, b), σa (r, g, b))`` in
+    mm⁻¹ with the η of the object's own material. Raises :class:`InputError` for an object that
+    is not an SSS(1) receiver, an unknown material or a target of the wrong size, and
+    ``ValueError`` for an unknown ``target_model``.
+    """
+    if target is None and target_model not in TARGET_MODELS:
+        raise ValueError(f"fit: target_model must be one of {TARGET_MODELS}, got {target_model!r}")
+    camera = camera or scene.camera or Camera()
+    obj = sss_receiver(scene, name, index)
+    material = obj.shader.receiver(index)
+    own = dipole_material(obj, material)
+    known = None if truth is None else _material(truth, own.eta, "truth")
+    reference = known or own
+    if start is None:  # a clearly different start: twice the scattering, half the absorption
+        start = materials.DipoleMaterial(
+            2.0 * reference.sigma_s_prime, 0.5 * reference.sigma_a, reference.eta
+        )
+    else:
+        start = _material(start, own.eta, "start")
+    problem, mirror = fit_problem(scene, name, index, camera, start, seed)
+    if target is not None:
+        image = target if isinstance(target, np.ndarray) else read_target(target)
+        problem = with_target(problem, image, mirror)
+    elif target_model == "sushi-prt":  # sushi-prt's own image: no mirror term
+        problem = with_target(problem, model.render(problem, reference))
+    else:
+        from ..validate.reference import traceable_sky
+        from ..validate.volpath import volpath_image
+
+        image, _ = volpath_image(
+            scene,
+            index,
+            camera,
+            subsurface={**media(scene, index), name: reference},
+            mm_per_unit=scene.mm_per_unit,
+            environment=traceable_sky(index_lighting(scene, index, material.sh_order))[0],
+            spp=spp,
+            seed=seed,
+        )
+        problem = with_target(problem, image, mirror)
+    return run_fit(
+        problem,
+        start,
+        out,
+        material.header_text(),
+        truth=reference if target is None else known,
+        iterations=iterations,
+        refine_iterations=refine_iterations,
+    )
 
 
 def sss_receiver(scene: Scene, name: str, index: int) -> SceneObject:
@@ -94,9 +208,9 @@ def fit_problem(
     camera: Camera,
     start: materials.DipoleMaterial,
     seed: int = 0,
-) -> tuple[fit.FitProblem, np.ndarray]:
-    """The :class:`~sushi_prt.fitting.model.FitProblem` of object ``name`` (module docstring), with a
-    zero target (set one with :func:`with_target`), and the mirror term ``(H, W, 3)``."""
+) -> tuple[model.FitProblem, np.ndarray]:
+    """The :class:`~sushi_prt.fitting.model.FitProblem` of object ``name`` (module docstring),
+    with a zero target (set one with :func:`with_target`), and the mirror term ``(H, W, 3)``."""
     obj = sss_receiver(scene, name, index)
     material = obj.shader.receiver(index)
     width, height = camera.resolution
@@ -104,7 +218,9 @@ def fit_problem(
     plan = plan_simulation(scene, index, seed=seed)
     member = next(m for m in plan.members if m.obj.name == name)
     vertices = member.sets["vertex"] if "vertex" in member.sets else None
-    if vertices is None:  # TexTargets without bounces: the fit still works on the vertices
+    # TexTargets at Bounces(1) simulate texels only; with more bounces the plan holds the
+    # vertices too (bounces gather from them) and the fit works on those.
+    if vertices is None:
         raise InputError(
             f"object {name!r}: fitting a per-texel SSS receiver is not supported yet",
             file=material.file,
@@ -128,7 +244,7 @@ def fit_problem(
     cutoff = CUTOFF_MARGIN * max(dipole.cutoff_radius(start), dipole.cutoff_radius(medium))
     positions = samples.positions * mm
     areas = sample_areas(obj, samples) * mm * mm
-    pair_exit, pair_sample, pair_r, rho = fit.build_pairs(positions, areas, positions, cutoff)
+    pair_exit, pair_sample, pair_r, rho = model.build_pairs(positions, areas, positions, cutoff)
     log.info(
         "%s: %d samples, %d pairs within %.3g mm (%.0f per sample), order %d",
         name,
@@ -146,7 +262,7 @@ def fit_problem(
     mask[pixels] = True
     mirror = np.zeros((width * height, 3))
     mirror[pixels] = mirrored
-    problem = fit.FitProblem(
+    problem = model.FitProblem(
         pair_exit=pair_exit,
         pair_sample=pair_sample,
         pair_r=pair_r,
@@ -163,12 +279,10 @@ def fit_problem(
 
 
 def with_target(
-    problem: fit.FitProblem, target: np.ndarray, mirror: np.ndarray | None = None
-) -> fit.FitProblem:
+    problem: model.FitProblem, target: np.ndarray, mirror: np.ndarray | None = None
+) -> model.FitProblem:
     """``problem`` fitting ``target (H, W, 3)`` (linear radiance at the camera's resolution),
     less the ``mirror`` term when the target contains it (images of the real boundary)."""
-    import dataclasses
-
     target = np.asarray(target, dtype=np.float64)
     if target.shape != problem.target.shape:
         raise InputError(
@@ -214,7 +328,7 @@ def read_target(path: str | Path) -> np.ndarray:
 
 
 def run_fit(
-    problem: fit.FitProblem,
+    problem: model.FitProblem,
     start: materials.DipoleMaterial,
     out: str | Path,
     header: str,
@@ -225,14 +339,9 @@ def run_fit(
     """Fit, then write ``fit.json``, ``loss.png`` and the images into ``out`` (module
     docstring); ``header`` is the receiver's header line, whose coefficients the pasteable
     line replaces; ``truth`` (known coefficients of a synthetic target) adds the errors."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    result = fit.fit(problem, start, iterations=iterations, refine_iterations=refine_iterations)
+    result = model.fit(problem, start, iterations=iterations, refine_iterations=refine_iterations)
     kept = [
         word
         for word in header.split()
@@ -267,18 +376,28 @@ def run_fit(
     ):
         write_exr(out / f"{tag}.exr", image.astype(np.float32))
         write_png(out / f"{tag}.png", np.clip(image * exposure, 0, 1))
-    figure, axes = plt.subplots(figsize=(5, 3))
+    _plot_loss(result, out / "loss.png")
+    text = json.dumps(summary, indent=2)
+    atomic_write(out / "fit.json", lambda tmp: Path(tmp).write_text(text))
+    return summary
+
+
+def _plot_loss(result: model.FitResult, path: Path) -> None:
+    """The loss curve as a PNG, through matplotlib's object API (no pyplot: no global figure
+    state, and the caller's matplotlib back end is left alone)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(5, 3))
+    FigureCanvasAgg(figure)
+    axes = figure.add_subplot()
     axes.semilogy(result.loss_history)
     axes.axvline(result.adam_iterations, color="grey", linestyle=":", label="Adam → LM")
     axes.set_xlabel("iteration")
     axes.set_ylabel("loss (mean squared relative error)")
     axes.legend()
     figure.tight_layout()
-    figure.savefig(out / "loss.png", dpi=100)
-    plt.close(figure)
-    text = json.dumps(summary, indent=2)
-    atomic_write(out / "fit.json", lambda tmp: Path(tmp).write_text(text))
-    return summary
+    figure.savefig(path, dpi=100)
 
 
 def _coefficients(material: materials.DipoleMaterial) -> dict:
@@ -287,3 +406,24 @@ def _coefficients(material: materials.DipoleMaterial) -> dict:
         "sigma_a": material.sigma_a.tolist(),
         "eta": material.eta,
     }
+
+
+def _material(value: MaterialSpec, eta: float, field: str) -> materials.DipoleMaterial:
+    """A material argument of :func:`fit` (see there) as a DipoleMaterial; ``eta`` for a pair
+    of coefficients. Raises :class:`InputError` naming ``field``."""
+    if isinstance(value, materials.DipoleMaterial):
+        return value
+    if isinstance(value, str):
+        try:
+            return materials.material(value)
+        except KeyError as exc:
+            raise InputError(str(exc.args[0]), field=field) from None
+    try:
+        scattering, absorption = (np.asarray(v, dtype=np.float64) for v in value)
+        return materials.DipoleMaterial(scattering, absorption, eta)
+    except (TypeError, ValueError) as exc:
+        raise InputError(
+            f"expected a DipoleMaterial, a material name or (sigma_s_prime, sigma_a) r,g,b "
+            f"per mm, got {value!r} ({exc})",
+            field=field,
+        ) from None

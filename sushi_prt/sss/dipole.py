@@ -42,6 +42,7 @@ J. Buhler, "A Rapid Hierarchical Rendering Technique for Translucent Materials",
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 
 import numpy as np
 from scipy.optimize import brentq
@@ -158,7 +159,10 @@ def scatter_sum(
     slab gives R_d,total (see the module docstring). With a cut-off the samples are found with a
     k-d tree (scipy.spatial.cKDTree): receivers are grouped in cubes of half the cut-off and each
     cube gathers the samples within cut-off + its radius, then sums a dense masked block, so no
-    all-pairs work is done.
+    all-pairs work is done. The stages, one private function each: the neighbour search
+    (``_neighbour_groups``), blocking that bounds memory (``_sum_in_blocks``), the kernel of a
+    block (``_block_kernel``) and its accumulation, a matrix product per channel
+    (``_block_sum``).
 
     The weights are :func:`area_kernel`, R_d integrated over each sample's area (not the point
     rule R_d(r) A_i): R_d peaks within z_r of the source, far below the spacing of ordinary
@@ -167,29 +171,11 @@ def scatter_sum(
     far below the diffusion length 1/σtr (the quadrature) to far above it (the local limit, a
     diffuse surface of albedo R_d,total); see ``tests/test_dipole.py``.
     """
-    scale = float(mm_per_unit)
-    if not (np.isfinite(scale) and scale > 0):
-        raise ValueError(f"scatter_sum: mm_per_unit must be finite and > 0, got {mm_per_unit}")
-    points = np.asarray(positions, dtype=np.float64) * scale
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"scatter_sum: positions must be (N, 3), got {points.shape}")
+    points, weights, values, targets = _scatter_inputs(
+        positions, areas, irradiance, receivers, mm_per_unit
+    )
     n = len(points)
-    weights = np.asarray(areas, dtype=np.float64) * scale**2
-    if weights.shape != (n,):
-        raise ValueError(f"scatter_sum: areas must be ({n},), got {weights.shape}")
-    values = np.asarray(irradiance, dtype=np.float64)
-    if values.ndim != 3 or values.shape[:2] != (n, 3):
-        raise ValueError(f"scatter_sum: irradiance must be ({n}, 3, K), got {values.shape}")
-    if receivers is None:
-        targets = points
-    else:
-        targets = np.asarray(receivers, dtype=np.float64) * scale
-        if targets.ndim != 2 or targets.shape[1] != 3:
-            raise ValueError(f"scatter_sum: receivers must be (M, 3), got {targets.shape}")
-    if not (np.all(np.isfinite(points)) and np.all(np.isfinite(targets))):
-        raise ValueError("scatter_sum: positions and receivers must be finite")
-    k = values.shape[2]
-    out = np.zeros((len(targets), 3, k))
+    out = np.zeros((len(targets), 3, values.shape[2]))  # (M, 3, K)
     if n == 0 or len(targets) == 0:
         return out
     # Irradiance per channel, (3, N, K), contiguous for the block products; the areas enter
@@ -200,10 +186,8 @@ def scatter_sum(
     rho = np.sqrt(weights / np.pi)
 
     if exact:
-        rows = max(1, _BLOCK_PAIRS // n)
-        for start in range(0, len(targets), rows):
-            block = slice(start, start + rows)
-            out[block] = _block_sum(material, targets[block], points, rho, weighted, None)
+        everyone = np.arange(len(targets))
+        _sum_in_blocks(material, out, targets, everyone, points, rho, weighted, None)
         return out
 
     if cutoff is None:
@@ -211,33 +195,21 @@ def scatter_sum(
     cutoff = float(cutoff)
     if not (np.isfinite(cutoff) and cutoff > 0):
         raise ValueError(f"scatter_sum: cutoff must be finite and > 0 (mm), got {cutoff}")
-    tree = cKDTree(points)
-    cell = _CELL_PER_CUTOFF * cutoff
-    keys = np.floor((targets - targets.min(axis=0)) / cell).astype(np.int64)
-    _, group, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    order = np.argsort(group.ravel(), kind="stable")
-    starts = np.concatenate([[0], np.cumsum(counts)])
-    pairs = 0
-    for g in range(len(counts)):
-        members = order[starts[g] : starts[g + 1]]
-        centre = targets[members].mean(axis=0)
-        spread = np.sqrt(np.max(np.sum((targets[members] - centre) ** 2, axis=1)))
-        near = np.asarray(tree.query_ball_point(centre, cutoff + spread), dtype=np.int64)
+    groups = pairs = 0
+    for members, near in _neighbour_groups(targets, points, cutoff):
+        groups += 1
         if near.size == 0:
             continue
-        rows = max(1, _BLOCK_PAIRS // near.size)
-        for start in range(0, members.size, rows):
-            chunk = members[start : start + rows]
-            out[chunk] = _block_sum(
-                material, targets[chunk], points[near], rho[near], weighted[:, near], cutoff
-            )
+        _sum_in_blocks(
+            material, out, targets, members, points[near], rho[near], weighted[:, near], cutoff
+        )
         pairs += members.size * near.size
     log.debug(
         "scatter_sum: %d receivers, %d samples, cutoff %.4g mm, %d groups, %.3g pairs/receiver",
         len(targets),
         n,
         cutoff,
-        len(counts),
+        groups,
         pairs / len(targets),
     )
     return out
@@ -290,6 +262,74 @@ def _kernel_channel(material: DipoleMaterial, c: int, r, rho):
     return np.where(outer > 0, out, 0.0)  # a sample of no area at the exit point weighs nothing
 
 
+def _scatter_inputs(positions, areas, irradiance, receivers, mm_per_unit):
+    """:func:`scatter_sum`'s arguments checked and in mm: ``points (N, 3)``, ``weights (N,)``
+    (mm²), ``values (N, 3, K)`` and ``targets (M, 3)`` (the points without ``receivers``)."""
+    scale = float(mm_per_unit)
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"scatter_sum: mm_per_unit must be finite and > 0, got {mm_per_unit}")
+    points = np.asarray(positions, dtype=np.float64) * scale
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"scatter_sum: positions must be (N, 3), got {points.shape}")
+    n = len(points)
+    weights = np.asarray(areas, dtype=np.float64) * scale**2
+    if weights.shape != (n,):
+        raise ValueError(f"scatter_sum: areas must be ({n},), got {weights.shape}")
+    values = np.asarray(irradiance, dtype=np.float64)
+    if values.ndim != 3 or values.shape[:2] != (n, 3):
+        raise ValueError(f"scatter_sum: irradiance must be ({n}, 3, K), got {values.shape}")
+    if receivers is None:
+        targets = points
+    else:
+        targets = np.asarray(receivers, dtype=np.float64) * scale
+        if targets.ndim != 2 or targets.shape[1] != 3:
+            raise ValueError(f"scatter_sum: receivers must be (M, 3), got {targets.shape}")
+    if not (np.all(np.isfinite(points)) and np.all(np.isfinite(targets))):
+        raise ValueError("scatter_sum: positions and receivers must be finite")
+    return points, weights, values, targets
+
+
+def _neighbour_groups(
+    targets: np.ndarray, points: np.ndarray, cutoff: float
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Neighbour search: the receivers ``targets (M, 3)`` grouped in cubes of
+    :data:`_CELL_PER_CUTOFF` × ``cutoff`` (mm), each group with every sample of ``points
+    (N, 3)`` closer than ``cutoff`` + the group's radius to its centre (a k-d tree query).
+    Yields ``(members (m,), near (n,))`` int64 indices per group, ``near`` possibly empty;
+    every receiver is in exactly one group."""
+    tree = cKDTree(points)
+    cell = _CELL_PER_CUTOFF * cutoff
+    keys = np.floor((targets - targets.min(axis=0)) / cell).astype(np.int64)
+    _, group, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    order = np.argsort(group.ravel(), kind="stable")
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    for g in range(len(counts)):
+        members = order[starts[g] : starts[g + 1]]
+        centre = targets[members].mean(axis=0)
+        spread = np.sqrt(np.max(np.sum((targets[members] - centre) ** 2, axis=1)))
+        near = np.asarray(tree.query_ball_point(centre, cutoff + spread), dtype=np.int64)
+        yield members, near
+
+
+def _sum_in_blocks(
+    material: DipoleMaterial,
+    out: np.ndarray,
+    targets: np.ndarray,
+    members: np.ndarray,
+    points: np.ndarray,
+    rho: np.ndarray,
+    weighted: np.ndarray,
+    cutoff: float | None,
+) -> None:
+    """Blocking: ``out[members] = Σ_i K E_i`` over the samples ``points (n, 3)``, disc radii
+    ``rho (n,)`` and irradiance ``weighted (3, n, K)``, in dense blocks of at most
+    :data:`_BLOCK_PAIRS` (receiver, sample) pairs, which bounds the temporary memory."""
+    rows = max(1, _BLOCK_PAIRS // len(points))
+    for start in range(0, members.size, rows):
+        chunk = members[start : start + rows]
+        out[chunk] = _block_sum(material, targets[chunk], points, rho, weighted, cutoff)
+
+
 def _block_sum(
     material: DipoleMaterial,
     targets: np.ndarray,
@@ -301,6 +341,16 @@ def _block_sum(
     """Σ_i K(|x_o − x_i|, ρ_i) E_i for a dense block: targets (m, 3), points (n, 3), disc radii
     rho (n,), irradiance weighted (3, n, K) → (m, 3, K). Pairs at distance >= cutoff are
     dropped."""
+    r = _block_distances(targets, points)
+    inside = np.nonzero(r < cutoff) if cutoff is not None else None
+    out = np.empty((len(targets), 3, weighted.shape[2]))
+    for c in range(3):
+        out[:, c, :] = _block_kernel(material, c, r, rho, inside) @ weighted[c]  # accumulation
+    return out
+
+
+def _block_distances(targets: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """|x_o − x_i| of a block, ``(m, n)`` (mm), from coordinate differences."""
     # Differences, not |q|² + |p|² − 2 q·p: the kernel has a slope at r = 0, so r must be
     # exact for coincident points (the expansion leaves r ~ √ε |x| there).
     r = np.zeros((len(targets), len(points)))
@@ -308,16 +358,25 @@ def _block_sum(
         d = targets[:, axis, None] - points[None, :, axis]
         r += d * d
     np.sqrt(r, out=r)
-    rows, cols = np.nonzero(r < cutoff) if cutoff is not None else (None, None)
-    out = np.empty((len(targets), 3, weighted.shape[2]))
-    for c in range(3):
-        if cutoff is None:
-            kernel = _kernel_channel(material, c, r, rho[None, :])
-        else:  # evaluate only the pairs inside the cut-off (about half of the block)
-            kernel = np.zeros_like(r)
-            kernel[rows, cols] = _kernel_channel(material, c, r[rows, cols], rho[cols])
-        out[:, c, :] = kernel @ weighted[c]
-    return out
+    return r
+
+
+def _block_kernel(
+    material: DipoleMaterial,
+    c: int,
+    r: np.ndarray,
+    rho: np.ndarray,
+    inside: tuple[np.ndarray, np.ndarray] | None,
+) -> np.ndarray:
+    """Kernel evaluation: the weights K of channel ``c`` for a block of distances ``r (m, n)``
+    and disc radii ``rho (n,)``, ``(m, n)``; with ``inside`` (the (rows, cols) of the pairs
+    within the cut-off) only those are evaluated (about half of the block), the rest are 0."""
+    if inside is None:
+        return _kernel_channel(material, c, r, rho[None, :])
+    rows, cols = inside
+    kernel = np.zeros_like(r)
+    kernel[rows, cols] = _kernel_channel(material, c, r[rows, cols], rho[cols])
+    return kernel
 
 
 def _rd_channel(material: DipoleMaterial, c: int, r2):

@@ -35,6 +35,7 @@ import html
 import json
 import logging
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -96,6 +97,21 @@ def _false_colour(error: np.ndarray, mask: np.ndarray, limit: float) -> np.ndarr
     return rgb.astype(np.float32)
 
 
+@dataclass(frozen=True, eq=False)
+class _Renders:
+    """The images of one PRT index through the report's camera, ``(H, W, 3)`` linear RGB."""
+
+    ref_a: np.ndarray  # reference, first seed
+    ref_b: np.ndarray  # reference, independent second seed
+    prt: PixelImage  # per-pixel PRT (for SSS indices: the baked result as pixels)
+    baked: np.ndarray  # baked per-vertex / per-texel result at the same hits
+    translucent: dict  # object name -> DipoleMaterial of the index's SSS receivers
+
+    @property
+    def reference(self) -> np.ndarray:
+        return 0.5 * (self.ref_a + self.ref_b)
+
+
 def make_report(
     scene: Scene,
     out: str | os.PathLike,
@@ -107,12 +123,10 @@ def make_report(
     rays: int | None = None,
     seed: int = 0,
 ) -> dict:
-    """Render and compare (module docstring); returns the summary written to ``summary.json``."""
-    import matplotlib
+    """Render and compare (module docstring); returns the summary written to ``summary.json``.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    Per PRT index: render (:func:`_render`), measure (:func:`_metrics`), write the images and
+    the histogram (:func:`_write_images`, :func:`_histogram`), then the summary and the page."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     camera = camera or scene.camera or Camera()
@@ -141,69 +155,11 @@ def make_report(
         # both sides must see the same lighting: a reconstruction that goes negative cannot be
         # path traced, so it is deringed (the weakest sinc window that keeps it >= 0)
         sky, negative, cutoff = traceable_sky(light_group_signals(groups[index], order))
-        signal = sky.coeffs
-        translucent = media(scene, index)
-        hits = primary_hits(scene, index, camera)  # traced once, shared below
-        baked = _baked_image(scene, result, index, signal, camera, hits)
-        if translucent:
-            common = {"environment": sky, "spp": spp, "subsurface": translucent}
-            common["mm_per_unit"] = scene.mm_per_unit
-            ref_a, _ = volpath_image(scene, index, camera, seed=seed, **common)
-            ref_b, _ = volpath_image(scene, index, camera, seed=seed + 7919, **common)
-            prt = _baked_as_pixels(scene, index, camera, hits, baked)
-        else:
-            # smooth: the reference shades with the vertex normals per-pixel PRT interpolates
-            common = {"environment": sky, "max_depth": bounces + 1, "spp": spp, "smooth": True}
-            ref_a, _ = path_traced_image(scene, index, camera, seed=seed, **common)
-            ref_b, _ = path_traced_image(scene, index, camera, seed=seed + 7919, **common)
-            prt = render_pixels(scene, index, signal, camera, rays=rays, seed=seed)
-        reference = 0.5 * (ref_a + ref_b)
-        mask = prt.valid
-        noise = image_metrics(ref_a, ref_b, mask)
-        noise_rmse = noise.get("relative_rmse", 0.0) / 2.0  # of the mean of two renders
-        metrics = {
-            "reference": "volpath" if translucent else "path",
-            "per_pixel": None if translucent else image_metrics(prt.radiance, reference, mask),
-            "baked": image_metrics(baked, reference, mask),
-            "reference_noise_relative_rmse": noise_rmse,
-            "sky_min_radiance": negative,
-            "dering_cutoff": cutoff,
-            "per_object": {},
-        }
-        names = list(scene.objects)
-        for k in np.unique(prt.object_index[mask]):
-            sel = mask & (prt.object_index == k)
-            metrics["per_object"][names[k]] = {
-                "per_pixel": None if translucent else image_metrics(prt.radiance, reference, sel),
-                "baked": image_metrics(baked, reference, sel),
-            }
-        exposure = 1.0 / max(float(np.percentile(reference[mask], 99)) if mask.any() else 1.0, 1e-6)
-        limit = 0.1 * float(np.sqrt(np.mean(reference[mask] ** 2))) if mask.any() else 1.0
-        files = {}
-        for tag, image in (("reference", reference), ("prt", prt.radiance), ("baked", baked)):
-            write_exr(out / f"prt{index}_{tag}.exr", image.astype(np.float32))
-            write_png(out / f"prt{index}_{tag}.png", _tonemap(image, exposure))
-            files[tag] = f"prt{index}_{tag}.png"
-        for tag, image in (("prt", prt.radiance), ("baked", baked)):
-            error = np.abs(image - reference).mean(axis=2)
-            write_png(out / f"prt{index}_{tag}_error.png", _false_colour(error, mask, limit))
-            files[f"{tag}_error"] = f"prt{index}_{tag}_error.png"
-        figure, axes = plt.subplots(figsize=(5, 3))
-        for tag, image in (
-            ("per-pixel PRT", prt.radiance),
-            ("baked", baked),
-            ("reference noise", ref_a),
-        ):
-            other = ref_b if tag == "reference noise" else reference
-            rel = (np.abs(image - other).mean(axis=2) / np.maximum(other.mean(axis=2), 1e-6))[mask]
-            axes.hist(np.clip(rel, 0, 0.2), bins=50, histtype="step", label=tag)
-        axes.set_xlabel("relative error per pixel (clipped at 0.2)")
-        axes.set_ylabel("pixels")
-        axes.legend()
-        figure.tight_layout()
-        figure.savefig(out / f"prt{index}_histogram.png", dpi=100)
-        plt.close(figure)
-        files["histogram"] = f"prt{index}_histogram.png"
+        renders = _render(scene, result, index, sky, bounces, camera, spp, rays, seed)
+        metrics = _metrics(scene, renders)
+        metrics.update(sky_min_radiance=negative, dering_cutoff=cutoff)
+        files, limit = _write_images(out, index, renders)
+        files["histogram"] = _histogram(out, index, renders)
         summary["indices"][str(index)] = {
             "receivers": [r.name for r in receivers],
             "settings": [m.header_text() for m in materials],
@@ -213,7 +169,7 @@ def make_report(
                     "sigma_a": m.sigma_a.tolist(),
                     "eta": m.eta,
                 }
-                for name, m in translucent.items()
+                for name, m in renders.translucent.items()
             },
             "mm_per_unit": scene.mm_per_unit,
             "bounces": bounces,
@@ -228,6 +184,98 @@ def make_report(
     page = _page(scene.name, summary, sections)
     atomic_write(out / "report.html", lambda tmp: Path(tmp).write_text(page))
     return summary
+
+
+def _render(scene, result, index, sky, bounces, camera, spp, rays, seed) -> _Renders:
+    """The reference (twice, independent seeds), per-pixel PRT and the baked result of
+    ``index`` under ``sky`` (module docstring: ``volpath`` and the baked image for SSS)."""
+    signal = sky.coeffs
+    translucent = media(scene, index)
+    hits = primary_hits(scene, index, camera)  # traced once, shared below
+    baked = _baked_image(scene, result, index, signal, camera, hits)
+    if translucent:
+        common = {"environment": sky, "spp": spp, "subsurface": translucent}
+        common["mm_per_unit"] = scene.mm_per_unit
+        ref_a, _ = volpath_image(scene, index, camera, seed=seed, **common)
+        ref_b, _ = volpath_image(scene, index, camera, seed=seed + 7919, **common)
+        prt = _baked_as_pixels(scene, index, camera, hits, baked)
+    else:
+        # smooth: the reference shades with the vertex normals per-pixel PRT interpolates
+        common = {"environment": sky, "max_depth": bounces + 1, "spp": spp, "smooth": True}
+        ref_a, _ = path_traced_image(scene, index, camera, seed=seed, **common)
+        ref_b, _ = path_traced_image(scene, index, camera, seed=seed + 7919, **common)
+        prt = render_pixels(scene, index, signal, camera, rays=rays, seed=seed)
+    return _Renders(ref_a, ref_b, prt, baked, translucent)
+
+
+def _metrics(scene: Scene, renders: _Renders) -> dict:
+    """Errors of the per-pixel and baked images against the reference, over the pixels that
+    see a receiver and per object, with the reference's own noise."""
+    prt, reference, translucent = renders.prt, renders.reference, renders.translucent
+    mask = prt.valid
+    noise = image_metrics(renders.ref_a, renders.ref_b, mask)
+    metrics = {
+        "reference": "volpath" if translucent else "path",
+        "per_pixel": None if translucent else image_metrics(prt.radiance, reference, mask),
+        "baked": image_metrics(renders.baked, reference, mask),
+        # the difference of two renders has twice the variance of one; the mean of the two
+        # has half of one: relative RMSE of the mean = that of the difference / 2
+        "reference_noise_relative_rmse": noise.get("relative_rmse", 0.0) / 2.0,
+        "per_object": {},
+    }
+    names = list(scene.objects)
+    for k in np.unique(prt.object_index[mask]):
+        sel = mask & (prt.object_index == k)
+        metrics["per_object"][names[k]] = {
+            "per_pixel": None if translucent else image_metrics(prt.radiance, reference, sel),
+            "baked": image_metrics(renders.baked, reference, sel),
+        }
+    return metrics
+
+
+def _write_images(out: Path, index: int, renders: _Renders) -> tuple[dict, float]:
+    """EXR and tonemapped PNG of each image and false-colour error maps; returns the files
+    by tag and the error maps' scale (10 % of the reference's RMS radiance)."""
+    reference, mask = renders.reference, renders.prt.valid
+    exposure = 1.0 / max(float(np.percentile(reference[mask], 99)) if mask.any() else 1.0, 1e-6)
+    limit = 0.1 * float(np.sqrt(np.mean(reference[mask] ** 2))) if mask.any() else 1.0
+    images = {"reference": reference, "prt": renders.prt.radiance, "baked": renders.baked}
+    files = {}
+    for tag, image in images.items():
+        write_exr(out / f"prt{index}_{tag}.exr", image.astype(np.float32))
+        write_png(out / f"prt{index}_{tag}.png", _tonemap(image, exposure))
+        files[tag] = f"prt{index}_{tag}.png"
+    for tag in ("prt", "baked"):
+        error = np.abs(images[tag] - reference).mean(axis=2)
+        write_png(out / f"prt{index}_{tag}_error.png", _false_colour(error, mask, limit))
+        files[f"{tag}_error"] = f"prt{index}_{tag}_error.png"
+    return files, limit
+
+
+def _histogram(out: Path, index: int, renders: _Renders) -> str:
+    """Histogram of the per-pixel relative errors (matplotlib's object API: no global state,
+    no backend switch on the caller's process); returns the PNG's file name."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    reference, mask = renders.reference, renders.prt.valid
+    figure = Figure(figsize=(5, 3))
+    FigureCanvasAgg(figure)
+    axes = figure.add_subplot()
+    for tag, image, other in (
+        ("per-pixel PRT", renders.prt.radiance, reference),
+        ("baked", renders.baked, reference),
+        ("reference noise", renders.ref_a, renders.ref_b),
+    ):
+        rel = (np.abs(image - other).mean(axis=2) / np.maximum(other.mean(axis=2), 1e-6))[mask]
+        axes.hist(np.clip(rel, 0, 0.2), bins=50, histtype="step", label=tag)
+    axes.set_xlabel("relative error per pixel (clipped at 0.2)")
+    axes.set_ylabel("pixels")
+    axes.legend()
+    figure.tight_layout()
+    name = f"prt{index}_histogram.png"
+    atomic_write(out / name, lambda tmp: figure.savefig(tmp, dpi=100, format="png"))
+    return name
 
 
 def _baked_image(scene, result, index, signal, camera, hits) -> np.ndarray:
