@@ -33,7 +33,7 @@ import sushi_prt
 from sushi_prt.baking.plan import plan_simulation
 from sushi_prt.baking.runner import make_integrator
 from sushi_prt.base.backend import mitsuba
-from sushi_prt.base.mitsuba_scene import mitsuba_scene as _mitsuba_scene
+from sushi_prt.base.mitsuba_scene import mitsuba_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
@@ -68,7 +68,7 @@ def measure(order: int, rays: int, spectral: bool, repeats: int) -> dict:
     plan = plan_simulation(scene, 0)
     (receiver,) = plan.receivers
     unit = receiver.sets["vertex"].units[0]
-    mscene = _mitsuba_scene(plan.shapes)
+    mscene = mitsuba_scene(plan.shapes)
     integrator = make_integrator(order, rays, 0)
     args = (unit.positions, unit.normals, unit.point_ids, unit.offsets)
     packets = integrator.packet_rays(*args, stream=unit.stream)

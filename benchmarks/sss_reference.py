@@ -5,12 +5,12 @@ Run::
     .venv/bin/python benchmarks/sss_reference.py [--spp 16384] [--seed 0] [--material skin1 ...]
                                                  [--variants]
 
-For each material of :data:`sushi_prt.sss.dipole.MATERIALS` (Jensen et al. 2001, Figure 5) a slab
-of thickness T = clip(10 / min σtr, 60, 200) mm and width 4 T (the semi-infinite limit: the
+For each material of :data:`sushi_prt.base.materials.MATERIALS` (Jensen et al. 2001, Figure 5)
+a slab of thickness T = clip(10 / min σtr, 60, 200) mm and width 4 T (the semi-infinite limit: the
 light that reaches the bottom or the sides is at most e⁻¹⁰ of the light that enters) under a
-constant sky of radiance 1 is traced with :func:`sushi_prt.validate.volpath.volpath_radiance` (smooth
-dielectric boundary around a homogeneous isotropic medium of σs = σs', σa; split channels, no
-Russian roulette, unbounded depth), looking straight down at a point near the centre of the
+constant sky of radiance 1 is traced with :func:`sushi_prt.validate.volpath.volpath_radiance`
+(smooth dielectric boundary around a homogeneous isotropic medium of σs = σs', σa; split channels,
+no Russian roulette, unbounded depth), looking straight down at a point near the centre of the
 top face. From the estimate the mirror reflection of the smooth boundary, F_r(η, 1) = 1 −
 F_t(η, 1), is subtracted exactly: what is left is the subsurface radiance, which is compared
 per channel R, G, B with the dipole's F_t(η, 1) (1 − F_dr,ext) R_d,total

@@ -37,7 +37,7 @@ import sushi_prt
 from sushi_prt.baking.plan import plan_simulation
 from sushi_prt.baking.runner import make_integrator
 from sushi_prt.base.mesh import load_mesh
-from sushi_prt.base.mitsuba_scene import mitsuba_scene as _mitsuba_scene
+from sushi_prt.base.mitsuba_scene import mitsuba_scene
 from sushi_prt.runtime.relight import light_group_signals
 from sushi_prt.sh.transfer import exit_radiance, shadowed_transfer
 from sushi_prt.validate.reference import path_traced_radiance
@@ -72,7 +72,7 @@ def kernel_curve(scene, index, name, sampling, repeats, order=None, rays_list=RA
     member = next(m for m in plan.receivers if m.obj.name == name)
     samples = member.sets["vertex"]
     (unit,) = samples.units
-    mscene = _mitsuba_scene(plan.shapes)
+    mscene = mitsuba_scene(plan.shapes)
     order = order or member.material.sh_order
     args = (mscene, unit.positions, unit.normals, unit.point_ids, unit.offsets, unit.stream)
 

@@ -79,7 +79,7 @@ ScatteringCoef, AbsorptionCoef and SSSMaterial are only used with ``SSS(1)``.
 
 Subsurface coefficients are per millimetre (the scene declares its length scale,
 ``mm_per_unit``). ``SSSMaterial(name)`` (quoted or bare, case-insensitive) takes σs', σa and η
-from Jensen et al.'s measured table (:data:`sushi_prt.sss.dipole.MATERIALS`: apple, chicken1,
+from Jensen et al.'s measured table (:data:`sushi_prt.base.materials.MATERIALS`: apple, chicken1,
 chicken2, cream, ketchup, marble, potato, skimmilk, skin1, skin2, spectralon, wholemilk);
 ScatteringCoef, AbsorptionCoef and Refraction given beside it override its values. An
 ``SSS(1)`` receiver with neither (and no ``sss_material`` in the scene file) is an error at bake

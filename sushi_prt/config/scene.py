@@ -20,7 +20,7 @@ Scene file format (TOML; paths are relative to the scene file)::
     runtime_mesh = "meshes/floor_lo.ply" # simulate on `mesh`, apply to this one (second pass)
     sss_material = "marble"              # SSS(1) receivers: a measured material by name, which
                                          # replaces the header's ScatteringCoef, AbsorptionCoef
-                                         # and Refraction (see sushi_prt.sss.dipole.MATERIALS)
+                                         # and Refraction (see sushi_prt.base.materials.MATERIALS)
 
     [[light_group]]
     name = "outdoor"
@@ -114,7 +114,7 @@ class SceneObject:
 class LightGroup:
     """Lights summed into one SH signal, applied to the transfer of ``prt_indices``.
 
-    ``lights`` are scene-file tables (see :func:`sushi_prt.sh.lights.light_from_dict`);
+    ``lights`` are scene-file tables (see :func:`sushi_prt.config.lights.light_from_dict`);
     ``window`` is applied to the summed signal: ``"hann"`` (per-band Hann weights) or
     ``"dering"`` (the weakest sinc window that keeps the reconstruction non-negative).
     """

@@ -183,7 +183,8 @@ def environment_light(
 
 
 def sum_lights(lights: Iterable[ArrayLike], order: int | None = None) -> NDArray[np.float64]:
-    """Sum of SH lighting signals ``(3, n*n)`` (or objects with a ``coeffs`` signal, such as :class:`sushi_prt.config.lights.Light`): a light group's one
+    """Sum of SH lighting signals ``(3, n*n)`` (or objects with a ``coeffs`` signal,
+    such as :class:`sushi_prt.config.lights.Light`): a light group's one
     signal. ``order`` is needed only to sum an empty group (giving zeros)."""
     signals = [
         np.asarray(getattr(x, "coeffs", x), dtype=np.float64) for x in lights

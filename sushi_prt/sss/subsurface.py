@@ -1,7 +1,7 @@
 """Subsurface scattering in the bake: the SS pass of ``SSS(1)`` receivers.
 
-A stage of the transfer simulation (:mod:`sushi_prt.baking.passes` calls it after the direct pass and
-after each bounce, the D3DX scheme: direct → A, SS(A → B); bounce: gather B → A, SS(A → B); only
+A stage of the transfer simulation (:mod:`sushi_prt.baking.passes` calls it after the direct pass
+and after each bounce, the D3DX scheme: direct → A, SS(A → B); bounce: gather B → A, SS(A → B); only
 the SS outputs B are summed). The physics is :mod:`sushi_prt.sss.dipole`; this module connects it to
 scene objects and surface samples:
 

@@ -6,10 +6,11 @@ the dipole approximates: the object's closed mesh with a smooth ``dielectric`` b
 function, scattering σs = σs' (the reduced coefficient used as the real one: isotropic
 scattering with σs' has the same diffusion limit), albedo α' = σs' / σt' and extinction
 σt' = σs' + σa, rendered with the ``volpath`` integrator. The other members of the PRT index
-stay diffuse with their per-vertex (or texture) albedo, as in :mod:`sushi_prt.validate.reference`, under
-the same distant environment (a constant, a lat-long image, or :class:`~sushi_prt.validate.reference.SHSky`).
+stay diffuse with their per-vertex (or texture) albedo, as in :mod:`sushi_prt.validate.reference`,
+under the same distant environment (a constant, a lat-long image, or
+:class:`~sushi_prt.validate.reference.SHSky`).
 
-Units. :class:`~sushi_prt.sss.dipole.DipoleMaterial` coefficients are per mm; the medium gets
+Units. :class:`~sushi_prt.base.materials.DipoleMaterial` coefficients are per mm; the medium gets
 σt' · ``mm_per_unit`` per scene unit. Mitsuba reads an RGB ``sigma_t`` as a reflectance and
 rejects values above 1 at load, so the medium is given ``sigma_t`` normalised to a maximum of 1
 and that maximum as its (non-differentiable) ``scale``.
@@ -60,7 +61,7 @@ dipole predicts, along the normal, L_o = F_t(η, 1) (1 − F_dr,ext) R_d,total L
 :func:`sushi_prt.sh.transfer.diffuse_transmittance`); the smooth boundary adds its mirror reflection
 (1 − F_t(η, 1)) L, which the dipole does not model, and the volumetric path tracer includes
 single scattering, which the dipole's diffusion profile does not separate out.
-``benchmarks/sss_reference.py`` tabulates the two for :data:`~sushi_prt.sss.dipole.MATERIALS`.
+``benchmarks/sss_reference.py`` tabulates the two for :data:`~sushi_prt.base.materials.MATERIALS`.
 
 Public names: :func:`volpath_radiance`, :func:`volpath_image`, :func:`dipole_slab_radiance`.
 
@@ -123,7 +124,7 @@ def volpath_radiance(
     ===================  ====================================================================
     Argument             Meaning
     ===================  ====================================================================
-    ``subsurface``       object name → :class:`~sushi_prt.sss.dipole.DipoleMaterial` (per mm);
+    ``subsurface``       object name → :class:`~sushi_prt.base.materials.DipoleMaterial` (per mm);
                          each must be a member (receiver or blocker) of ``prt_index``
     ``mm_per_unit``      millimetres per scene unit, > 0 (default: the scene's)
     ``environment``      constant radiance, lat-long image (H, W, 3) or
@@ -206,8 +207,9 @@ def volpath_image(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Volumetric path-traced radiance through the centre of every pixel of ``camera``:
     ``(H, W, 3)`` mean and standard error. The rays are those of
-    :func:`sushi_prt.validate.pixels.camera_rays` (Mitsuba's sensor at pixel centres, no pixel filter),
-    so the image lines up with per-pixel PRT and :func:`sushi_prt.validate.reference.path_traced_image`.
+    :func:`sushi_prt.base.mitsuba_scene.camera_rays` (Mitsuba's sensor at pixel centres, no pixel
+    filter), so the image lines up with per-pixel PRT and
+    :func:`sushi_prt.validate.reference.path_traced_image`.
     The camera must be outside every translucent object. Arguments as in
     :func:`volpath_radiance`; members are flat-shaded."""
     from ..base.backend import mitsuba
@@ -416,7 +418,8 @@ def _medium_dict(material: DipoleMaterial, mm_per_unit: float, channel: int | No
 
 def _translucent_mesh(mi, name: str, vertices, faces, material: DipoleMaterial, medium: dict):
     """Flat-shaded ``mi.Mesh`` with a smooth dielectric boundary of ``material.eta`` and
-    ``medium`` inside (what :func:`sushi_prt.base.mitsuba_scene.mitsuba_mesh` does, plus the medium)."""
+    ``medium`` inside (what :func:`sushi_prt.base.mitsuba_scene.mitsuba_mesh` does, plus the
+    medium)."""
     props = mi.Properties()
     props["bsdf"] = mi.load_dict({"type": "dielectric", "int_ior": material.eta, "ext_ior": 1.0})
     props["interior"] = mi.load_dict(medium)
@@ -447,8 +450,8 @@ def _diffuse_mesh(mi, obj: SceneObject, vertices, faces, prt_index: int):
 
 
 def _environment_dict(mi, environment) -> dict:
-    """The distant light as :mod:`sushi_prt.validate.reference` gives it: ``constant``, ``envmap`` of a
-    lat-long image, or the ``sh_emitter`` of :class:`SHSky` coefficients."""
+    """The distant light as :mod:`sushi_prt.validate.reference` gives it: ``constant``,
+    ``envmap`` of a lat-long image, or the ``sh_emitter`` of :class:`SHSky` coefficients."""
     if isinstance(environment, SHSky):
         from mitsuba_plugins.sh_emitter import sh_emitter_dict
 
