@@ -246,8 +246,8 @@ def path_traced_image(
     """Path-traced radiance through the centre of every pixel of ``camera``: ``(H, W, 3)`` mean
     and standard error. The rays are those of :func:`sushi_prt.validate.pixels.render_pixels`
     (the same Mitsuba sensor at pixel centres, no pixel filter), so the images line up pixel for
-    pixel. ``smooth`` shades with PRT's interpolated vertex normals (as per-pixel PRT does) instead of
-    the flat faces."""
+    pixel. ``smooth`` shades with PRT's interpolated vertex normals (as per-pixel PRT does)
+    instead of the flat faces."""
     from ..base.backend import mitsuba
 
     mi = mitsuba()
