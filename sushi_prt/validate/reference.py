@@ -199,6 +199,7 @@ def _reference_scene(
                 "type": "bitmap",
                 "bitmap": mi.Bitmap(np.ascontiguousarray(image)),
                 "raw": True,
+                "wrap_mode": "clamp",  # as the bake samples albedo maps (surface.textures)
             }
             bsdf = mi.load_dict({"type": "diffuse", "reflectance": bitmap})
             mesh = mitsuba_mesh(

@@ -437,7 +437,12 @@ def _diffuse_mesh(mi, obj: SceneObject, vertices, faces, prt_index: int):
     material = obj.shader.material(prt_index)
     if material.diffuse_coef.kind == "texture":
         image = albedo_texture(obj, material).image[..., :3]
-        bitmap = {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(image)), "raw": True}
+        bitmap = {
+            "type": "bitmap",
+            "bitmap": mi.Bitmap(np.ascontiguousarray(image)),
+            "raw": True,
+            "wrap_mode": "clamp",  # as the bake samples albedo maps (surface.textures)
+        }
         bsdf = mi.load_dict({"type": "diffuse", "reflectance": bitmap})
         uvs = obj.mesh.uvs * [1.0, -1.0] + [0.0, 1.0]
         return mitsuba_mesh(mi, obj.name, vertices, faces, texcoords=uvs, bsdf=bsdf)
