@@ -11,16 +11,12 @@ import numpy as np
 import pytest
 import trimesh
 from conftest import grid_plane
+from tolerances import BOUNCES as TOL
 
 import sushi_prt
 from sushi_prt import sh
 from sushi_prt.baking.plan import plan_simulation
 from sushi_prt.validate.reference import path_traced_radiance
-
-TOL = {
-    "sigma": 4.0,  # reference standard errors ...
-    "bake": 6e-3,  # ... plus the bake's own error (1024 QMC rays) and lat-long resampling
-}
 
 FLOOR_RHO = (0.8, 0.8, 0.8)
 BOX_RHO = (0.8, 0.15, 0.1)
@@ -48,12 +44,14 @@ def floor_points(scene, count, seed=0):
 
 
 def compare(prt, ref, what):
-    bound = TOL["sigma"] * ref.stderr + TOL["bake"]
+    """PRT within k × the combined noise (the reference's standard error, the bake's measured
+    seed spread) plus the bake's measured bias of the path tracer (tests/tolerances.py)."""
+    bound = TOL["sigma"] * np.hypot(ref.stderr, TOL["bake_spread"]) + TOL["bake_bias"]
     err = np.abs(prt - ref.mean)
     worst = np.unravel_index(np.argmax(err - bound), err.shape)
     assert np.all(err <= bound), (
         f"{what}: point {worst[0]} channel {worst[1]}: PRT {prt[worst]:.4f} vs path tracer "
-        f"{ref.mean[worst]:.4f} ± {ref.stderr[worst]:.4f}"
+        f"{ref.mean[worst]:.4f} ± {ref.stderr[worst]:.4f} (bound {bound[worst]:.4f})"
     )
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from tolerances import DIPOLE as TOL
 
 from sushi_prt.base import materials
 from sushi_prt.base.materials import MATERIALS
@@ -11,16 +12,6 @@ from sushi_prt.sss import dipole
 
 integrate = pytest.importorskip("scipy.integrate")
 
-TOL = {
-    "table_rd": 0.01,  # closed-form R_d,total vs the published column (absolute)
-    "integral": 1e-6,  # ∫ R_d 2πr dr vs R_d,total (relative)
-    "tail": 1e-6,  # closed-form tail vs quadrature (relative to R_d,total)
-    "slab": 0.01,  # flat-slab quadrature vs R_d,total (relative)
-    "same_sum": 1e-12,  # cut-off sum vs exact sum when the cut-off covers the object (relative)
-    "cutoff_sum": 1e-3,  # cut-off sum vs exact sum (relative)
-    "fresnel": 1e-12,
-    "f_dr_fit": 2e-3,  # exact Fresnel's hemispherical average vs the F_dr polynomial (absolute)
-}
 
 # Jensen et al. 2001, Figure 5, published total diffuse reflectance (R, G, B).
 PUBLISHED_RD = {
@@ -169,24 +160,31 @@ def test_cutoff_sum_equals_exact_when_cutoff_covers_the_object():
 
 
 def test_cutoff_sum_vs_exact_on_a_sphere():
+    """Each cut-off leaves out the light from beyond it: a share ``tail_reflectance(r) /
+    R_d,total`` of what a uniformly lit receiver gets back. With irradiance uniform in [0, 1]
+    (the lost neighbourhood at most twice as bright as the mean the kept one sees), the sum's
+    relative error is at most twice the largest channel's share (measured: 0.87–1.03 × the
+    share)."""
     m = materials.material("skin1")
     points, areas = sphere_samples(4000, 30.0)  # diameter 60 mm > the cut-offs below
     rng = np.random.default_rng(1)
     irradiance = rng.uniform(size=(len(points), 3, 4))
     exact = dipole.scatter_sum(points, areas, irradiance, m, exact=True)
-    r_value = dipole.cutoff_radius(m, 1e-4, criterion="value")
-    default = dipole.scatter_sum(points, areas, irradiance, m, r_value)
-    r_energy = dipole.cutoff_radius(m, 1e-4, criterion="energy")
-    energy = dipole.scatter_sum(points, areas, irradiance, m, r_energy)
-    err_default = relative_error(default, exact)
-    err_energy = relative_error(energy, exact)
-    print(
-        f"30 mm sphere, skin1: relative error vs exact: value cut-off "
-        f"{r_value:.2f} mm {err_default:.3e}, energy cut-off {r_energy:.2f} mm "
-        f"{err_energy:.3e} (tolerance {TOL['cutoff_sum']})"
-    )
-    assert err_energy <= TOL["cutoff_sum"], err_energy
-    assert np.all(default <= exact * (1 + 1e-12))  # positive terms: truncation only removes energy
+    cutoffs = {
+        "default (energy 1e-3)": dipole.cutoff_radius(m),
+        "energy 1e-4": dipole.cutoff_radius(m, 1e-4, criterion="energy"),
+        "value 1e-4": dipole.cutoff_radius(m, 1e-4, criterion="value"),
+    }
+    for label, radius in cutoffs.items():
+        got = dipole.scatter_sum(points, areas, irradiance, m, radius)
+        err = relative_error(got, exact)
+        share = float((dipole.tail_reflectance(m, radius) / m.diffuse_reflectance()).max())
+        bound = TOL["cutoff_share_factor"] * share
+        print(f"30 mm sphere, skin1, {label} cut-off {radius:.2f} mm: relative error {err:.3e}, "
+              f"share left out {share:.3e}")
+        assert err <= bound, f"{label}: relative error {err:.3e} > {bound:.3e} (share {share:.3e})"
+        # positive terms: truncation only removes energy
+        assert np.all(got <= exact * (1 + 1e-12)), f"{label}: the cut-off sum exceeds the exact"
 
 
 def test_scatter_sum_shapes_units_and_checks():
@@ -286,7 +284,7 @@ def test_slab_any_sampling_density(spacing_per_length):
     point_rule = (dipole.rd(m, np.linalg.norm(points[near], axis=1)) * areas[near, None]).sum(0)
     want = dipole.disc_reflectance(m, cutoff)  # the slab's light within the cut-off
     print(f"spacing {spacing:.3g} mm: kernel {got}, point rule {point_rule}, want {want}")
-    np.testing.assert_allclose(got, want, rtol=0.02)
+    np.testing.assert_allclose(got, want, rtol=TOL["area_kernel_slab"])
     if spacing_per_length >= 1.0:
         assert np.all(point_rule > 2.0 * want), point_rule
 

@@ -67,11 +67,14 @@ def _imports(path: Path) -> list[tuple[int, str]]:
                 candidate = f"{target}.{alias.name}"
                 as_file = ROOT / (candidate.replace(".", "/") + ".py")
                 as_pkg = ROOT / candidate.replace(".", "/") / "__init__.py"
-                found.append((node.lineno, candidate if as_file.exists() or as_pkg.exists() else target))
+                known = as_file.exists() or as_pkg.exists()
+                found.append((node.lineno, candidate if known else target))
     return [(line, m) for line, m in found if _stage(m) is not None]
 
 
-SOURCES = sorted((ROOT / "sushi_prt").rglob("*.py")) + sorted((ROOT / "mitsuba_plugins").rglob("*.py"))
+SOURCES = sorted((ROOT / "sushi_prt").rglob("*.py")) + sorted(
+    (ROOT / "mitsuba_plugins").rglob("*.py")
+)
 
 
 def test_every_module_belongs_to_a_stage():

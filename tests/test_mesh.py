@@ -7,6 +7,7 @@ import logging
 import numpy as np
 import pytest
 from conftest import grid_plane, icosphere
+from tolerances import MESH as TOL
 
 import sushi_prt
 from sushi_prt.baking.plan import plan_simulation
@@ -47,13 +48,13 @@ def test_ply_keeps_order_normals_and_colours(tmp_path):
     f = np.array([[5, 0, 3], [1, 2, 4], [3, 4, 5]])
     write_ply(tmp_path / "m.ply", v, f, normals=n, colors=c)
     mesh = load_mesh(tmp_path / "m.ply")
-    np.testing.assert_allclose(mesh.vertices, v, rtol=1e-6)
+    np.testing.assert_allclose(mesh.vertices, v, rtol=TOL["ply_float32"])
     np.testing.assert_array_equal(mesh.faces, f)
-    np.testing.assert_allclose(mesh.normals, n, rtol=1e-6)
+    np.testing.assert_allclose(mesh.normals, n, rtol=TOL["ply_float32"])
     import colour
 
     np.testing.assert_allclose(
-        mesh.colors, colour.cctf_decoding(c / 255, function="sRGB"), rtol=1e-6
+        mesh.colors, colour.cctf_decoding(c / 255, function="sRGB"), rtol=TOL["ply_float32"]
     )
 
 
@@ -105,7 +106,7 @@ def test_zero_and_nan_normals_are_repaired_from_the_faces(caplog):
     with caplog.at_level(logging.WARNING):
         t = sushi_prt.bake(scene).transfer("plane", 0)
     assert np.all(np.isfinite(t))
-    np.testing.assert_allclose(t[0], t[4], atol=1e-7)  # repaired normal = the face normal
+    np.testing.assert_allclose(t[0], t[4], atol=TOL["repaired_normal"])  # = the face normal's
     assert any("2 vertex normals" in r.message for r in caplog.records)
 
 

@@ -5,13 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import grid_plane, hard_edged_box
+from tolerances import PIXELS as TOL
 
 import sushi_prt
 from sushi_prt.config.scene import Camera
 from sushi_prt.validate.pixels import render_pixels
 from sushi_prt.validate.reference import path_traced_image
-
-TOL = {"bias": 0.01}  # relative RMS beyond the reference's own noise (measured: 0.1–0.4 %)
 
 CAMERA = Camera(origin=(2.5, 2.0, 3.0), target=(0.0, 0.3, 0.0), fov=50.0, resolution=(48, 36))
 
@@ -41,6 +40,7 @@ def test_per_pixel_prt_matches_the_path_traced_image(bounces):
     rmse = np.sqrt(np.mean((prt.radiance[v] - ref[v]) ** 2)) / scale
     noise = np.sqrt(np.mean(err[v] ** 2)) / scale
     assert rmse <= np.hypot(noise, TOL["bias"]), (
-        f"Bounces({bounces}): relative RMSE {rmse:.4f}, reference noise {noise:.4f}"
+        f"Bounces({bounces}): relative RMSE {rmse:.4f} > hypot(reference noise {noise:.4f}, "
+        f"{TOL['bias']:.4f})"
     )
     assert np.all(np.isfinite(prt.radiance))

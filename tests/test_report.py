@@ -6,13 +6,15 @@ import json
 
 import numpy as np
 from conftest import grid_plane, hard_edged_box
+from tolerances import REPORT as TOL
 
 import sushi_prt
 from sushi_prt.config.scene import Camera
 from sushi_prt.validate.report import image_metrics, make_report
 
 
-def test_report_on_a_small_scene(tmp_path):
+def small_scene() -> tuple[sushi_prt.Scene, Camera]:
+    """A floor and a box under a sun and a hemisphere sky, and a 40 × 30 camera."""
     scene = sushi_prt.Scene("box")
     header = "SHOrder(3) Rays(256) Spectral(1)"
     scene.add_object(
@@ -30,6 +32,11 @@ def test_report_on_a_small_scene(tmp_path):
     }
     scene.add_light_group("outdoor", [0], [sun, sky])
     camera = Camera(origin=(2.5, 2.0, 3.0), target=(0.0, 0.3, 0.0), fov=50.0, resolution=(40, 30))
+    return scene, camera
+
+
+def test_report_on_a_small_scene(tmp_path):
+    scene, camera = small_scene()
     summary = make_report(scene, tmp_path, camera=camera, spp=128)
     assert (tmp_path / "report.html").read_text().count("<img") == 6
     saved = json.loads((tmp_path / "summary.json").read_text())
@@ -38,7 +45,10 @@ def test_report_on_a_small_scene(tmp_path):
     assert set(metrics["per_object"]) == {"floor", "box"}
     per_pixel = metrics["per_pixel"]["relative_rmse"]
     noise = metrics["reference_noise_relative_rmse"]
-    assert per_pixel < noise + 0.03, (per_pixel, noise)  # same lighting on both sides
+    assert per_pixel <= noise + TOL["per_pixel_gap"], (  # same lighting on both sides
+        f"per-pixel relative RMSE {per_pixel:.4f} > reference noise {noise:.4f} "
+        f"+ {TOL['per_pixel_gap']:.4f}"
+    )
     for tag in ("reference", "prt", "baked"):
         assert (tmp_path / f"prt0_{tag}.exr").is_file()
     assert summary["versions"]["mitsuba"] == "3.9.1"

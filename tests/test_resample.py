@@ -8,17 +8,10 @@ import time
 import numpy as np
 import pytest
 from conftest import grid_plane, icosphere
+from tolerances import RESAMPLE as TOL
 
 from sushi_prt.base.errors import InputError
 from sushi_prt.surface.resample import ResampleReport, closest_points, resample_vertex_data
-
-TOL = {
-    "closest": 1e-12,  # closest-point distance and position against brute force
-    "on_surface": 1e-12,  # query on a vertex, edge or face: distance and position
-    "linear": 1e-10,  # a linear function of position resampled on the same plane
-    "smooth_round_trip": 1e-2,  # round_trip_rms of a smooth function, sphere 5120 -> 1280 faces
-    "seconds": 20.0,  # 50 k triangles, 10 k queries, round trip included
-}
 
 
 def torus(major_sections=48, minor_sections=24):

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import grid_plane, icosphere
+from tolerances import SCENE_AND_BAKE as TOL
 
 import sushi_prt
 from sushi_prt.base.errors import NotSupportedYetError, SceneError
-from sushi_prt.sh.transfer import LUMINANCE_WEIGHTS
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_SCENE = REPO / "scenes" / "default" / "hall.toml"
@@ -124,14 +124,21 @@ def test_albedo_sources_scale_the_transfer():
     result = sushi_prt.bake(scene)
     white = result.transfer("white", 0)
     assert white.shape == (len(v), 1, 4)
-    np.testing.assert_allclose(
-        result.transfer("mono", 1), white * (LUMINANCE_WEIGHTS @ [0.2, 0.4, 0.6]), rtol=1e-6
-    )
+    # a mono opaque set leaves its own ρ out: shading multiplies the RGB albedo in at run time
+    np.testing.assert_allclose(result.transfer("mono", 1), white, rtol=TOL["albedo_scaling"])
+    albedo = result.sets[("mono", 1)].meta["settings"]["albedo"]
+    assert albedo["applied"] == "runtime" and albedo["kind"] == "constant", albedo
+    np.testing.assert_allclose(albedo["rgb"], [0.2, 0.4, 0.6])
     rgb = result.transfer("rgb", 2)
     assert rgb.shape == (len(v), 3, 4)
-    np.testing.assert_allclose(rgb, white * np.array([0.2, 0.4, 0.6])[None, :, None], rtol=1e-6)
-    np.testing.assert_allclose(result.transfer("vc", 3), white * colors[:, :, None], rtol=1e-6)
-    np.testing.assert_allclose(result.transfer("var", 4), white * 0.25, rtol=1e-6)
+    rtol = TOL["albedo_scaling"]
+    np.testing.assert_allclose(rgb, white * np.array([0.2, 0.4, 0.6])[None, :, None], rtol=rtol)
+    np.testing.assert_allclose(result.transfer("vc", 3), white * colors[:, :, None], rtol=rtol)
+    assert result.sets[("rgb", 2)].meta["settings"]["albedo"]["applied"] == "transfer"
+    np.testing.assert_allclose(result.transfer("var", 4), white, rtol=TOL["albedo_scaling"])
+    np.testing.assert_allclose(
+        result.sets[("var", 4)].meta["settings"]["albedo"]["rgb"], [0.25] * 3  # the override
+    )
 
 
 def test_receivers_shadow_each_other_and_blockers_only_cast_shadows():
@@ -189,7 +196,7 @@ def test_relight_writes_meshes_and_preview(tmp_path):
     # an unoccluded white plane under a directional light along its normal reflects its colour
     # (D3DX normalisation), and the indoor and outdoor groups add up
     np.testing.assert_allclose(
-        radiance["plane"].vertex, np.broadcast_to([0.4, 0.4, 0.4], (len(v), 3)), atol=1e-5
+        radiance["plane"].vertex, np.broadcast_to([0.4, 0.4, 0.4], (len(v), 3)), atol=TOL["relight"]
     )
     written = write_outputs(scene, radiance, tmp_path)
     mesh = trimesh.load(tmp_path / "plane.ply", process=False)

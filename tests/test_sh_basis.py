@@ -2,7 +2,8 @@
 
 References are independent: ``scipy.special.sph_harm_y`` for the basis, Gauss–Legendre
 quadrature for orthonormality and projections, ``scipy.integrate.quad`` for the Funk–Hecke
-weights, least-squares re-projection for rotations. All tolerances are in :data:`TOL`.
+weights, least-squares re-projection for rotations. Tolerances: ``SH_BASIS`` in
+``tests/tolerances.py``, with their origins.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 from scipy import integrate, special
 from scipy.spatial import transform as spatial_transform
+from tolerances import SH_BASIS as TOL
 
 from sushi_prt.sh import (
     SH_MAX_ORDER,
@@ -29,25 +31,6 @@ from sushi_prt.sh import (
     zonal_clamped_cosine,
     zonal_rotate,
 )
-
-TOL = {
-    "scipy_float64": 1e-12,  # max abs, eval_basis vs scipy, all orders <= 30
-    "float32_order30": 1e-4,  # max abs, float32 vs float64 eval_basis at order 30 (l = 29)
-    "drjit_float32": 5e-5,  # max abs, Dr.Jit float32 vs numpy float64, orders <= 20
-    "drjit_vs_sh_eval": 2e-6,  # max abs, generic recurrence vs dr.sh_eval (both float32)
-    "orthonormal": 1e-12,  # max abs of Gram - I with exact quadrature
-    "rotation_contract": 1e-11,  # max abs of Y(R d) . (M c) - Y(d) . c, unit-norm c
-    "rotation_orthogonal": 1e-9,  # max abs of M M^T - I at order 30
-    "rotation_compose": 1e-11,  # max abs of M(R1 R2) - M(R1) M(R2)
-    "rotation_reprojection": 1e-9,  # max abs, M c vs least-squares fit of f o R^-1
-    "not_a_rotation_ok": 1e-7,  # perturbation of R that must still be accepted
-    "not_a_rotation_bad": 1e-4,  # perturbation of R that must be rejected
-    "closed_form": 1e-14,  # relative, closed-form constants
-    "funk_hecke_quad": 1e-11,  # abs, A_l vs 2 pi int_0^1 t P_l(t) dt
-    "cosine_projection": 5e-5,  # abs, A_l Y_lm(n) vs 200 x 400 quadrature of max(n.s, 0)
-    "cosine_series_at_pole": 5e-3,  # |sum_l A_l (2l+1)/(4 pi) - 1| at order 30
-}
-
 
 # --------------------------------------------------------------------------------------------
 # Helpers and fixtures

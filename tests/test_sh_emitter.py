@@ -15,20 +15,10 @@ import math
 import drjit as dr
 import numpy as np
 import pytest
+from tolerances import SH_EMITTER as TOL
+from tolerances import sh_sum_float32_bound
 
 from sushi_prt import sh
-
-TOL = {
-    "eval": 2e-6,  # float32 SH kernel vs float64 numpy, relative to max |L|
-    "envmap": 2e-3,  # bilinear interpolation of a 256 x 512 map of an order-3 sky, relative
-    "constant": 1e-6,  # constant sky: radiance k exactly (float32)
-    "mc_sigma": 3.0,  # path-traced estimates: this many standard errors ...
-    "mc_floor": 1e-3,  # ... plus this absolute floor (relative to k = 1)
-    "pdf_integral": 1e-3,  # Gauss–Legendre quadrature of a piecewise-constant pdf
-    "histogram_sigma": 5.0,  # histogram bins vs the pdf's mass, binomial standard errors
-    "weight": 1e-5,  # sample weight vs L / pdf, relative
-    "dering_fraction": 1e-4,  # negative fraction left after dering (grid resolution)
-}
 
 SPP = 1 << 16  # path-traced rays per estimate
 
@@ -108,8 +98,8 @@ def test_eval_matches_numpy(mi, plugin, order):
     d = random_directions(4096)
     got = eval_emitter(mi, emitter, d)
     want = sh.eval_basis(d, order) @ coeffs.T
-    err = np.abs(got - want).max() / np.abs(want).max()
-    assert err < TOL["eval"], f"order {order}: max rel error {err:.3g} (tol {TOL['eval']})"
+    err, bound = np.abs(got - want).max(), sh_sum_float32_bound(coeffs, order)
+    assert err <= bound, f"order {order}: max error {err:.3g} > float32 bound {bound:.3g}"
 
 
 def test_eval_matches_envmap_convention(mi, plugin):
@@ -136,8 +126,8 @@ def test_to_world_rotates_the_sky(mi, plugin):
     emitter = mi.load_dict(plugin.sh_emitter_dict(coeffs, to_world=to_world))
     d = random_directions(1024, seed=5)
     want = sh.eval_basis(d @ r, 4) @ coeffs.T  # rows of d @ r are R^T d = R^-1 d
-    err = np.abs(eval_emitter(mi, emitter, d) - want).max() / np.abs(want).max()
-    assert err < TOL["eval"], f"rotated sky: max rel error {err:.3g}"
+    err, bound = np.abs(eval_emitter(mi, emitter, d) - want).max(), sh_sum_float32_bound(coeffs, 4)
+    assert err <= bound, f"rotated sky: max error {err:.3g} > float32 bound {bound:.3g}"
 
 
 # ---- (2) constant sky ---------------------------------------------------------------------
@@ -164,7 +154,7 @@ def test_path_tracer_sees_band_limited_sky(mi, plugin, normal):
     a_hat = sh.convolution_weights(order)[sh.degrees(order)]
     want = coeffs @ (a_hat * sh.eval_basis(n, order)) / math.pi
     mean, sigma = render_plane(mi, plugin, coeffs, n, seed=7)
-    bound = TOL["mc_sigma"] * sigma + TOL["mc_floor"]
+    bound = TOL["mc_sigma"] * sigma + TOL["mc_floor"] * np.abs(want)
     assert np.all(np.abs(mean - want) < bound), (
         f"n={normal}: path {mean} ± {sigma} vs PRT closed form {want}"
     )
@@ -288,7 +278,8 @@ def test_grey_coefficients_and_scale(mi, plugin):
     d = random_directions(256)
     want = 2.0 * (sh.eval_basis(d, 3) @ grey)
     got = eval_emitter(mi, emitter, d)
-    assert np.abs(got - want[:, None]).max() < TOL["eval"] * np.abs(want).max() * 2
+    err, bound = np.abs(got - want[:, None]).max(), sh_sum_float32_bound(2.0 * grey, 3)
+    assert err <= bound, f"grey sky × 2: max error {err:.3g} > float32 bound {bound:.3g}"
 
 
 def test_sample_ray_power_and_set_scene(mi, plugin):
@@ -306,7 +297,7 @@ def test_sample_ray_power_and_set_scene(mi, plugin):
     )
     w = np.asarray(weight).T.astype(np.float64) / (math.pi * 9.0)
     want = coeffs[:, 0] * math.sqrt(4.0 * math.pi)  # ∫ L dω = c_00 √(4π)
-    bound = TOL["mc_sigma"] * w.std(axis=0) / math.sqrt(n) + TOL["mc_floor"]
+    bound = TOL["mc_sigma"] * w.std(axis=0) / math.sqrt(n) + TOL["mc_floor"] * want
     assert np.all(np.abs(w.mean(axis=0) - want) < bound), f"{w.mean(axis=0)} vs {want}"
     origin = np.asarray(ray.o).T
     assert np.allclose(np.linalg.norm(origin, axis=1).max(), 3.0 * math.sqrt(2.0), rtol=1e-3)

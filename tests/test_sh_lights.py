@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from tolerances import SH_LIGHTS as TOL
 
 from sushi_prt.base.errors import SceneError
 from sushi_prt.base.imageio import write_exr
@@ -21,13 +22,6 @@ from sushi_prt.sh.lights import (
     sum_lights,
 )
 from sushi_prt.sh.projection import project_function
-
-TOL = {
-    "exact": 1e-10,  # closed forms and identities
-    "tiny_cone": 1e-6,  # cone of half-angle 1e-4 vs its a -> 0 limit (O(a^2))
-    "quadrature_step": 2e-3,  # project_function of a discontinuous indicator, n_theta = 400
-    "file": 1e-6,  # through a float32 EXR
-}
 
 AXIS = np.array([0.36, -0.48, 0.8])  # unit: 0.1296 + 0.2304 + 0.64 = 1
 

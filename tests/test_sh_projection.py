@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from tolerances import SH_PROJECTION as TOL
 
 from sushi_prt.base import backend
 from sushi_prt.base.errors import InputError
@@ -30,18 +31,6 @@ from sushi_prt.sh.projection import (
     sample_sphere_quadrature,
     sinc_window,
 )
-
-TOL = {
-    "exact": 1e-10,  # quadrature of band-limited integrands, closed-form sums
-    "clamped_cosine": 1e-5,  # project_function of the (non-band-limited) clamped cosine
-    "latlong_constant": 2e-3,  # non-DC bands of a constant 65x128 map (O(h^2) texel rule)
-    "mitsuba_texel": 1e-5,  # Mitsuba envmap eval at texel directions vs the texel (float32)
-    "latlong_smooth": 2e-3,  # lat-long 64x128 of a low-order function vs its coefficients
-    "mitsuba_projection": 2e-3,  # project_latlong vs quadrature of Mitsuba's own envmap
-    "cubemap_smooth": 1e-3,  # cube map S = 64 of a low-order function vs its coefficients
-    "dering_min": -1e-6,  # reconstruction of the deringed signal, on an independent grid
-    "png_linear": 0.5 / 255 * 1.1,  # 8-bit quantisation, in encoded units (checked encoded)
-}
 
 
 def _close(actual, expected, tol, what):

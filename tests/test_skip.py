@@ -26,7 +26,8 @@ def test_no_bounce_machinery_at_one_bounce(monkeypatch):
     assert ball.sets == {}, "a blocker needs no transfer of its own without bounces"
     ran = []
     real = sushi_prt.baking.passes.run_unit
-    monkeypatch.setattr(sushi_prt.baking.passes, "run_unit", lambda u: ran.append(u.bounce) or real(u))
+    passes = sushi_prt.baking.passes
+    monkeypatch.setattr(passes, "run_unit", lambda u: ran.append(u.bounce) or real(u))
     sushi_prt.bake(scene("Bounces(1)"))
     assert ran and set(ran) == {1}
     ran.clear()

@@ -4,8 +4,9 @@ large ray counts and chunking.
 The default run stays fast (well under a minute); ``@pytest.mark.slow`` versions push the same
 checks further (``pytest -m slow tests/test_stress.py``). Every bake here checks every output
 array with ``np.isfinite``; every degenerate case either takes a documented repair
-(:mod:`sushi_prt.base.mesh`, :mod:`sushi_prt.surface.samples`) or raises an :class:`InputError` naming the
-problem. Tolerances are all in :data:`TOL`; failure messages print both numbers.
+(:mod:`sushi_prt.base.mesh`, :mod:`sushi_prt.surface.samples`) or raises an
+:class:`InputError` naming the problem. Tolerances are in ``tests/tolerances.py`` (``STRESS``,
+with their origins); failure messages print both numbers.
 
 Two defects this suite found are fixed and guarded here: float32 per-lane accumulation drifted
 by 1.6e-4 of the DC coefficient at 2^20 rays per point (now Kahan-compensated), and bounces
@@ -21,23 +22,12 @@ import pytest
 import trimesh
 from conftest import grid_plane, icosphere
 from scipy.spatial import transform as spatial_transform
+from tolerances import STRESS as TOL
 
 import sushi_prt
 from sushi_prt.base.errors import InputError
 from sushi_prt.base.mesh import MeshData, degenerate_faces, vertex_normals
 from sushi_prt.sh import SH_MAX_ORDER, eval_basis, eval_basis_drjit, rotation_matrix
-
-TOL = {
-    "sh_float32_order30": 1e-4,  # max abs, float32 basis (numpy or Dr.Jit) vs float64, order 30
-    "sh_rotate_float32": 2e-6,  # max abs / |c|, float64 M on float32 c vs all float64, order 30
-    "scale_max_abs": 2e-2,  # max abs transfer change between scales (~4 rays of 256 flipped)
-    "scale_mean_abs": 1e-4,  # mean abs transfer change between scales
-    "mirror_direct": 0.0,  # a mirrored copy of the same world geometry gives the same bits
-    "mirror_bounce": 2e-4,  # max abs, bounce part (DC up to 0.028), mirrored vs plain blocker:
-    # reversed winding changes which rays graze triangle edges (measured 5.6e-5)
-    "accumulation_drift": 1e-5,  # max abs error of the kernel's occluded estimate / its DC
-    "graze_dc": 1e-6,  # DC below 0 or above the unoccluded value that still counts as in range
-}
 
 Y00 = 0.5 / np.sqrt(np.pi)  # DC transfer of an unoccluded white point
 HEADER = "PrtReceiver0 SHOrder(3) Rays(64)"
@@ -205,9 +195,8 @@ def test_float64_rotation_on_float32_coefficients(coefficient_dtype):
         # the contract Y(R d) . (M c) = Y(d) . c with float32 coefficients, float64 basis
         lhs = eval_basis(d @ r.T, SH_MAX_ORDER) @ got.astype(np.float64)
         rhs = eval_basis(d, SH_MAX_ORDER) @ c32.astype(np.float64)
-        scale = float(np.abs(eval_basis(d, SH_MAX_ORDER)).max())
-        contract = float(np.abs(lhs - rhs).max()) / scale
-        bound = TOL["sh_rotate_float32"] * SH_MAX_ORDER  # a sum of n² rounding errors
+        contract = float(np.abs(lhs - rhs).max())
+        bound = TOL["sh_rotate_contract"]  # ‖Y‖₂ ‖δ‖₂ with δ the float32 rounding of M c
         assert contract <= bound, (
             f"rotation contract with {np.dtype(coefficient_dtype)} M: {contract:.3g} > {bound:g}"
         )
@@ -339,7 +328,7 @@ def test_all_faces_degenerate(role):
         )
         scene.add_object("flat", mesh=(v + [0, 0.5, 0], f), shader="PrtBlocker0")
         t = _bake_finite(scene).transfer("plane", 0)
-        np.testing.assert_allclose(t[:, 0, 0], Y00, rtol=1e-6)  # nothing to shadow it
+        np.testing.assert_allclose(t[:, 0, 0], Y00, rtol=0, atol=TOL["graze_dc"])  # unshadowed
 
 
 def _scale_change(a: sushi_prt.BakeResult, b: sushi_prt.BakeResult) -> tuple[float, float]:
@@ -427,24 +416,33 @@ def _mirror_scene(mirror_receiver: bool, mirror_blocker: bool, bounces: int = 1)
 
 def test_mirrored_transforms_direct_pass():
     """Negative determinant: normals follow the inverse transpose, so a mirrored copy of the
-    same world geometry gives bit-identical direct transfer, receiver or blocker mirrored."""
+    same world geometry gives the same direct transfer, receiver or blocker mirrored (the same
+    rays; on this machine the same bits), within the estimator's noise (``TOL``)."""
     plain = _bake_finite(_mirror_scene(False, False)).transfer("floor")
     for receiver, blocker in [(True, False), (False, True), (True, True)]:
         got = _bake_finite(_mirror_scene(receiver, blocker)).transfer("floor")
         err = float(np.abs(got - plain).max())
         assert err <= TOL["mirror_direct"], (
-            f"mirrored receiver={receiver} blocker={blocker}: max abs {err:.3g}"
+            f"mirrored receiver={receiver} blocker={blocker}: max abs {err:.3g} "
+            f"> {TOL['mirror_direct']:.3g}"
         )
 
 
 def test_mirrored_blocker_reflects_in_bounces():
+    """A mirrored blocker reflects like the plain one: the bounce parts differ only where
+    rounding flips a grazing ray near the ball, within the bounce estimate's seed-to-seed noise
+    (``TOL``); a blocker that reflected nothing would lose the whole bounce part."""
     direct = _bake_finite(_mirror_scene(False, False, 1)).transfer("floor")
     plain = _bake_finite(_mirror_scene(False, False, 2)).transfer("floor") - direct
     mirrored = _bake_finite(_mirror_scene(False, True, 2)).transfer("floor") - direct
-    assert plain[:, 0, 0].max() > 1e-3, "the bounce part must be visible"
+    assert plain[:, 0, 0].max() > 2 * TOL["mirror_bounce"], (
+        f"the bounce part (DC max {plain[:, 0, 0].max():.3g}) must stand well above the "
+        f"tolerance {TOL['mirror_bounce']:.3g}, or the test tests nothing"
+    )
     err = float(np.abs(mirrored - plain).max())
     assert err <= TOL["mirror_bounce"], (
-        f"bounce part, mirrored vs plain blocker: max abs {err:.3g}; plain DC max "
+        f"bounce part, mirrored vs plain blocker: max abs {err:.3g} > {TOL['mirror_bounce']:.3g}; "
+        f"plain DC max "
         f"{plain[:, 0, 0].max():.3g}, mirrored DC max {mirrored[:, 0, 0].max():.3g}"
     )
 
@@ -484,11 +482,11 @@ def test_texel_targets_with_degenerate_uv_triangles(caplog):
 # --------------------------------------------------------------------------------------------
 
 
-def _drift_case(rays: int, order: int = 3, points=slice(3, 6)):
+def _drift_case(rays: int, order: int = 3, points=slice(3, 6), seed: int = 0):
     """Kernel estimate and a float64 reference over exactly the kernel's rays for a few points
     of an occluded scene: ``(kernel (P, n²), reference (P, n²))``.
 
-    The rays come from the integrator's own ray generator (``_Lanes.ray``), evaluated for many
+    The rays come from the integrator's own ray generator (``ray_lanes``), evaluated for many
     loop iterations per launch with the iteration index as a variable (``packet_rays`` builds
     one kernel per iteration, too slow for 2^20 rays); :func:`test_batched_rays_are_packet_rays`
     checks that both give the same bits.
@@ -496,17 +494,17 @@ def _drift_case(rays: int, order: int = 3, points=slice(3, 6)):
     from sushi_prt.baking.plan import plan_simulation
     from sushi_prt.baking.runner import make_integrator
     from sushi_prt.base.backend import mitsuba
-    from sushi_prt.base.mitsuba_scene import mitsuba_scene as _mitsuba_scene
+    from sushi_prt.base.mitsuba_scene import mitsuba_scene
 
     mi = mitsuba()
     import drjit as dr
 
-    from mitsuba_plugins.prt_transfer import LANES_PER_POINT, _Lanes, _stream_key
+    from mitsuba_plugins.prt_transfer import LANES_PER_POINT
 
     scene, unit = _drift_scene(rays, order)
     plan = plan_simulation(scene, 0)
-    mscene = _mitsuba_scene(plan.shapes)
-    integrator = make_integrator(order, rays, 0)
+    mscene = mitsuba_scene(plan.shapes)
+    integrator = make_integrator(order, rays, seed)
     args = [np.asarray(a)[points] for a in (unit.positions, unit.normals, unit.point_ids)]
     offsets = unit.offsets[points]
     kernel = integrator.occluded_projection(mscene, *args, offsets, stream=unit.stream)
@@ -515,8 +513,7 @@ def _drift_case(rays: int, order: int = 3, points=slice(3, 6)):
     iterations = -(-rays // lanes_per)
     block = max(1, min(iterations, (1 << 20) // (count * lanes_per)))
     tiled = [np.concatenate([a] * block) for a in (*args, offsets)]
-    key = _stream_key(0, unit.stream)
-    lanes = _Lanes(*integrator._lane_inputs(*tiled, key))
+    lanes = integrator.ray_lanes(*tiled, stream=unit.stream)
     relative = dr.arange(mi.UInt32, block * count * lanes_per) // (count * lanes_per)
     point_of_lane = (np.arange(block * count * lanes_per) // lanes_per) % count
     total = np.zeros((count, order * order))
@@ -546,7 +543,7 @@ def _drift_scene(rays: int, order: int):
 
 
 def test_batched_rays_are_packet_rays():
-    """The batched reference reproduces the kernel to float64 summation at 4 096 rays, and at
+    """The batched reference reproduces the kernel to float32 rounding at 4 096 rays, and at
     48 rays it agrees with ``packet_rays`` on every bit of every direction."""
     from sushi_prt.baking.runner import make_integrator
     from sushi_prt.base.backend import mitsuba
@@ -554,21 +551,21 @@ def test_batched_rays_are_packet_rays():
     mi = mitsuba()
     import drjit as dr
 
-    from mitsuba_plugins.prt_transfer import _Lanes, _stream_key
-
     _, unit = _drift_scene(48, 3)
     integrator = make_integrator(3, 48, 0)
     args = (unit.positions[3:6], unit.normals[3:6], unit.point_ids[3:6], unit.offsets[3:6])
     packets = integrator.packet_rays(*args, stream=unit.stream)
     tiled = [np.concatenate([a] * len(packets)) for a in args]
-    lanes = _Lanes(*integrator._lane_inputs(*tiled, _stream_key(0, unit.stream)))
+    lanes = integrator.ray_lanes(*tiled, stream=unit.stream)
     ray, _ = lanes.ray(dr.arange(mi.UInt32, len(packets) * 48) // 48)
     batched = np.asarray(ray.d).reshape(3, len(packets), -1)
     for k, (packet, _) in enumerate(packets):
         np.testing.assert_array_equal(batched[:, k], np.asarray(packet.d))
     kernel, reference = _drift_case(4096)
     err = float(np.abs(kernel - reference).max())
-    assert err <= 1e-7, f"4 096 rays: kernel vs float64 sum {err:.3g}"
+    assert err <= TOL["kernel_vs_float64"], (
+        f"4 096 rays: kernel vs float64 sum {err:.3g} > {TOL['kernel_vs_float64']:.3g}"
+    )
 
 
 def _check_drift(rays: int) -> None:
@@ -584,7 +581,7 @@ def _check_drift(rays: int) -> None:
 
 
 def test_accumulation_does_not_drift_2_18_rays():
-    _check_drift(1 << 18)  # measured: 5.5e-6 of DC at worst
+    _check_drift(1 << 18)  # measured: 1.2e-7-1.8e-7 of DC (seeds 0-3)
 
 
 @pytest.mark.slow

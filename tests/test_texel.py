@@ -1,19 +1,14 @@
-"""Tests of sushi_prt.surface.texel: UV rasterisation, interpolation, dilation, target packing, unwrap."""
+"""Tests of sushi_prt.surface.texel: UV rasterisation, interpolation, dilation, target packing,
+unwrap."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from tolerances import TEXEL as TOL
 
 from sushi_prt.base.errors import InputError
 from sushi_prt.surface import texel
-
-TOL = {
-    "affine": 1e-12,  # interpolated affine attribute vs the exact texel centre
-    "bary_sum": 1e-12,  # |sum(barycentric) - 1|
-    "bary_min": -1e-12,  # smallest allowed barycentric weight
-    "closest": 1e-9,  # conservative sample distance beyond half a texel diagonal (texels)
-}
 
 
 def _unit_square():

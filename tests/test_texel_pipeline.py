@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 from conftest import grid_plane, icosphere
+from tolerances import TEXEL_PIPELINE as TOL
 
 import sushi_prt
 from sushi_prt.base.errors import InputError
@@ -16,8 +17,6 @@ from sushi_prt.base.mesh import MeshData
 from sushi_prt.runtime.export import export, texel_samples_of
 from sushi_prt.sh.transfer import unoccluded_transfer
 from sushi_prt.surface import texel
-
-TOL = {"analytic": 1e-6, "texture": 1e-6}
 
 
 def uv_plane(n=4, size=2.0):
@@ -56,7 +55,8 @@ def test_wrong_target_count_fails_before_any_work():
     assert err.value.field == "TexTargets" and "needs 4" in str(err.value)
 
 
-def test_texels_see_the_shadow_of_a_blocker():
+def shadowed_texel_scene() -> sushi_prt.Scene:
+    """A 32² texel plane with a ball blocker above its centre, 256 rays."""
     scene = sushi_prt.Scene()
     scene.add_object(
         "plane",
@@ -66,7 +66,13 @@ def test_texels_see_the_shadow_of_a_blocker():
     )
     bv, bf = icosphere(2, 0.3, (0.0, 0.4, 0.0))
     scene.add_object("ball", mesh=(bv, bf), shader="PrtBlocker0")
-    ts = sushi_prt.bake(scene).sets[("plane", 0)]
+    return scene
+
+
+def test_texels_see_the_shadow_of_a_blocker():
+    """The texel under the ball is shadowed (measured centre / corner DC 0.456-0.476 at 256 rays,
+    seed std 0.006, seeds 0-7; the test asks < 0.6)."""
+    ts = sushi_prt.bake(shadowed_texel_scene()).sets[("plane", 0)]
     samples = texel_samples_of(ts)
     dc = texel.samples_to_image(ts.transfer[:, 0, :1], samples)[..., 0]
     centre, corner = dc[16, 16], dc[1, 1]
@@ -111,13 +117,13 @@ def test_png_albedo_is_decoded_from_srgb(tmp_path):
     scene.add_object(
         "plane",
         mesh=uv_plane(),
-        shader='PrtReceiver0 SHOrder(1) DiffuseCoef("tBase")',
+        shader='PrtReceiver0 SHOrder(1) Spectral(1) DiffuseCoef("tBase")',  # ρ inside
         base_dir=tmp_path,
     )
     t = sushi_prt.bake(scene).transfer("plane", 0)[:, 0, 0]
     code = np.round(colour.cctf_encoding(0.5, function="sRGB") * 255) / 255
     expected = colour.cctf_decoding(code, function="sRGB") * 0.5 / np.sqrt(np.pi)
-    np.testing.assert_allclose(t, expected, rtol=1e-5)
+    np.testing.assert_allclose(t, expected, rtol=TOL["png_albedo"])
 
 
 def test_world_space_normal_map_tilts_the_texel_normals(tmp_path):
@@ -134,7 +140,8 @@ def test_world_space_normal_map_tilts_the_texel_normals(tmp_path):
     )
     t = sushi_prt.bake(scene).transfer("plane", 0)
     expected = unoccluded_transfer(tilt[None], 3)[0]
-    assert np.abs(t[:, 0, :] - expected).max() < 1e-5
+    err = np.abs(t[:, 0, :] - expected).max()
+    assert err <= TOL["normal_map"], f"tilted texels vs analytic: {err:.3g} > {TOL['normal_map']}"
 
 
 def test_mesh_without_uvs_is_unwrapped_or_refused(caplog):
@@ -160,9 +167,10 @@ def test_simulation_mesh_results_are_resampled_onto_the_runtime_mesh(tmp_path):
     result = sushi_prt.bake(scene)
     manifest = export(scene, result, tmp_path)
     (item,) = manifest["resampled"]
-    assert 0 < item["report"]["round_trip_rms"] < 3e-2  # measured 1.5e-2 for these spheres
+    assert 0 < item["report"]["round_trip_rms"] < TOL["round_trip_rms"], item["report"]
     data = np.load(tmp_path / manifest["vertex"][0]["file"])
     assert data.shape == (len(coarse[0]), 1, 9)
     normals = coarse[0] / np.linalg.norm(coarse[0], axis=1, keepdims=True)
-    assert np.abs(data[:, 0, :] - unoccluded_transfer(normals, 3)).max() < 2e-2
+    err = np.abs(data[:, 0, :] - unoccluded_transfer(normals, 3)).max()
+    assert err < TOL["resampled_vs_analytic"], f"{err:.3g} > {TOL['resampled_vs_analytic']}"
     assert json.loads((tmp_path / "export.json").read_text())["resampled"]

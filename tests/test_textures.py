@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from tolerances import TEXTURES as TOL
 
 from sushi_prt.base.errors import InputError
 from sushi_prt.base.imageio import write_exr, write_png
@@ -19,13 +20,6 @@ from sushi_prt.surface.textures import (
     sample_bilinear,
     sample_nearest,
 )
-
-TOL = {
-    "exact": 0.0,  # texel centres, 1:1 identity
-    "float64": 1e-12,  # closed forms evaluated in float64
-    "float32": 1e-6,  # values that went through float32 storage
-    "unit": 1e-12,  # |n| - 1 of renormalised normals
-}
 
 
 def close(actual, expected, tol, what):

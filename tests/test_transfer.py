@@ -12,19 +12,11 @@ import numpy as np
 import pytest
 from conftest import annulus, grid_plane, icosphere
 from scipy import integrate, special
+from tolerances import TRANSFER as TOL
 
 import sushi_prt
 from sushi_prt import sh
 from sushi_prt.sh.transfer import unoccluded_transfer
-
-TOL = {
-    "analytic": 1e-6,  # float32 storage of exactly computed values
-    "enclosed_dc": 1e-6,  # DC of a fully occluded point: exact by construction
-    "enclosed": 2e-3,  # higher bands of a fully occluded point: QMC error at 1024 rays
-    "cone": 1e-3,  # point under an opening, 4096 rays, vs the closed form (measured 3e-4)
-    "brute_sigma": 5.0,  # brute force vs ours, in brute-force standard errors ...
-    "brute_floor": 2e-3,  # ... plus our own error at 1024 rays
-}
 
 UP_TO_Z = {"rotate_deg": [90, 0, 0]}  # maps the +y plane of grid_plane onto +z
 
@@ -56,7 +48,9 @@ def test_unoccluded_plane_is_the_clamped_cosine_exactly():
     normal = scene.objects["plane"].world_from_object[:3, :3] @ [0.0, 1.0, 0.0]
     expected = quadrature_unoccluded(normal, 6)
     err = np.abs(t[:, 0, :] - expected).max()
-    assert err < 5e-5, f"plane transfer vs quadrature: max error {err:.2e}"
+    assert err <= TOL["quadrature_200x400"], (
+        f"plane transfer vs quadrature: max error {err:.2e} > {TOL['quadrature_200x400']:.1e}"
+    )
     # and to float32 rounding against the closed form Â_l Y_lm(n) / π
     closed = sh.convolution_weights(6)[sh.degrees(6)] * sh.eval_basis(normal, 6) / np.pi
     assert np.abs(t[:, 0, :] - closed).max() < TOL["analytic"]
@@ -86,16 +80,24 @@ def test_convex_object_alone_traces_no_rays(monkeypatch):
     assert np.abs(result.transfer("ball", 0)[:, 0] - expected).max() < TOL["analytic"]
 
 
-def test_point_enclosed_by_a_blocker_has_zero_transfer():
+def enclosed_scene() -> sushi_prt.Scene:
+    """A small patch inside a closed shell: every ray is occluded."""
     scene = sushi_prt.Scene()
     v, f = grid_plane(0.2, 2)
     scene.add_object("patch", mesh=(v, f), shader="PrtReceiver0 SHOrder(4) Rays(1024)")
     bv, bf = icosphere(3, radius=3.0)
     scene.add_object("shell", mesh=(bv, bf), shader="PrtBlocker0")
+    return scene
+
+
+def test_point_enclosed_by_a_blocker_has_zero_transfer():
+    scene = enclosed_scene()
+    v = scene.objects["patch"].mesh.vertices
     result = sushi_prt.bake(scene)
     t = result.transfer("patch", 0)[:, 0, :]
-    assert np.abs(t[:, 0]).max() < TOL["enclosed_dc"], f"DC {np.abs(t[:, 0]).max():.2e}"
-    assert np.abs(t).max() < TOL["enclosed"], f"max |t| {np.abs(t).max():.2e}"
+    dc, worst = np.abs(t[:, 0]).max(), np.abs(t).max()
+    assert dc <= TOL["enclosed_dc"], f"DC {dc:.2e} > {TOL['enclosed_dc']:.1e}"
+    assert worst <= TOL["enclosed"], f"max |t| {worst:.2e} > {TOL['enclosed']:.1e}"
     stats = result.stats("patch", 0)
     assert stats["rays_traced"] == len(v) * 1024
     with pytest.raises(KeyError):
@@ -113,30 +115,39 @@ def cone_transfer(half_angle: float, order: int) -> np.ndarray:
     return out
 
 
-def test_point_under_an_opening_matches_the_closed_form():
-    height, half_angle = 1.0, np.radians(40.0)
+OPENING_HALF_ANGLE = np.radians(40.0)
+
+
+def opening_scene() -> sushi_prt.Scene:
+    """A patch whose centre vertex (index 4) sees the sky through a circular opening of
+    :data:`OPENING_HALF_ANGLE` about its normal +z."""
+    height = 1.0
     scene = sushi_prt.Scene()
     v, f = grid_plane(0.02, 2)  # its centre vertex (index 4) sits on the axis
     scene.add_object(
         "patch", mesh=(v, f), shader="PrtReceiver0 SHOrder(6) Rays(4096)", transform=UP_TO_Z
     )
-    av, af = annulus(height * np.tan(half_angle), 200.0 * height, height, segments=512)
+    av, af = annulus(height * np.tan(OPENING_HALF_ANGLE), 200.0 * height, height, segments=512)
     av = av[:, [0, 2, 1]]  # ring in the plane z = height
     scene.add_object("ceiling", mesh=(av, af), shader="PrtBlocker0")
-    t = sushi_prt.bake(scene).transfer("patch", 0)[4, 0, :]
-    expected = cone_transfer(half_angle, 6)
+    return scene
+
+
+def test_point_under_an_opening_matches_the_closed_form():
+    t = sushi_prt.bake(opening_scene()).transfer("patch", 0)[4, 0, :]
+    expected = cone_transfer(OPENING_HALF_ANGLE, 6)
     err = np.abs(t - expected)
-    assert err.max() < TOL["cone"], (
-        f"max error {err.max():.2e} at coefficient {err.argmax()}: "
+    assert err.max() <= TOL["cone"], (
+        f"max error {err.max():.2e} > {TOL['cone']:.1e} at coefficient {err.argmax()}: "
         f"ours {t[err.argmax()]:.5f} vs closed form {expected[err.argmax()]:.5f}"
     )
 
 
 def brute_force_transfer(mi, shapes, points, normals, order, rays, seed=1):
     """Uniform sphere directions, V(s) from Mitsuba's ray_test, float64: (P, n²) and sigma."""
-    from sushi_prt.base.mitsuba_scene import mitsuba_scene as _mitsuba_scene
+    from sushi_prt.base.mitsuba_scene import mitsuba_scene
 
-    scene = _mitsuba_scene(shapes)
+    scene = mitsuba_scene(shapes)
     rng = np.random.default_rng(seed)
     extent = float(np.ptp(np.concatenate([s.vertices for s in shapes]), axis=0).max())
     means, sigmas = [], []
@@ -156,7 +167,8 @@ def brute_force_transfer(mi, shapes, points, normals, order, rays, seed=1):
     return np.array(means), np.array(sigmas)
 
 
-def test_occluded_scene_matches_brute_force(mi):
+def torus_on_floor_scene() -> sushi_prt.Scene:
+    """A standing torus (self-occluding) just above a floor, both receivers at 1024 rays."""
     import trimesh
 
     scene = sushi_prt.Scene()
@@ -169,6 +181,11 @@ def test_occluded_scene_matches_brute_force(mi):
     )
     v, f = grid_plane(4.0, 8, y=-0.31)
     scene.add_object("floor", mesh=(v, f), shader="PrtReceiver0 SHOrder(3) Rays(1024)")
+    return scene
+
+
+def test_occluded_scene_matches_brute_force(mi):
+    scene = torus_on_floor_scene()
     result = sushi_prt.bake(scene)
     from sushi_prt.baking.plan import plan_simulation
 
@@ -183,11 +200,11 @@ def test_occluded_scene_matches_brute_force(mi):
             mi, plan.shapes, samples.positions[pick], samples.normals[pick], order, rays=65536
         )
         ours = result.transfer(name, 0)[pick, 0, :]
-        bound = TOL["brute_sigma"] * sigma + TOL["brute_floor"]
+        bound = TOL["brute_sigma"] * np.hypot(sigma, TOL["brute_ours_spread"])
         worst = np.unravel_index(np.argmax(np.abs(ours - ref) - bound), ours.shape)
         assert np.all(np.abs(ours - ref) <= bound), (
             f"{name}: vertex {pick[worst[0]]} coefficient {worst[1]}: ours {ours[worst]:.5f} "
-            f"vs brute force {ref[worst]:.5f} ± {sigma[worst]:.5f}"
+            f"vs brute force {ref[worst]:.5f} ± {sigma[worst]:.5f} (bound {bound[worst]:.5f})"
         )
         assert result.stats(name, 0)["rays_traced"] > 0
 
@@ -218,20 +235,21 @@ def test_ray_origins_do_not_self_shadow(mi):
     """Flat and finely tessellated convex surfaces, at tiny and huge scales: no ray hits."""
     from sushi_prt.baking.runner import make_integrator
     from sushi_prt.base.mesh import vertex_normals
-    from sushi_prt.base.mitsuba_scene import Shape
-    from sushi_prt.base.mitsuba_scene import mitsuba_scene as _mitsuba_scene
+    from sushi_prt.base.mitsuba_scene import Shape, mitsuba_scene
 
     integrator = make_integrator(sh_order=2, rays=256, seed=0)
     for scale in (1e-4, 1.0, 1e4):
         for name, (v, f) in {"plane": grid_plane(2.0, 200), "sphere": icosphere(6)}.items():
             v = v * scale
-            scene = _mitsuba_scene((Shape(name, v, f),))
+            scene = mitsuba_scene((Shape(name, v, f),))
             normals = vertex_normals(v, f)
             occluded = integrator.occluded_projection(
                 scene, v, normals, np.arange(len(v), dtype=np.uint32)
             )
             hits = int(np.count_nonzero(np.abs(occluded).sum(axis=1)))
-            assert hits == 0, f"{name} at scale {scale:g}: {hits} of {len(v)} points self-shadowed"
+            assert hits <= TOL["self_shadow_hits"], (
+                f"{name} at scale {scale:g}: {hits} of {len(v)} points self-shadowed"
+            )
 
 
 def torus_scene(header: str):
@@ -275,27 +293,39 @@ def test_orders_beyond_dr_sh_eval_agree_with_lower_orders():
     t10 = sushi_prt.bake(torus_scene("PrtReceiver0 SHOrder(10) Rays(128)")).transfer("torus", 0)
     t12 = sushi_prt.bake(torus_scene("PrtReceiver0 SHOrder(12) Rays(128)")).transfer("torus", 0)
     err = np.abs(t12[..., :100] - t10).max()
-    assert err < 1e-6, f"order 12 vs order 10 leading coefficients: max difference {err:.2e}"
+    assert err <= TOL["orders_beyond"], (
+        f"order 12 vs order 10 leading coefficients: max difference {err:.2e} "
+        f"> {TOL['orders_beyond']:.1e}"
+    )
+
+
+def torus_occluded_projection(rays: int, sampling: str, seed: int = 0) -> np.ndarray:
+    """The integrator's occluded projection ``(P, 9) float64`` at the vertices of the lone
+    torus of :func:`torus_scene`, ``rays`` per point, with the ``sampling`` estimator."""
+    from sushi_prt.baking.plan import plan_simulation
+    from sushi_prt.baking.runner import make_integrator
+    from sushi_prt.base.mitsuba_scene import mitsuba_scene
+
+    plan = plan_simulation(torus_scene("PrtReceiver0 SHOrder(3) Rays(64)"), 0)
+    unit = plan.receivers[0].sets["vertex"].units[0]
+    scene = mitsuba_scene(plan.shapes)
+    args = (scene, unit.positions, unit.normals, unit.point_ids, unit.offsets, unit.stream)
+    integrator = make_integrator(3, rays, seed, sampling)
+    return integrator.occluded_projection(*args).astype(np.float64)
 
 
 def test_uniform_baseline_is_unbiased_and_noisier(mi):
     """The benchmarks' plain Monte Carlo baseline converges to the same transfer; at equal rays
     the lattice + control variate estimator has a much smaller error."""
-    from sushi_prt.baking.plan import plan_simulation
-    from sushi_prt.baking.runner import make_integrator
-    from sushi_prt.base.mitsuba_scene import mitsuba_scene as _mitsuba_scene
-
-    plan = plan_simulation(torus_scene("PrtReceiver0 SHOrder(3) Rays(64)"), 0)
-    unit = plan.receivers[0].sets["vertex"].units[0]
-    scene = _mitsuba_scene(plan.shapes)
-    args = (scene, unit.positions, unit.normals, unit.point_ids, unit.offsets, unit.stream)
-
-    def occluded(rays, sampling):
-        return make_integrator(3, rays, 0, sampling).occluded_projection(*args).astype(np.float64)
-
+    occluded = torus_occluded_projection
     truth = occluded(1 << 16, "lattice")
     far = np.abs(occluded(1 << 16, "uniform") - truth).max()
-    assert far < 1.5e-2, f"uniform baseline at 65536 rays differs by {far:.2e}"
+    assert far <= TOL["uniform_far"], (
+        f"uniform baseline at 65536 rays differs by {far:.2e} > {TOL['uniform_far']:.1e}"
+    )
     ours = np.sqrt(np.mean((occluded(1024, "lattice") - truth) ** 2))
     base = np.sqrt(np.mean((occluded(1024, "uniform") - truth) ** 2))
-    assert ours * 3 < base, f"RMS error at 1024 rays: lattice {ours:.2e}, uniform {base:.2e}"
+    assert base >= TOL["baseline_ratio"] * ours, (
+        f"RMS error at 1024 rays: lattice {ours:.2e}, uniform {base:.2e} (ratio {base / ours:.1f} "
+        f"< {TOL['baseline_ratio']:g})"
+    )

@@ -1,4 +1,5 @@
-"""The volumetric path-traced reference for subsurface scattering (:mod:`sushi_prt.validate.volpath`).
+"""The volumetric path-traced reference for subsurface scattering
+(:mod:`sushi_prt.validate.volpath`).
 
 The medium set-up is checked independently of the dipole by the furnace test: a closed,
 non-absorbing object under a constant sky of radiance 1 sends out radiance 1 at every point in
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 import trimesh
 from conftest import grid_plane
+from tolerances import VOLPATH as TOL
 
 import sushi_prt
 from sushi_prt import sh
@@ -22,23 +24,6 @@ from sushi_prt.config.scene import Camera
 from sushi_prt.sh.transfer import diffuse_transmittance
 from sushi_prt.validate.reference import SHSky, path_traced_image, path_traced_radiance
 from sushi_prt.validate.volpath import dipole_slab_radiance, volpath_image, volpath_radiance
-
-TOL = {
-    # furnace: a path that stays in a non-absorbing medium and its dielectric gives 1 up to
-    # float rounding (split channels); paths that meet a diffuse surface add noise (sigma)
-    "furnace": 1e-3,
-    # Monte Carlo estimates against each other: standard errors of the difference ...
-    "sigma": 4.0,
-    # ... plus an absolute floor for the path tracers' float differences
-    "floor": 2e-3,
-    # dipole vs volumetric path tracing on a thick slab, relative (a model error: a few % to
-    # ~20 % published; dipole / volpath - 1 measured for skin1 here: -7 %, -0.1 %, +7 %)
-    "dipole": 0.30,
-    # quadrature of 2 ∫ F_t μ dμ against the reciprocity identity T(1/η) = T(η) / η²
-    "quadrature": 1e-8,
-    # Egan and Hilgeman's fit of the internal F_dr against the quadrature (its fitting error)
-    "f_dr_fit": 0.01,
-}
 
 WHITE = materials.DipoleMaterial(np.array([2.0, 3.0, 5.0]), np.zeros(3), 1.5)  # σt > 1 per mm
 SKIN = materials.material("skin1")
@@ -180,15 +165,17 @@ def test_extinction_follows_beer_lambert_in_any_length_unit(unit, mm_per_unit, g
 
 
 def test_mitsuba_rejects_rgb_extinction_above_one_hence_the_scale(mi):
+    """Mitsuba's RGB ``sigma_t`` must lie in [0, 1]; volpath therefore passes the extinction
+    as a ``scale`` times an RGB at most 1. Its effect is checked through the public API by
+    :func:`test_extinction_follows_beer_lambert_in_any_length_unit` (σa 1.5 per unit in
+    millimetres, 1500 per unit in metres) and the metres test below (skin1: σt' up to 1490 per
+    metre)."""
     dense = {"type": "rgb", "value": [2.0, 1.0, 0.5]}
     with pytest.raises(RuntimeError, match="range"):
         mi.load_dict({"type": "homogeneous", "sigma_t": dense, "albedo": 0.5})
-    from sushi_prt.validate.volpath import _medium_dict
-
-    medium = _medium_dict(SKIN, 1000.0, None)  # per metre: σt' up to 1490
-    params = mi.traverse(mi.load_dict(medium))
-    assert params["scale"] == pytest.approx(SKIN.sigma_t_prime.max() * 1000.0)
-    assert max(medium["sigma_t"]["value"]) == 1.0
+    unit = {"type": "rgb", "value": [1.0, 0.5, 0.25]}
+    medium = mi.load_dict({"type": "homogeneous", "sigma_t": unit, "albedo": 0.5, "scale": 1490.0})
+    assert mi.traverse(medium)["scale"] == pytest.approx(1490.0)
 
 
 def test_the_same_slab_in_metres_gives_the_same_radiance():

@@ -1,0 +1,434 @@
+"""Every tolerance of the test suite, one line each saying where its number comes from.
+
+A test module takes its table with ``from tolerances import STRESS as TOL`` (one table per
+test module, named after it). A tolerance is one of:
+
+- **noise**: k × a seed-to-seed spread, measured by re-running the test's very estimate with
+  seeds 0–7 (``.venv/bin/python scripts/measure_test_spreads.py``; its output is quoted in the
+  comments). The spread is the sample standard deviation across seeds, per entry (point,
+  channel, SH coefficient), reduced as the comment says: the max over entries where the test
+  compares a max. k = 5 where a test takes the max over many entries (a normal tail beyond 5σ
+  has probability 5.7e-7 per entry, so hundreds of entries stay below 1e-3 together, and the
+  margin absorbs the ~27 % uncertainty of a standard deviation from 8 seeds), k = 4 where it
+  compares a few dozen. Two estimates of the *same* rays on different geometry (a mirrored or
+  rescaled copy) differ only where rounding flips a grazing ray; such a difference is held to
+  k × the estimator's noise at that ray count: a change that a reseed would hide cannot be told
+  from one, and a real defect (lost bounces, self-shadowing) is many times larger (each test
+  says how much).
+- **stderr**: k × the estimator's own standard error, computed in the test from its samples
+  (the path tracers); the script checks the error is that noise: (estimate − truth) / stderr
+  has a standard deviation of about 1 or less over seeds.
+- **bias**: a systematic difference measured against a reference of far lower noise (a
+  discretisation or a model error), stated with its uncertainty; added to the noise terms.
+- **float32** / **float64**: a rounding bound derived from the operation count, with
+  u = 2⁻²⁴ (float32) and 2⁻⁵³ (float64) the unit roundoffs; the comment gives the
+  derivation and what was measured on this machine (rounding differs between CPUs: FMA
+  contraction, Embree's SIMD width).
+- **closed form**: a deterministic float64 comparison (against scipy, a quadrature of stated
+  order, a published table) or a claim's threshold, with its origin.
+
+Spreads measured on a 2-core AMD EPYC (AVX2, FMA), ``llvm_ad_rgb``, Mitsuba 3.9.1, Dr.Jit 1.5.0.
+"""
+
+from __future__ import annotations
+
+import math
+
+U32 = 2.0**-24  # float32 unit roundoff
+U64 = 2.0**-53  # float64 unit roundoff
+Y00 = 0.5 / math.sqrt(math.pi)  # DC transfer of an unoccluded white point; |Y_00|
+
+
+def sh_max_abs(order: int) -> float:
+    """max |Y_lm| over the sphere and l < ``order``: √((2l + 1) / 4π) at l = order − 1 (the
+    addition theorem: Σ_m Y_lm² = (2l + 1) / 4π)."""
+    return math.sqrt((2 * order - 1) / (4.0 * math.pi))
+
+
+def sh_float32_bound(order: int) -> float:
+    """float32 error bound of one SH basis value below ``order``: order² · u · max |Y|. Each
+    Y_lm takes ~l recurrence steps of a few roundings, and the forward recurrences in l carry
+    earlier errors with at most linear growth: ≲ l · l · u · |Y|. Measured (special directions
+    and 100 k random ones): 2.4e-6 at order 30 against this bound's 1.2e-4."""
+    return order * order * U32 * sh_max_abs(order)
+
+
+def sh_sum_float32_bound(coefficients, order: int) -> float:
+    """float32 error bound of a reconstruction Σ_i c_i Y_i(d) (``coefficients (C, order²)``,
+    largest channel): each basis value within :func:`sh_float32_bound`, the n²-term float32
+    sum within n² · u · Σ|c_i Y_i|: 2 · n² · u · max |Y| · Σ|c_i|."""
+    import numpy as np
+
+    c = np.abs(np.asarray(coefficients, dtype=np.float64)).reshape(-1, order**2)
+    return 2.0 * sh_float32_bound(order) * float(c.sum(axis=1).max())
+
+
+# Kernel accumulation (prt_transfer): Σ_k Y_i(s_k) w_k over occluded rays, Kahan-compensated per
+# lane (≤ 2u Σ|terms|), a float32 16-lane block sum (≤ 15u), the division by N (u): 18u of
+# Σ|terms| ≤ N · max|Y| (occluded fraction 1 at worst), on top of each float32 basis value.
+KERNEL_SUM_FLOAT32 = (3**2 + 18) * U32 * sh_max_abs(3)  # order 3, absolute: 1.0e-6
+# The DC Y00 (1 − m/N) of the control variate: the same 18u plus the subtraction: 19u · Y00
+# = 3.2e-7; tolerances use 1e-6 (3× that).
+DC_FLOAT32 = 1e-6
+
+
+# ---------------------------------------------------------------------------------------------
+# tests/test_stress.py
+# ---------------------------------------------------------------------------------------------
+
+STRESS = {
+    # float32: max abs, float32 basis (numpy or Dr.Jit) vs float64 at order 30 (l = 29):
+    # sh_float32_bound(30) = 1.2e-4; measured 2.4e-6 (README)
+    "sh_float32_order30": sh_float32_bound(30),
+    # float32: float32 M (or float64 M) on float32 c vs all float64, order 30, max abs with
+    # ‖c‖ = 1: a band-l row has 2l + 1 entries of an orthogonal M (‖row‖ = 1), so rounding M
+    # to float32 (u) and the float32 dot product (γ_{2l+1}) give ≤ (2l + 2) u = 60u = 3.6e-6
+    # at l = 29 (Cauchy–Schwarz); measured 1.2e-8
+    "sh_rotate_float32": 60 * U32,
+    # float32: max abs of Y(R d)·(M c) − Y(d)·c with those float32 coefficients: ≤ ‖Y‖₂ ‖δ‖₂,
+    # ‖Y‖₂ = n / √(4π) (addition theorem), ‖δ‖₂ ≤ u √(Σ_l (2l+1)(2l+2)²): 6.6e-4 at n = 30;
+    # measured 4.0e-8 (float32 M), 4.8e-15 (float64 M)
+    "sh_rotate_contract": 30 / math.sqrt(4 * math.pi)
+    * math.sqrt(sum((2 * l + 1) * (2 * l + 2) ** 2 for l in range(30)))
+    * U32,
+    # noise (same rays, other scale), k = 5: torus over a floor at 256 rays, max over entries of
+    # the seed std of the transfer 7.25e-3 (seeds 0-7); measured change between scales 1e-4 /
+    # 1e4 and 1: < 1e-16 for every seed. Self-shadowing at a scale changes DC by ~0.1-0.28.
+    "scale_max_abs": 5 * 7.25e-3,
+    # noise, k = 5: the mean over entries of the same seed std, 1.32e-3 (a mean |change| that a
+    # reseed would give); measured change < 2e-19
+    "scale_mean_abs": 5 * 1.32e-3,
+    # noise (same rays, mirrored geometry), k = 5: direct transfer of the mirror scene at 256
+    # rays, max over points and coefficients of the seed std 2.94e-3 (seeds 0-7); measured
+    # mirrored − plain: 0 for every seed and case. A normal that does not follow the inverse
+    # transpose flips a hemisphere: DC off by ~0.28.
+    "mirror_direct": 5 * 2.94e-3,
+    # noise (same rays, mirrored blocker), k = 5: bounce part of the mirror scene, max over
+    # points and coefficients of the seed std 1.62e-3 (seeds 0-7; DC up to 0.028); measured
+    # mirrored − plain 2.1e-4 (seed 0; 5.6e-5 on another CPU), 0-1.3e-3 over seeds 0-7, zero
+    # on average (1.2e-4 ± 2.2e-4): grazing rays near the ball. A blocker that reflects
+    # nothing loses the whole bounce part (0.028): the test requires it above 2× this.
+    "mirror_bounce": 5 * 1.62e-3,
+    # float32: max |kernel − float64 sum of the same rays| / DC: KERNEL_SUM_FLOAT32 / Y00 =
+    # 3.6e-6 (DC = Y00 × occluded fraction, the terms' share ≤ max|Y| / Y00); measured
+    # 1.2e-7-1.8e-7 at 2^18 rays (seeds 0-3); uncompensated float32 drifted 1.6e-4 at 2^20
+    "accumulation_drift": KERNEL_SUM_FLOAT32 / Y00,
+    # float32: the same, absolute, at 4 096 rays: 1.0e-6
+    "kernel_vs_float64": KERNEL_SUM_FLOAT32,
+    # float32: DC below 0, above the unoccluded Y00, or above 0 when every ray is occluded:
+    # DC_FLOAT32 (3× the 19u · Y00 = 3.2e-7 of the control variate's arithmetic)
+    "graze_dc": DC_FLOAT32,
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# tests/test_transfer.py
+# ---------------------------------------------------------------------------------------------
+
+TRANSFER = {
+    # float32: exactly computed values (|t| ≤ 0.5) stored in float32 (u/2 · 0.5) and computed
+    # from float32-rounded normals (u · |∇t| ≤ u): ≤ 2u = 1.2e-7; 1e-6 (8×)
+    "analytic": 1e-6,
+    # closed form: (1/π) ∫ Y max(n·s, 0) by 200 × 400 Gauss–Legendre × midpoint quadrature:
+    # the kink of max(n·s, 0) limits it (as sh_basis "cosine_projection", / π)
+    "quadrature_200x400": 5e-5,
+    # float32: the DC of a point every ray of which is occluded: Y00 (1 − N/N); measured 1.5e-8
+    "enclosed_dc": DC_FLOAT32,
+    # noise, k = 5: bands >= 1 of the fully occluded patch at 1024 rays (true value 0), max over
+    # points and coefficients of the seed std 8.66e-4 (seeds 0-7); measured max |t| 1.1e-3-2.0e-3
+    # per seed (the former 2e-3 was at the edge)
+    "enclosed": 5 * 8.66e-4,
+    # noise, k = 5: the point under a 40° opening at 4096 rays vs the closed form, max over
+    # coefficients of the seed std 2.59e-4 (seeds 0-7); measured max error 2.5e-4-4.8e-4 per
+    # seed; bias of the seed mean 1.4e-4 ± 0.9e-4 (not significant: the 512-gon opening is
+    # smaller than the circle by 1.3e-5 of its area)
+    "cone": 5 * 2.59e-4,
+    # stderr, k = 5: the brute force's own standard error (65 536 uniform rays, in the test) ...
+    "brute_sigma": 5.0,
+    # ... combined with our estimate's seed std at 1024 rays, max over both receivers'
+    # vertices and coefficients 1.60e-3 (seeds 0-7), the same k: k · hypot(σ_brute, this)
+    "brute_ours_spread": 1.60e-3,
+    # float32: order 12 (generic recurrence) vs order 10 (dr.sh_eval) on the same rays: two
+    # float32 evaluations of each basis value, 2 · sh_float32_bound(10) = 1.5e-5; measured
+    # 9e-9-1.5e-8 (seeds 0-2)
+    "orders_beyond": 2 * sh_float32_bound(10),
+    # noise, k = 5: the uniform baseline at 65 536 rays vs the lattice at 65 536 rays, max over
+    # entries of the uniform estimate's seed std 2.39e-3 (seeds 0-7); measured max difference
+    # 4.1e-3-5.8e-3
+    "uniform_far": 5 * 2.39e-3,
+    # noise, k = 5 (a claim's threshold): RMS error of the uniform baseline / the lattice at
+    # 1024 rays, at least this; measured 21.9-24.9 (mean 23.0, seed std 1.13): 23.0 − 5 × 1.13
+    "baseline_ratio": 17.0,
+    # float32: rays from a lifted origin (caller's offset + 2^-15 |x|_inf, ~250 ulps) cannot hit
+    # the flat or convex surface they leave unless Embree's intersection rounding (a few ulps
+    # of the coordinates) exceeded the lift 50-fold: no self-shadowed ray at all
+    "self_shadow_hits": 0,
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# tests/test_bounces.py
+# ---------------------------------------------------------------------------------------------
+
+BOUNCES = {
+    # k on the combined noise of the reference (its standard error, from its samples) and of
+    # the bake: 8 points × 3 channels = 24 comparisons per test, k = 4 (6e-5 per entry)
+    "sigma": 4.0,
+    # noise: the PRT exit radiance's seed std at the tests' floor points, 1024 rays, max over
+    # points, channels and the four cases (Bounces 1, 2, 3; SH sky): 1.87e-3 (seeds 0-7; 1.21e-3
+    # at Bounces(1)). Combined with the reference's standard error in quadrature.
+    "bake_spread": 1.87e-3,
+    # bias: seed mean of PRT − path tracer at 2^20 spp, max over points and channels: 0.8e-3,
+    # 1.6e-3 (4.6 of its standard errors: significant), 1.3e-3, 1.9e-3 (SH sky) for Bounces
+    # 1, 2, 3 and the SH sky: the previous pass interpolated linearly over the triangles, and
+    # lat-long resampling; 1.5 × 1.9e-3. For scale: one bounce adds up to 0.08 (red) here.
+    "bake_bias": 3e-3,
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# tests/test_pixels.py
+# ---------------------------------------------------------------------------------------------
+
+PIXELS = {
+    # The per-pixel relative RMSE must stay within hypot(reference noise, this). Its parts:
+    # noise of the PRT image, the relative RMS over valid pixels of its seed std at 1024 rays:
+    # 1.36e-3, 1.43e-3, 1.42e-3 for Bounces 1-3 (seeds 0-7), k = 4; bias: the excess
+    # sqrt(rmse² − noise²) per seed (PRT noise included) 0-3.5e-3, 0-2.9e-3, 3.5e-3-4.6e-3 for
+    # Bounces 1-3 (seeds 0-7), 1.5 × 4.6e-3: hypot(4 × 1.43e-3, 1.5 × 4.6e-3) = 9.0e-3
+    "bias": math.hypot(4 * 1.43e-3, 1.5 * 4.6e-3),
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# tests/test_report.py
+# ---------------------------------------------------------------------------------------------
+
+REPORT = {
+    # noise, k = 5: per-pixel relative RMSE − the reference's own noise estimate on the small
+    # scene (256 rays, 128 spp × 2; bake and path tracer seeded together): seed std 1.04e-3,
+    # mean 2.5e-4, range −1.2e-3 … 1.8e-3 (seeds 0-7)
+    "per_pixel_gap": 5 * 1.04e-3,
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# tests/test_sh_emitter.py
+# ---------------------------------------------------------------------------------------------
+
+# The sh_emitter kernel's radiance vs numpy's float64 reconstruction is held to
+# sh_sum_float32_bound(coefficients, order) (2 n² u max|Y| Σ|c|: 2.1e-4 of max |L| at order 12
+# for the test's random coefficients); measured 5e-8, 1.7e-7, 5.7e-7, 9.7e-7 of max |L| at
+# orders 1, 3, 8, 12 (the former fixed 2e-6 left 2× margin), 3.0e-7 for the rotated sky.
+SH_EMITTER = {
+    # closed form: bilinear interpolation of a 256 × 512 map of an order-3 sky, relative
+    "envmap": 2e-3,
+    # float32: constant sky of radiance k ≤ 2: c_00 Y_00 in float32, ≤ 2u · k = 2.4e-7
+    "constant": 1e-6,
+    # stderr, k = 4: the path-traced estimates' own standard error (65 536 samples, in the test);
+    # measured (mean − closed form) / stderr over seeds 0-7 and channels: std 0.48-0.55 (plane),
+    # 0.89 (sample_ray), mean −0.49 … 0.31: the stderr is the whole error
+    "mc_sigma": 4.0,
+    # float32, relative to the expected radiance: each sample's weight carries ≤ 10u of
+    # rounding (1.2e-6 of the value at k = 2), averaged in float64; 1e-5
+    "mc_floor": 1e-5,
+    # closed form: 400 × 800 Gauss–Legendre quadrature of a piecewise-constant pdf (its jumps)
+    "pdf_integral": 1e-3,
+    # stderr, k = 5: histogram bins vs the pdf's mass, binomial standard errors (in the test):
+    # 288 bins, 288 × 5.7e-7 = 1.6e-4
+    "histogram_sigma": 5.0,
+    # float32: the sample weight vs L / pdf, relative: a few float32 operations apart (≤ 10u);
+    # 1e-5
+    "weight": 1e-5,
+    # closed form: negative fraction left after dering (its grid's resolution)
+    "dering_fraction": 1e-4,
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# tests/test_volpath.py
+# ---------------------------------------------------------------------------------------------
+
+VOLPATH = {
+    # float32: a path that stays in a non-absorbing medium and its dielectric keeps weight 1 up
+    # to rounding, ≤ 3u per event (≤ 5 000 events: 9e-4); its noise (channel splitting) and that
+    # of paths meeting the diffuse box are in the standard error. Measured (mean − 1) / stderr
+    # over seeds 0-7, points and channels: std 0.73, mean 0.06
+    "furnace": 1e-3,
+    # stderr, k = 4: Monte Carlo estimates against each other or a closed form, in standard
+    # errors of the difference (in the test); measured z std over seeds 0-7: 0.96 (Beer-Lambert),
+    # 1.06, 1.24, 1.01 (volpath vs path: constant, lat-long, SH sky) ...
+    "sigma": 4.0,
+    # ... plus a bias: Beer-Lambert seed means − closed form +1.3e-3 ± 1.6e-3, +1.7e-3 ± 0.8e-3,
+    # +2.4e-3 ± 0.7e-3 (R, G, B; 16 384 spp, seeds 0-7: blue 3.4 standard errors, about 1.1 of
+    # the test's own stderr); volpath − path ≤ 3.2e-3 ± 2.8e-3 (not significant). The largest,
+    # 2.4e-3, plus one of its standard errors
+    "floor": 3e-3,
+    # closed form (a model error): dipole vs volumetric path tracing on a thick slab, relative
+    # (a few % to ~20 % published; dipole / volpath − 1 for skin1 here: −7 %, −0.1 %, +7 %)
+    "dipole": 0.30,
+    # closed form: quadrature of 2 ∫ F_t μ dμ against the reciprocity identity T(1/η) = T(η)/η²
+    "quadrature": 1e-8,
+    # closed form: Egan and Hilgeman's fit of the internal F_dr against the quadrature (its
+    # fitting error)
+    "f_dr_fit": 0.01,
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# tests/test_subsurface.py (no rays: flat and convex receivers alone are analytic points)
+# ---------------------------------------------------------------------------------------------
+
+SUBSURFACE = {
+    # closed form: diffuse_transmittance vs scipy.integrate.quad (float64)
+    "diffuse_transmittance": 1e-9,
+    # closed form: project_function (n_theta = 400) of the Fresnel-weighted clamped cosine vs
+    # the zonal weights: the quadrature's error at the kink
+    "fresnel_projection": 1e-4,
+    # closed form: bake of a flat slab vs R_d,total × the Fresnel-weighted irradiance: the area
+    # kernel's quadrature at 1 mm spacing (1-2 %; tests/test_dipole.py sweeps the spacing)
+    "slab": 0.02,
+    # closed form: a 100 m ketchup sphere vs a diffuse sphere of albedo R_d,total: curvature
+    # ~ℓd / R = 5e-5 and the area kernel in its local limit
+    "local_limit": 0.01,
+    # closed form (a claim's threshold): mean relative change of the lit side between a 10 mm
+    # and a 1 m marble sphere, at least this
+    "scale_visible": 0.05,
+    # float64: sample areas sum to the surface area (relative)
+    "areas": 1e-9,
+    # closed form: texel areas sum to the surface within this (conservative edge texels overlap)
+    "texel_areas": 0.1,
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# Deterministic tables (float64 against closed forms, quadratures and published values)
+# ---------------------------------------------------------------------------------------------
+
+DIPOLE = {
+    "table_rd": 0.01,  # published: Jensen et al. 2001 Fig. 5 lists R_d,total to 2 decimals
+    "integral": 1e-6,  # closed form: ∫ R_d 2πr dr (scipy quad, epsrel 1e-12) vs R_d,total
+    "tail": 1e-6,  # closed form: the tail's closed form vs quadrature (relative to R_d,total)
+    "slab": 0.01,  # closed form: dense flat-slab quadrature vs R_d,total (relative)
+    # closed form: the area kernel on a uniformly lit slab vs the disc's closed form, at any
+    # sample spacing from 0.05 to 30 diffusion lengths (the kernel's quadrature error)
+    "area_kernel_slab": 0.02,
+    "same_sum": 1e-12,  # float64: cut-off sum = exact sum when the cut-off covers the object
+    # closed form: a cut-off sum's relative error vs the exact sum, in units of the share of
+    # R_d,total its cut-off leaves out (tail_reflectance(r) / R_d,total): the lost light is at
+    # most share × R_d,total × E_max per receiver and E_max ≤ 2 E_mean for irradiance uniform
+    # in [0, 1]; measured 0.87-1.03 × the share (skin1, 30 mm sphere, three cut-offs)
+    "cutoff_share_factor": 2.0,
+    "fresnel": 1e-12,  # float64: Fresnel closed forms
+    "f_dr_fit": 2e-3,  # published fit: the F_dr polynomial vs the exact hemispherical average
+}
+
+SH_BASIS = {
+    "scipy_float64": 1e-12,  # float64: max abs, eval_basis vs scipy, all orders <= 30
+    "float32_order30": sh_float32_bound(30),  # float32: numpy float32 vs float64, order 30
+    "drjit_float32": sh_float32_bound(20),  # float32: Dr.Jit vs numpy float64, orders <= 20
+    # float32: generic recurrence vs dr.sh_eval (two float32 evaluations), orders <= 10
+    "drjit_vs_sh_eval": 2 * sh_float32_bound(10),
+    "orthonormal": 1e-12,  # float64: max abs of Gram - I with exact quadrature
+    "rotation_contract": 1e-11,  # float64: max abs of Y(R d) . (M c) - Y(d) . c, unit-norm c
+    "rotation_orthogonal": 1e-9,  # float64: max abs of M M^T - I at order 30
+    "rotation_compose": 1e-11,  # float64: max abs of M(R1 R2) - M(R1) M(R2)
+    "rotation_reprojection": 1e-9,  # float64: M c vs least-squares fit of f o R^-1
+    "not_a_rotation_ok": 1e-7,  # a perturbation of R that must still be accepted
+    "not_a_rotation_bad": 1e-4,  # a perturbation of R that must be rejected
+    "closed_form": 1e-14,  # float64: relative, closed-form constants
+    "funk_hecke_quad": 1e-11,  # closed form: A_l vs 2 pi int_0^1 t P_l(t) dt (scipy quad)
+    "cosine_projection": 5e-5,  # closed form: A_l Y_lm(n) vs 200 x 400 quadrature (the kink)
+    "cosine_series_at_pole": 5e-3,  # closed form: |sum_l A_l (2l+1)/(4 pi) - 1| at order 30
+}
+
+SH_PROJECTION = {
+    "exact": 1e-10,  # float64: quadrature of band-limited integrands, closed-form sums
+    "clamped_cosine": 1e-5,  # closed form: project_function of the (kinked) clamped cosine
+    "latlong_constant": 2e-3,  # closed form: non-DC bands of a constant 65x128 map (O(h²) rule)
+    "mitsuba_texel": 1e-5,  # float32: Mitsuba envmap eval at texel directions vs the texel
+    "latlong_smooth": 2e-3,  # closed form: lat-long 64x128 of a low-order function
+    "mitsuba_projection": 2e-3,  # closed form: project_latlong vs quadrature of Mitsuba's envmap
+    "cubemap_smooth": 1e-3,  # closed form: cube map S = 64 of a low-order function
+    "dering_min": -1e-6,  # closed form: deringed reconstruction on an independent grid
+    "png_linear": 0.5 / 255 * 1.1,  # 8-bit quantisation, in encoded units (checked encoded)
+}
+
+SH_LIGHTS = {
+    "exact": 1e-10,  # float64: closed forms and identities
+    "tiny_cone": 1e-6,  # closed form: cone of half-angle 1e-4 vs its a -> 0 limit (O(a²))
+    "quadrature_step": 2e-3,  # closed form: project_function of an indicator, n_theta = 400
+    "file": 1e-6,  # float32: through a float32 EXR
+}
+
+TEXEL = {
+    "affine": 1e-12,  # float64: interpolated affine attribute vs the exact texel centre
+    "bary_sum": 1e-12,  # float64: |sum(barycentric) - 1|
+    "bary_min": -1e-12,  # float64: smallest allowed barycentric weight
+    "closest": 1e-9,  # float64: conservative sample distance beyond half a texel diagonal
+}
+
+TEXEL_PIPELINE = {
+    # float32 (no rays: unoccluded texels are analytic): transfer stored in float32 (u/2 · 0.5)
+    "analytic": 1e-6,
+    "texture": 1e-6,  # float32: albedo from a float32 EXR times the analytic transfer
+    "png_albedo": 1e-5,  # float32, relative: an sRGB-decoded 8-bit code times the transfer
+    # float32: normals from a float32 EXR normal map (u per component, |∇t| ≤ 1): 1e-5
+    "normal_map": 1e-5,
+    # closed form: round_trip_rms of the fine-to-coarse sphere resampling (measured 1.5e-2)
+    "round_trip_rms": 3e-2,
+    # closed form: resampled analytic transfer vs the coarse mesh's own analytic transfer
+    # (normals of the coarse icosphere differ from the fine one's)
+    "resampled_vs_analytic": 2e-2,
+}
+
+TEXTURES = {
+    "exact": 0.0,  # texel centres, 1:1 identity
+    "float64": 1e-12,  # float64: closed forms evaluated in float64
+    "float32": 1e-6,  # float32: values that went through float32 storage
+    "unit": 1e-12,  # float64: |n| - 1 of renormalised normals
+}
+
+RESAMPLE = {
+    "closest": 1e-12,  # float64: closest-point distance and position against brute force
+    "on_surface": 1e-12,  # float64: query on a vertex, edge or face: distance and position
+    "linear": 1e-10,  # float64: a linear function of position resampled on the same plane
+    "smooth_round_trip": 1e-2,  # closed form: round_trip_rms of a smooth function, 5120 -> 1280
+    # wall time (not a numeric tolerance): 50 k triangles, 10 k queries with the round trip;
+    # measured 0.6 s here, a 30× allowance for slower or loaded machines
+    "seconds": 20.0,
+}
+
+FIT = {
+    "kernel": 1e-12,  # float64: Dr.Jit vs numpy kernel (relative) where ρ >= 0.3 mm
+    "kernel_terms": 1e-14,  # float64: for any ρ, relative to the tails that cancel
+    "kernel_grad": 1e-6,  # float64: AD derivative vs central differences (h² truncation)
+    "scatter_sum": 1e-12,  # float64: build_pairs + render vs dipole.scatter_sum (relative)
+    "render": 1e-12,  # float64: render_dr vs render (relative to the largest pixel)
+    "round_trip": 1e-13,  # float64: coefficients -> (u, v) -> coefficients (relative)
+    "params_dr": 1e-14,  # float64: from_params_dr vs from_params (relative)
+    "gradient": 1e-5,  # float64: loss gradient vs central differences (relative, h = 1e-5)
+    "jacobian": 1e-10,  # float64: forward-mode 2 Jᵀr vs reverse-mode gradient (relative)
+    "recovery": 5e-3,  # closed form: fitted σs', σa vs the truth (relative); the issue asks 2 %
+    "fit_image": 1e-6,  # closed form: fitted image vs target (relative to the largest pixel)
+}
+
+FIT_SCENE = {
+    # closed form: every coefficient within 2 % (the issue's bar); the target is sushi-prt's
+    # own image of the same bake, so the fit recovers it to < 1e-6 (README) whatever the rays
+    "recovery": 0.02,
+}
+
+SCENE_AND_BAKE = {
+    # float32 (no rays: unoccluded planes are analytic): ρ × the white transfer, relative:
+    # two float32 roundings (2u = 1.2e-7); 1e-6
+    "albedo_scaling": 1e-6,
+    # float32: an unoccluded plane's relit radiance vs its colour (values ≤ 0.4, float32
+    # transfer and lighting, 9 terms): 1e-5
+    "relight": 1e-5,
+}
+
+MESH = {
+    "ply_float32": 1e-6,  # float32: PLY stores float32 positions and normals (relative)
+    "repaired_normal": 1e-7,  # float32: transfer of a repaired normal = the face normal's
+}
