@@ -99,17 +99,32 @@ def test_more_bounces_add_light_and_blockers_stay_out_of_the_output():
 
 
 def test_mono_receiver_in_a_spectral_simulation_gets_the_luminance():
-    scene = box_scene(2, rays=256)
-    mono = sushi_prt.Scene()
-    for obj in scene.objects.values():
-        mono.objects[obj.name] = obj
+    """A mono patch beside the red box: the simulation runs in RGB (the floor is spectral), and
+    the patch stores the luminance (D3DX weights) of the RGB transfer that the same patch gets
+    as a Spectral(1) receiver, on the very same rays (its own white albedo is applied at run
+    time, so the two differ only by the channel reduction: float32 rounding)."""
     v, f = grid_plane(1.0, 4, y=0.001)
-    mono.add_object(
-        "patch", mesh=(v + [1.2, 0, 1.2], f), shader="PrtReceiver0 SHOrder(2) Rays(256) Bounces(2)"
+
+    def bake_with_patch(spectral: int) -> sushi_prt.BakeResult:
+        scene = box_scene(2, rays=256)
+        shader = f"PrtReceiver0 SHOrder(2) Rays(256) Bounces(2) Spectral({spectral})"
+        scene.add_object("patch", mesh=(v + [1.2, 0, 1.2], f), shader=shader)
+        return sushi_prt.bake(scene)
+
+    mono, rgb = bake_with_patch(0), bake_with_patch(1)
+    assert mono.transfer("patch", 0).shape == (len(v), 1, 4)
+    assert rgb.transfer("patch", 0).shape == (len(v), 3, 4)
+    assert mono.transfer("floor", 0).shape[1:] == (3, 9)
+    colour = rgb.transfer("patch", 0)
+    # the red box tints the bounced light: the channels differ, so the reduction is visible
+    assert np.abs(colour[:, 0] - colour[:, 2]).max() > 1e-3
+    expected = np.einsum("c,pck->pk", sh.transfer.LUMINANCE_WEIGHTS, colour)
+    got = mono.transfer("patch", 0)[:, 0]
+    err = float(np.abs(got - expected).max())
+    assert err <= TOL["mono_luminance"] * np.abs(expected).max(), (
+        f"mono patch vs luminance of the spectral patch: max abs {err:.3g}, "
+        f"largest coefficient {np.abs(expected).max():.3g}"
     )
-    result = sushi_prt.bake(mono)
-    assert result.transfer("patch", 0).shape == (len(v), 1, 4)
-    assert result.transfer("floor", 0).shape[1:] == (3, 9)
 
 
 @pytest.mark.slow

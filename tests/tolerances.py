@@ -183,6 +183,9 @@ BOUNCES = {
     # 1, 2, 3 and the SH sky: the previous pass interpolated linearly over the triangles, and
     # lat-long resampling; 1.5 × 1.9e-3. For scale: one bounce adds up to 0.08 (red) here.
     "bake_bias": 3e-3,
+    # mono patch vs the luminance of the same patch's RGB transfer on the same rays: the sum of
+    # three float32 channel values weighted in float64 (relative ~3 × 2^-24 = 1.8e-7), × 10
+    "mono_luminance": 2e-6,
 }
 
 
