@@ -9,6 +9,7 @@ import math
 import re
 import textwrap
 
+import drjit as dr
 import numpy as np
 import pytest
 
@@ -89,8 +90,11 @@ def test_sh_emitter_example_runs(mi, plugins):
     namespace: dict = {}
     exec(compile(_example(sh_emitter.ShEmitter), "ShEmitter example", "exec"), namespace)
     sky = namespace["scene"].emitters()[0]
-    up = sky._radiance(mi.Vector3f(0.0, 1.0, 0.0))
-    down = sky._radiance(mi.Vector3f(0.0, -1.0, 0.0))
+    # what a missed ray sees: Emitter.eval with the ray arriving from the direction
+    si = dr.zeros(mi.SurfaceInteraction3f, 2)
+    si.wi = mi.Vector3f([0.0, 0.0], [-1.0, 1.0], [0.0, 0.0])  # from +y, from -y
+    radiance = np.asarray(sky.eval(si))
+    up, down = radiance[:, :1], radiance[:, 1:]
     expected_up = 0.5 / math.sqrt(math.pi) + 0.5 * math.sqrt(3.0 / (4.0 * math.pi))
     expected_down = 0.5 / math.sqrt(math.pi) - 0.5 * math.sqrt(3.0 / (4.0 * math.pi))
     assert abs(up[0][0] - expected_up) < 1e-5, f"{up} vs {expected_up}"
