@@ -55,6 +55,6 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install --quiet -e '.[test]'
   touch "$stamp"
 fi
-.venv/bin/python -c "import sushi_prt.backend as b; b.mitsuba()" \
+.venv/bin/python -c "import sushi_prt.base.backend as b; b.mitsuba()" \
   || fail "sushi-prt is installed but Mitsuba/Dr.Jit cannot start (see the message above)"
 say "ready (.venv)"
