@@ -1,5 +1,5 @@
 # sushi-prt: the README's two commands are `make demo` and `make test`.
-.PHONY: setup demo test test-all bench lint clean
+.PHONY: setup demo test test-all bench lint validate-gltf clean
 
 setup:
 	bash scripts/setup.sh
@@ -17,6 +17,10 @@ test-all: setup
 
 bench: setup
 	.venv/bin/python benchmarks/bake_throughput.py
+
+# The Khronos glTF-Validator's report on the default scene's runtime scene (run `make demo` first).
+validate-gltf: setup
+	node tools/gltf/validate.mjs build/hall/export/scene.glb
 
 lint:
 	.venv/bin/python -m ruff check sushi_prt mitsuba_plugins tests benchmarks scripts

@@ -5,6 +5,10 @@ pedestal and a statue-like knot on it. The meshes are committed; run this script
 them (it is deterministic)::
 
     .venv/bin/python scripts/make_default_scene.py
+
+The scene file ``hall.toml`` and the shaders are written by hand: the three columns of one stone
+are one bake (``column_left_front``) and two instances of it rotated about the vertical, with
+blocker-only stand-ins for their shadows on the floor; the bluish column is its own bake.
 """
 
 from __future__ import annotations

@@ -55,6 +55,19 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install --quiet -e '.[test]'
   touch "$stamp"
 fi
+# The Khronos glTF-Validator (npm package gltf-validator, pinned in tools/gltf/package-lock.json)
+# checks export's scene.glb in the tests; Debian's nodejs and npm when node is missing.
+command -v node >/dev/null && command -v npm >/dev/null || apt_install nodejs npm
+gltf_stamp=tools/gltf/node_modules/.sushi-prt-installed
+if [ ! -f "$gltf_stamp" ] || [ tools/gltf/package-lock.json -nt "$gltf_stamp" ]; then
+  say "installing the glTF validator (npm ci in tools/gltf)"
+  (cd tools/gltf && npm ci --no-audit --no-fund --loglevel=error) \
+    || fail "npm ci in tools/gltf failed (needs the npm registry)"
+  touch "$gltf_stamp"
+fi
+rc=0; node tools/gltf/validate.mjs >/dev/null 2>&1 || rc=$?  # no argument: usage, status 2
+[ "$rc" -eq 2 ] || fail "node cannot run tools/gltf/validate.mjs (node $(node --version 2>&1); ES modules need node >= 14)"
+
 .venv/bin/python -c "import sushi_prt.base.backend as b; b.mitsuba()" \
   || fail "sushi-prt is installed but Mitsuba/Dr.Jit cannot start (see the message above)"
 say "ready (.venv)"

@@ -24,12 +24,14 @@ Python API (each stage a function of its inputs; the command line is a front end
     result = sushi_prt.bake(scene, out="build/hall", seed=0)
     t = result.transfer("floor", index=0)          # (V, C, order**2) float32
     sushi_prt.export(scene, result, "build/hall/export")
+    packed = sushi_prt.cpca(t, clusters=16, weights=16, high_quality=True)  # .reconstruct()
     relit = sushi_prt.relight(scene, result)        # {object: Relit}
     sushi_prt.report(scene, "build/report", result=result)
     summary = sushi_prt.fit(scene, "statue", "build/fit", index=2)  # σs', σa of the SSS statue
 
 :func:`bake` (:mod:`sushi_prt.baking.preprocess`), :func:`export`
-(:mod:`sushi_prt.runtime.export`), :func:`relight` (:mod:`sushi_prt.runtime.relight`),
+(:mod:`sushi_prt.runtime.export`), :func:`cpca` (:mod:`sushi_prt.runtime.cpca`),
+:func:`relight` (:mod:`sushi_prt.runtime.relight`),
 :func:`report` (:func:`sushi_prt.validate.report.make_report`), :func:`fit`
 (:mod:`sushi_prt.fitting.scene`), :class:`Scene` and :class:`Camera`
 (:mod:`sushi_prt.config.scene`).
@@ -53,6 +55,7 @@ _configure_llvm()
 from .baking.preprocess import BakeResult, bake  # noqa: E402
 from .config.scene import Camera, Scene  # noqa: E402
 from .fitting.scene import fit  # noqa: E402
+from .runtime.cpca import cpca  # noqa: E402
 from .runtime.export import export  # noqa: E402
 from .runtime.relight import relight  # noqa: E402
 from .validate.report import make_report as report  # noqa: E402
@@ -70,6 +73,7 @@ __all__ = [
     "SetupError",
     "SushiPrtError",
     "bake",
+    "cpca",
     "export",
     "fit",
     "relight",

@@ -488,10 +488,6 @@ def test_material_index_limit():
 @pytest.mark.parametrize(
     "options, reason",
     [
-        ("HighQualityCPCA(1)", "HighQualityCPCA(1): CPCA"),
-        ("HighQualityCPCA(0)", "HighQualityCPCA(0): CPCA"),
-        ("PCAWeightVectors(7)", "PCAWeightVectors(7): CPCA"),
-        ("PCAClusters(1)", "PCAClusters(1): CPCA"),
         ("BindFrame(3)", "BindFrame(3): posing"),
     ],
 )
@@ -515,6 +511,7 @@ def test_unsupported_features(options, reason):
         "SSS(1) ScatteringCoef(2.19, 2.62, 3.0) AbsorbtionCoef(0.0021, 0.0041, 0.0071)",
         "SSS(1) SSSMaterial(marble)",
         'SSS(1) SSSMaterial("Skin1") Refraction(1.4)',
+        "HighQualityCPCA(1) PCAWeightVectors(7) PCAClusters(1)",  # CPCA: sushi_prt.runtime.cpca
     ],
 )
 def test_supported_materials(options):
@@ -532,10 +529,7 @@ def test_unsupported_blocker_bind_frame():
 
 def test_unsupported_features_report_every_option_and_the_location():
     m = receiver("Bounces(2) PCAClusters(4) BindFrame(1)")
-    assert [r.split(":")[0] for r in unsupported_features(m)] == [
-        "PCAClusters(4)",
-        "BindFrame(1)",
-    ]
+    assert [r.split(":")[0] for r in unsupported_features(m)] == ["BindFrame(1)"]  # CPCA is in
     with pytest.raises(NotSupportedYetError, match=rf"<string>:{HEADER_LINE}: PrtReceiver0"):
         check_supported(m)
 

@@ -435,3 +435,116 @@ MESH = {
     "ply_float32": 1e-6,  # float32: PLY stores float32 positions and normals (relative)
     "repaired_normal": 1e-7,  # float32: transfer of a repaired normal = the face normal's
 }
+
+
+# ---------------------------------------------------------------------------------------------
+# tests/test_instancing.py
+# ---------------------------------------------------------------------------------------------
+
+INSTANCING = {
+    # float64: eval_basis at mirrored/reflected directions vs the mirror parities and the SH
+    # matrix of a reflection, orders 1-11 (every l <= 10), unit directions; measured 8.5e-15
+    # at order 10 for a random reflection (the rotation matrix's own float64 error, ~1e-14)
+    "reflection": 1e-11,
+    # float64: the instance's rotated lighting vs L @ rotation_matrix(Q), and its
+    # reconstruction at d vs L's at Q d (rotation contract, SH_BASIS["rotation_contract"])
+    "rotation": 1e-11,
+    # float32: an instance that is only translated shares its source's transfer bit for bit;
+    # the lighting passes through an identity SH matrix (float64) -> a few float64 ulps of the
+    # float32 products, far under 1e-9
+    "same": 1e-9,
+    # float32: a flat texel plane (analytic transfer, no rays) relit as a rotated/mirrored
+    # instance vs the direct bake of the transformed copy: the analytic transfer of two float32
+    # normals that differ by rounding of the transform (~1e-7 per component), times |L| ~ 3
+    "analytic_copy": 1e-5,
+    # noise: seed-to-seed spread (sample std over seeds 0-7) of the relit radiance of the
+    # direct bake of the transformed copy (torus-like self-shadowing mesh, 640 vertices x 3
+    # channels, SHOrder(4) Rays(256) Spectral(1), sun + coloured hemisphere), per entry, reduced
+    # by RMS over entries / max over entries. Measured (rotated copy / rotoreflected copy):
+    # RMS 5.49e-3 / 5.13e-3, max 2.21e-2 / 2.31e-2. The test compares the instance (source
+    # baked with seed 0) with the copy baked with seed 1: two independent estimates, so the
+    # expected RMS difference is sqrt(2) x the RMS spread; measured 7.7e-3 / 6.9e-3 (1.40x,
+    # 1.35x) and max 4.9e-2 / 6.9e-2 (2.2x, 3.0x the max spread).
+    "spread_rms": 5.5e-3,
+    "spread_max": 2.3e-2,
+    # k for the RMS (a mean over 1 920 entries: its own scatter is a few %; sqrt(2) expected,
+    # k = 2 leaves 40 % margin) and for the max (5, the suite's rule for a max over many
+    # entries). The wrong direction (Q instead of Q^-1) measured RMS 0.18 / 0.29 and ignoring
+    # the rotation 0.11 / 0.21: 10-25x the RMS bound, which the test also checks.
+    "k_rms": 2.0,
+    "k_max": 5.0,
+    # noise: the same spread for the symmetric-pieces test (the mirrored right half of a ring,
+    # 400 vertices x 3 channels, outdoor set with the left half as blocker + indoor set alone,
+    # baked in place, seeds 0-7): RMS 4.95e-3, max 3.19e-2; instance (seed 0) vs in place
+    # (seed 1) measured RMS 7.3e-3 (1.47x), max 8.2e-2 (2.6x); the same k as above
+    "half_spread_rms": 5.0e-3,
+    "half_spread_max": 3.2e-2,
+}
+
+BC3 = {
+    # closed form: 8-bit quantisation with per-channel scale and bias rounds to nearest, so
+    # |error| <= scale / 510; the factor allows float32 rounding of scale and bias
+    "quantize": 1.0 / 510.0 * (1.0 + 1e-5),
+    # closed form (BC3's colour block, in 8-bit codes): 2-bit indices over 4 levels between the
+    # endpoints give half a palette step, block range / 6; the endpoints are RGB 5:6:5, and
+    # etcpak truncates them (its to565 masks the low bits) after an inset of range / 16, so
+    # up to one 5-bit (255 / 31, R and B) or 6-bit (255 / 63, G) step more; + 1 for the
+    # decoder's truncation. Holds for a ramp whose channels rise together (measured: the G
+    # channel of the slope-8 ramp reaches it within 0.05 code)
+    "colour_step": (255.0 / 31.0, 255.0 / 63.0, 255.0 / 31.0),
+    "colour_levels": 6.0,  # divisor of the block range: half of range / 3
+    # closed form (alpha block): 8-bit endpoints and 3-bit indices over 8 levels: half a step,
+    # block range / 14, + 1 for rounding
+    "alpha_levels": 14.0,
+    "rounding": 1.0,
+    # texture2ddecoder truncates interpolated levels, our decode_blocks rounds to nearest (the
+    # D3D format leaves this rounding to the implementation): they differ by at most 1 code
+    "decoders": 1,
+}
+
+GLTF = {
+    # float32: scene.glb stores the light groups' SH signals (float64 in relight) and run-time
+    # albedo colours as float32, one rounding each (u = 2⁻²⁴); the loader sums L·T in float64
+    # from the same float32 transfer, so |Δ| ≤ 2u Σ|L_i t_i|; 4u leaves a factor 2
+    "signal_rounding": 4 * 2.0**-24,
+    "atol": 1e-12,  # float64: sums of exact zeros (unlit channels) may differ by a few ulps
+    "float32": 2.0**-23,  # float32: positions and signals stored once in float32 (relative)
+    # float32: a texture albedo read through TEXCOORD_0 = (u, 1 − v) in float32 moves the
+    # bilinear lookup by ≤ 1e-7 in uv; an 8² checker of contrast 0.8 changes ρ by ≤ 1e-5 of
+    # itself there
+    "texture": 1e-5,
+    # float32: a CPCA set is lit from float32 cluster constants and weights on both sides
+    # (cpca.Compressed.relight); the float32 signal moves each constant by ≤ 1 ulp, and a sum
+    # of 1 + 4 float32 terms ≤ the radiance's magnitude stays within a few ulps: 8 ulp = 1e-6
+    # of the largest radiance
+    "cpca_float32": 1e-6,
+}
+
+CPCA = {
+    # float32: reconstruction with r >= D weights is exact up to rounding: w = B (x − m) is a
+    # D-term float32 dot product (≤ D u relative to |x − m|), x̂ = m + Bᵀ w another (≤ D u), and
+    # the float32-rounded eigenvectors are orthonormal to √D u; 4 D u (relative Frobenius) at
+    # D = 27 is 6.4e-6. Measured 1.1e-7 at D = 27.
+    "exact_per_coefficient": 4 * U32,  # × D
+    # float64-accumulated covariance of float32 data vs numpy's float64 SVD: the residual is
+    # quadratic in a basis error of ~D u, so the rank-r error equals Eckart–Young's optimum to
+    # ~1e-6 relative; measured ≤ 9e-9 (relative, squared error, r = 1, 4, 12). 1e-5.
+    "eckart_young": 1e-5,
+    # float32: compressed relighting (m·M) + Σ_j w_j (b_j·M) vs (m + Σ_j w_j b_j)·M is the same
+    # sum in another order: per sample ≤ (D + r + 2) u Σ_i |M_i| (|m_i| + Σ_j |w_j b_ji|)
+    # (the test computes this bound per sample and channel); "relight_gamma" is the factor
+    # multiplying u × (D + r + 2). Measured ≤ 0.064 of the bound (C = 1 and 3).
+    "relight_gamma": 1.0,
+    # float64: the documented per-texel filtering vs bilinear filtering of the reconstructed
+    # radiance image: the same weights and terms, summed in another order: 1e-12 relative
+    # (measured 0: the same float64 operations).
+    "border_filtering": 1e-12,
+    # closed form: naive bilinear of weights across a cluster border is badly wrong (two
+    # bases, means far apart: measured 0.16 of the largest radiance at the border's midpoint);
+    # asked > 0.05.
+    "border_naive_wrong": 0.05,
+    # float32: relight's vertex radiance of a CPCA set (float32 radiance times a white albedo,
+    # summed into float64) vs Compressed.relight: one or two float32 roundings, 4 u = 2.4e-7
+    # (measured 0: the same products); the raw transfer's radiance differs by 7 % here
+    "relight_shown": 4 * U32,
+}

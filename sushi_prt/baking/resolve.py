@@ -15,7 +15,9 @@ located at the option at fault (file, line, field):
 
 - options parsed but not implemented (:class:`~sushi_prt.base.errors.NotSupportedYetError`);
   options that have no effect log a warning;
-- ``TexTargets`` that do not hold ``SHOrder`` × channels coefficients;
+- ``TexTargets`` that do not hold ``SHOrder`` × channels coefficients (with CPCA, one target
+  per ``PCAWeightVectors``); CPCA options: more weights than coefficients, more clusters than
+  samples, ``PCAClusters`` without ``PCAWeightVectors``;
 - albedo sources, textures, normal maps and UV layouts
   (:func:`sushi_prt.surface.samples.surface_inputs`);
 - subsurface coefficients (:func:`sushi_prt.sss.subsurface.dipole_material`);
@@ -30,13 +32,14 @@ the schema version, :data:`ESTIMATOR_VERSION`, the versions of sushi-prt, Mitsub
 the numpy-side libraries, the seed, the PRT index, the length scale (with an ``SSS(1)``
 receiver), and per member its name, kind, the digest of its mesh (positions, faces, normals,
 colours, UVs) and its world transform; and for a member with sample sets (every receiver, and
-blockers where bounces gather from them) every option's effective value, its sample sets, its
-resolved albedo (the RGB value, or the albedo map's content digest), its normal map (content
-digest and encoding), its texel resolution and UV source, and its medium (σs', σa, η). A bake
-reuses a saved set only when its key is the same, so an edit that can change a number changes
-the key (editing ``float3 cBase`` in the shader changes the albedo value, not the header line),
-and an edit that cannot does not (whitespace, comments, a moved shader file, the ``DiffuseCoef``
-of a blocker no bounce reads).
+blockers where bounces gather from them) every option's effective value (but the CPCA
+options, which only export reads), its sample sets, its resolved albedo (the RGB value, or
+the albedo map's content digest), its normal map (content digest and encoding), its texel
+resolution and UV source, and its medium (σs', σa, η). A bake reuses a saved set only when its
+key is the same, so an edit that can change a number changes the key (editing ``float3 cBase``
+in the shader changes the albedo value, not the header line), and an edit that cannot does not
+(whitespace, comments, a moved shader file, the ``DiffuseCoef`` of a blocker no bounce reads,
+the CPCA options).
 
 Public names: :data:`ESTIMATOR_VERSION`, :class:`ResolvedMember`, :class:`ResolvedSimulation`,
 :func:`resolve_simulation`, :func:`resolve_scene`, :func:`simulation_key`.
@@ -78,6 +81,10 @@ log = logging.getLogger(__name__)
 # ray-origin lifts (sushi_prt/surface), the skipping of rays (sushi_prt/baking/plan.py).
 # Earlier bakes are then simulated again instead of being reused.
 ESTIMATOR_VERSION = 1
+
+# Options only the second pass reads (CPCA compression at export): they change no baked number,
+# so they are not part of the simulation key and editing them reuses the bake.
+_SECOND_PASS_OPTIONS = frozenset({"HighQualityCPCA", "PCAWeightVectors", "PCAClusters"})
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,7 +133,11 @@ class ResolvedMember:
             texels = {"resolution": list(obj.texel_resolution), "uv_source": surface.uv_source}
         return {
             **shape,
-            "options": option_values(self.material),
+            "options": {
+                name: value
+                for name, value in option_values(self.material).items()
+                if name not in _SECOND_PASS_OPTIONS
+            },
             "samples": list(self.kinds),
             "albedo": _albedo_content(surface.albedo),
             "normal_map": _normal_map_content(surface),
@@ -214,7 +225,9 @@ def _check_options(obj: SceneObject, material: PrtMaterial) -> None:
     check_supported(material)
     for note in ignored_options(material):
         log.warning("%s (object %r): %s", material.file, obj.name, note)
-    if material.is_receiver and material.tex_targets:
+    if material.is_receiver:
+        _check_cpca(obj, material)
+    if material.is_receiver and material.tex_targets and material.pca_weight_vectors is None:
         try:
             texel.check_target_count(
                 material.tex_targets, 3 if material.spectral else 1, material.sh_order**2
@@ -227,6 +240,59 @@ def _check_options(obj: SceneObject, material: PrtMaterial) -> None:
                 field="TexTargets",
                 expected=exc.expected,
             ) from exc
+
+
+def _check_cpca(obj: SceneObject, material: PrtMaterial) -> None:
+    """CPCA options (compression in the second pass, :mod:`sushi_prt.runtime.cpca`): on with
+    ``PCAWeightVectors(v)`` (4v weights, at most C·n²), ``PCAClusters`` (default 1) at most the
+    samples (vertices of the mesh the set is exported on, or texels of the texture), and with
+    texel targets one ``TexTargets`` name per weight vector."""
+    v, clusters = material.pca_weight_vectors, material.pca_clusters
+
+    def error(message: str, field: str, expected: str) -> InputError:
+        return InputError(
+            f"object {obj.name!r}: {message}",
+            file=material.file,
+            line=material.line,
+            field=field,
+            expected=expected,
+        )
+
+    if v is None:
+        if clusters is not None:
+            raise error(
+                "PCAClusters needs PCAWeightVectors (the number of four-weight vectors)",
+                "PCAWeightVectors",
+                "PCAWeightVectors(v) beside PCAClusters",
+            )
+        return
+    coefficients = (3 if material.spectral else 1) * material.sh_order**2
+    if 4 * v > coefficients:
+        raise error(
+            f"PCAWeightVectors({v}) gives {4 * v} weights per sample, more than the "
+            f"{coefficients} transfer coefficients",
+            "PCAWeightVectors",
+            f"at most {coefficients // 4}",
+        )
+    if material.tex_targets:
+        width, height = obj.texel_resolution
+        samples, where = width * height, f"the {width}x{height} texels"
+    else:
+        mesh = obj.runtime_mesh if obj.runtime_mesh is not None else obj.mesh
+        samples, where = len(mesh.vertices), f"the {len(mesh.vertices)} vertices"
+    if (clusters or 1) > samples:
+        raise error(
+            f"PCAClusters({clusters}) is more clusters than {where}",
+            "PCAClusters",
+            f"at most {samples}",
+        )
+    if material.tex_targets and len(material.tex_targets) != v:
+        raise error(
+            f"PCAWeightVectors({v}) needs {v} four-channel targets (one per weight vector), "
+            f"TexTargets lists {len(material.tex_targets)}",
+            "TexTargets",
+            f"{v} names",
+        )
 
 
 def _resolve_member(obj: SceneObject, material: PrtMaterial, bounces: int) -> ResolvedMember:

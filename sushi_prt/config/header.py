@@ -58,9 +58,9 @@ Rays               integer >= 1, rays per sample                 1024         ``
 Bounces            integer >= 1 (the direct pass is bounce 1)    1            ``bounces``
 SSS                0 or 1, subsurface scattering                 0            ``sss``
 Spectral           0 or 1, per-channel transfer                  0            ``spectral``
-HighQualityCPCA    0 or 1                                        unset        ``high_quality_cpca``
-PCAWeightVectors   integer >= 1                                  unset        ``pca_weight_vectors``
-PCAClusters        integer >= 1                                  unset        ``pca_clusters``
+HighQualityCPCA    0 or 1, iterative CPCA (Sloan et al. 2003)    unset (0)    ``high_quality_cpca``
+PCAWeightVectors   integer >= 1, 4 weights each; turns CPCA on   unset (off)  ``pca_weight_vectors``
+PCAClusters        integer >= 1                                  unset (1)    ``pca_clusters``
 Dilation           integer >= 0, texels                          unset        ``dilation``
 TexTargets         one or more strings                           () (vertex)  ``tex_targets``
 DiffuseCoef        RGB >= 0, variable, ``VertexColor``, string   (1, 1, 1)    ``diffuse_coef``
@@ -363,9 +363,6 @@ class _Unsupported:
 
 # What the baker parses but does not implement yet. Delete a row when its feature lands.
 _NOT_SUPPORTED_YET: tuple[_Unsupported, ...] = (
-    _Unsupported("HighQualityCPCA", "CPCA compression is not supported yet"),
-    _Unsupported("PCAWeightVectors", "CPCA compression is not supported yet"),
-    _Unsupported("PCAClusters", "CPCA compression is not supported yet"),
     _Unsupported("BindFrame", "posing the model at an animation frame is not supported yet"),
 )
 
@@ -383,8 +380,8 @@ def unsupported_features(material: PrtMaterial) -> list[str]:
 
 
 def ignored_options(material: PrtMaterial) -> list[str]:
-    """Options ``material`` gives that have no effect: SSS-only options with ``SSS(0)``, and
-    ``Dilation`` without ``TexTargets``."""
+    """Options ``material`` gives that have no effect: SSS-only options with ``SSS(0)``,
+    ``Dilation`` without ``TexTargets``, ``HighQualityCPCA`` without ``PCAWeightVectors``."""
     notes = []
     if not material.sss:
         notes += [
@@ -394,6 +391,11 @@ def ignored_options(material: PrtMaterial) -> list[str]:
         ]
     if "Dilation" in material.explicit and not material.tex_targets:
         notes.append(f"{format_option(material, 'Dilation')}: has no effect without TexTargets")
+    if "HighQualityCPCA" in material.explicit and material.pca_weight_vectors is None:
+        notes.append(
+            f"{format_option(material, 'HighQualityCPCA')}: has no effect without "
+            "PCAWeightVectors (CPCA is off)"
+        )
     return notes
 
 

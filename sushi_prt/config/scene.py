@@ -21,6 +21,16 @@ Scene file format (TOML; paths are relative to the scene file)::
     sss_material = "marble"              # SSS(1) receivers: a measured material by name, which
                                          # replaces the header's ScatteringCoef, AbsorptionCoef
                                          # and Refraction (see sushi_prt.base.materials.MATERIALS)
+    bc3 = "alternate"                    # TexTargets also written as BC3 (DXT5) DDS by export:
+                                         # "none" (default) | "all" | "alternate" (every other
+                                         # target of each TexTargets list: 0, 2, 4, ...) |
+                                         # ["tName", ...] (sushi_prt.runtime.bc3)
+
+    [[object]]
+    name = "floor_copy"
+    instance_of = "floor"                # an instance: the named object's mesh, shader and
+    transform = { rotate_deg = [0, 90, 0] } # transfer, drawn with its own transform; only
+                                         # `name` and `transform` may be given with it
 
     [[light_group]]
     name = "outdoor"
@@ -46,12 +56,23 @@ The world is Y-up. ``rotate_deg`` is applied as X, then Y, then Z rotation (degr
 ``scale`` and before ``translate``. Errors are :class:`~sushi_prt.base.errors.SceneError` naming the
 file, the line of the offending key and the field.
 
+An instance (``instance_of``) is baked once, as its source object: it takes part in no
+simulation (it is neither a receiver nor a blocker of any PRT material, so it casts no shadow
+in the bake) and stores no transfer; at run time its lighting is carried into the source's frame
+(:mod:`sushi_prt.runtime.instancing`). Its transform relative to the source,
+``world_from_object(instance) @ inverse(world_from_object(source))``, must be a similarity
+(uniform scale times a rotation or reflection, any translation): a non-uniform scale or a shear
+is an error, as are an unknown source, an instance of an instance (a chain or a cycle), a source
+with no receiver material, and a scale other than 1 on a subsurface (SSS(1)) source. Instances
+are kept in :attr:`Scene.instances`, apart from :attr:`Scene.objects`.
+
 Public names: :class:`Scene`, :class:`SceneObject`, :class:`LightGroup`, :class:`Camera`,
-:func:`transform_matrix`.
+:func:`transform_matrix`, :func:`instance_similarity`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import os
 import re
@@ -70,7 +91,14 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-__all__ = ["Camera", "LightGroup", "Scene", "SceneObject", "transform_matrix"]
+__all__ = [
+    "Camera",
+    "LightGroup",
+    "Scene",
+    "SceneObject",
+    "instance_similarity",
+    "transform_matrix",
+]
 
 _OBJECT_KEYS = (
     "name",
@@ -83,7 +111,13 @@ _OBJECT_KEYS = (
     "unwrap",
     "runtime_mesh",
     "sss_material",
+    "instance_of",
+    "bc3",
 )
+_INSTANCE_KEYS = ("name", "instance_of", "transform")  # the rest is the source's
+INSTANCE_TOLERANCE = 1e-6
+"""How far the relative linear map of an instance, divided by its scale, may be from orthogonal
+(max |A A^T / s^2 - I|), and its scale from 1 on a subsurface source."""
 DEFAULT_TEXEL_RESOLUTION = (256, 256)
 _TRANSFORM_KEYS = ("translate", "rotate_deg", "scale", "matrix")
 _GROUP_KEYS = ("name", "prt_indices", "window", "light")
@@ -108,6 +142,8 @@ class SceneObject:
     unwrap: bool = True
     runtime_mesh: MeshData | None = None  # the second pass resamples results onto it
     sss_material: str | None = None  # overrides the header's subsurface coefficients
+    instance_of: str | None = None  # an instance: the source object whose bake it shares
+    bc3: str | tuple[str, ...] = "none"  # which TexTargets export also writes as BC3 (DDS)
 
 
 @dataclass(frozen=True)
@@ -141,7 +177,8 @@ class Scene:
     def __init__(self, name: str = "scene", mm_per_unit: float = 1.0):
         self.name = name
         self.mm_per_unit = _as_length_scale(mm_per_unit)
-        self.objects: dict[str, SceneObject] = {}
+        self.objects: dict[str, SceneObject] = {}  # simulated objects
+        self.instances: dict[str, SceneObject] = {}  # drawn copies of objects (instance_of)
         self.light_groups: list[LightGroup] = []
         self.camera: Camera | None = None
         self.file: str | None = None
@@ -150,8 +187,8 @@ class Scene:
     def add_object(
         self,
         name: str,
-        mesh: str | os.PathLike | tuple | MeshData,
-        shader: str | os.PathLike | ShaderHeader,
+        mesh: str | os.PathLike | tuple | MeshData | None = None,
+        shader: str | os.PathLike | ShaderHeader | None = None,
         transform: np.ndarray | dict | None = None,
         variables: dict | None = None,
         textures: dict | None = None,
@@ -160,15 +197,44 @@ class Scene:
         unwrap: bool = True,
         runtime_mesh: str | os.PathLike | tuple | MeshData | None = None,
         sss_material: str | None = None,
+        instance_of: str | None = None,
+        bc3: str | list[str] | tuple[str, ...] = "none",
     ) -> SceneObject:
         """Add an object. ``mesh``: a PLY/OBJ path, ``(vertices, faces)`` or :class:`MeshData`;
         ``shader``: a shader path, header text (``"PrtReceiver0 SHOrder(3)"``) or a parsed
         header; ``transform``: a 4x4 world_from_object matrix or a dict as in scene files;
-        ``sss_material``: a measured subsurface material for its SSS(1) receivers."""
+        ``sss_material``: a measured subsurface material for its SSS(1) receivers.
+
+        ``instance_of``: the name of an object already added; the new object is an instance of
+        it (module docstring), kept in :attr:`instances`, and takes only ``transform``: every
+        other argument is the source's, and giving one is an error."""
         if not isinstance(name, str) or not name:
             raise SceneError(f"object name must be a non-empty string, got {name!r}", field="name")
-        if name in self.objects:
+        if name in self.objects or name in self.instances:
             raise SceneError(f"duplicate object name {name!r}", field="name")
+        if instance_of is not None:
+            given = {
+                "mesh": mesh is not None,
+                "shader": shader is not None,
+                "variables": bool(variables),
+                "textures": bool(textures),
+                "texel_resolution": texel_resolution is not None,
+                "unwrap": unwrap is not True,
+                "runtime_mesh": runtime_mesh is not None,
+                "sss_material": sss_material is not None,
+                "bc3": bc3 != "none",
+            }
+            for key, present in given.items():
+                if present:
+                    raise SceneError(
+                        f"object {name!r} is an instance of {instance_of!r} and shares its "
+                        f"{key}: give only name, instance_of and transform",
+                        field=key,
+                    )
+            return self._add_instance(name, instance_of, transform)
+        for key, value in (("mesh", mesh), ("shader", shader)):
+            if value is None:
+                raise SceneError(f"object {name!r} has no {key}", field=key)
         obj = SceneObject(
             name=name,
             mesh=_as_mesh(mesh),
@@ -181,6 +247,7 @@ class Scene:
             unwrap=_as_bool(unwrap, "unwrap"),
             runtime_mesh=None if runtime_mesh is None else _as_mesh(runtime_mesh),
             sss_material=_as_sss_material(sss_material),
+            bc3=_as_bc3_policy(name, bc3),
         )
         for var in obj.variables:
             if var not in obj.shader.variables:
@@ -189,8 +256,56 @@ class Scene:
                     field=f"variables.{var}",
                     suggestion=_nearest(var, obj.shader.variables),
                 )
+        _check_bc3_targets(obj)
         self.objects[name] = obj
         return obj
+
+    def _add_instance(self, name: str, instance_of, transform) -> SceneObject:
+        if not isinstance(instance_of, str) or not instance_of:
+            raise SceneError(
+                f"instance_of must be an object name, got {instance_of!r}", field="instance_of"
+            )
+        if instance_of in self.instances:
+            source = self.instances[instance_of].instance_of
+            raise SceneError(
+                f"object {name!r}: instance_of names {instance_of!r}, which is itself an "
+                f"instance (of {source!r}); instances of instances are not allowed, name the "
+                f"baked object {source!r}",
+                field="instance_of",
+            )
+        if instance_of not in self.objects:
+            raise SceneError(
+                f"object {name!r}: instance_of names {instance_of!r}, which is not an object",
+                field="instance_of",
+                suggestion=_nearest(instance_of, self.objects),
+            )
+        source = self.objects[instance_of]
+        if not source.shader.receivers:
+            raise SceneError(
+                f"object {name!r}: its source {instance_of!r} has no receiver material, so it "
+                "has no transfer to share (instances are not blockers)",
+                field="instance_of",
+            )
+        world = transform_matrix(transform)
+        _, scale = instance_similarity(world, source.world_from_object, name)
+        if any(m.sss for m in source.shader.receivers) and abs(scale - 1.0) > INSTANCE_TOLERANCE:
+            raise SceneError(
+                f"object {name!r}: scale {scale:.6g} relative to its subsurface source "
+                f"{instance_of!r}; subsurface transfer depends on size, so an SSS(1) source's "
+                "instances must keep its scale",
+                field="transform",
+            )
+        obj = dataclasses.replace(
+            source, name=name, world_from_object=world, instance_of=instance_of
+        )
+        self.instances[name] = obj
+        return obj
+
+    def lookup(self, name: str) -> SceneObject:
+        """The object or instance called ``name`` (KeyError if neither)."""
+        if name in self.objects:
+            return self.objects[name]
+        return self.instances[name]
 
     def add_light_group(
         self, name: str, prt_indices, lights, base_dir: str = ".", window: str = "none"
@@ -321,8 +436,13 @@ class _SceneLoader:
         objects = data.get("object", [])
         if not isinstance(objects, list) or not objects:
             raise self.error("a scene needs at least one [[object]] table", key="object")
+        self._check_instance_sources(objects)
+        for i, table in enumerate(objects):  # sources first: an instance may precede its source
+            if not (isinstance(table, dict) and "instance_of" in table):
+                self._add_object(scene, table, i)
         for i, table in enumerate(objects):
-            self._add_object(scene, table, i)
+            if isinstance(table, dict) and "instance_of" in table:
+                self._add_object(scene, table, i)
         for i, table in enumerate(data.get("light_group", [])):
             self._add_group(scene, table, i)
         if "camera" in data:
@@ -332,6 +452,28 @@ class _SceneLoader:
     def _add_object(self, scene: Scene, table: dict, i: int) -> None:
         where = f"[[object]] #{i + 1}"
         self.check_keys(table, _OBJECT_KEYS, where, "object", i)
+        if "instance_of" in table:
+            for key in table:
+                if key not in _INSTANCE_KEYS:
+                    raise self.error(
+                        f"{where} ({table.get('name')!r}) is an instance of "
+                        f"{table['instance_of']!r} and shares its {key}: give only "
+                        + ", ".join(_INSTANCE_KEYS),
+                        key=key,
+                        section="object",
+                        occurrence=i,
+                    )
+            try:
+                if "name" not in table:
+                    raise SceneError(f"{where} has no 'name'", field="instance_of")
+                scene.add_object(
+                    table["name"],
+                    instance_of=table["instance_of"],
+                    transform=table.get("transform"),
+                )
+            except SceneError as exc:
+                raise self.relocate(exc, "object", i) from exc
+            return
         for key in ("name", "mesh", "shader"):
             if key not in table:
                 raise self.error(f"{where} has no {key!r}", key="object", section=None)
@@ -349,11 +491,44 @@ class _SceneLoader:
                 unwrap=table.get("unwrap", True),
                 runtime_mesh=None if runtime is None else self._path(runtime, "runtime_mesh", i),
                 sss_material=table.get("sss_material"),
+                bc3=table.get("bc3", "none"),
             )
         except SceneError as exc:
             if exc.file is not None:
                 raise
             raise self.relocate(exc, "object", i) from exc
+
+    def _check_instance_sources(self, objects: list) -> None:
+        """Chains and cycles of ``instance_of`` across the file's tables, found before any
+        object is built, located at the first instance of one."""
+        source_of = {
+            t.get("name"): t["instance_of"]
+            for t in objects
+            if isinstance(t, dict) and "instance_of" in t and isinstance(t["instance_of"], str)
+        }
+        for i, table in enumerate(objects):
+            if not (isinstance(table, dict) and table.get("name") in source_of):
+                continue
+            path = [table["name"]]
+            while path[-1] in source_of and len(path) <= len(source_of):
+                path.append(source_of[path[-1]])
+                if path[-1] == path[0]:
+                    raise self.error(
+                        f"object {path[0]!r}: instance_of forms a cycle ({' -> '.join(path)}); "
+                        "an instance must name a baked object",
+                        key="instance_of",
+                        section="object",
+                        occurrence=i,
+                    )
+            if len(path) > 2:
+                raise self.error(
+                    f"object {path[0]!r}: instance_of names {path[1]!r}, which is itself an "
+                    f"instance ({' -> '.join(path)}); instances of instances are not allowed, "
+                    f"name the baked object {path[-1]!r}",
+                    key="instance_of",
+                    section="object",
+                    occurrence=i,
+                )
 
     def _path(self, value, key: str, i: int) -> Path:
         if not isinstance(value, str):
@@ -466,6 +641,31 @@ def transform_matrix(transform: np.ndarray | dict | None) -> np.ndarray:
     return matrix
 
 
+def instance_similarity(
+    world_from_instance: np.ndarray, world_from_source: np.ndarray, name: str = "instance"
+) -> tuple[np.ndarray, float]:
+    """``(Q (3, 3), s)`` with ``A = s Q``, ``A`` the linear part of
+    ``world_from_instance @ inverse(world_from_source)``: ``Q`` orthogonal (a rotation, or a
+    reflection when ``det A < 0``) and ``s > 0`` the uniform scale. A :class:`SceneError` naming
+    ``name`` and the field ``transform`` when ``A`` is not a similarity (non-uniform scale,
+    shear) within :data:`INSTANCE_TOLERANCE`."""
+    relative = np.asarray(world_from_instance, float) @ np.linalg.inv(world_from_source)
+    linear = relative[:3, :3]
+    scale = float(abs(np.linalg.det(linear)) ** (1.0 / 3.0))
+    q = linear / scale
+    error = float(np.max(np.abs(q @ q.T - np.eye(3))))
+    if error > INSTANCE_TOLERANCE:
+        stretch = np.linalg.svd(linear, compute_uv=False)
+        raise SceneError(
+            f"object {name!r}: its transform relative to its source is not a rotation or "
+            f"reflection times a uniform scale (singular values "
+            f"{', '.join(f'{v:.6g}' for v in stretch)}: a non-uniform scale or a shear); an "
+            "instance shares the source's transfer, so only uniform scale is allowed",
+            field="transform",
+        )
+    return q, scale
+
+
 def _rot(axis: int, angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     i, j = [(1, 2), (2, 0), (0, 1)][axis]
@@ -542,6 +742,43 @@ def _as_sss_material(value) -> str | None:
             suggestion=_nearest(name, MATERIALS),
         )
     return name
+
+
+BC3_POLICIES = ("none", "all", "alternate")  # or a list of TexTargets names
+
+
+def _as_bc3_policy(name: str, value) -> str | tuple[str, ...]:
+    """An object's ``bc3`` policy: one of :data:`BC3_POLICIES` or a tuple of target names."""
+    if isinstance(value, str) and value in BC3_POLICIES:
+        return value
+    if isinstance(value, (list, tuple)) and all(isinstance(v, str) and v for v in value):
+        if len(set(value)) != len(value):
+            raise SceneError(
+                f"object {name!r}: bc3 names a target twice: {list(value)}", field="bc3"
+            )
+        return tuple(value)
+    raise SceneError(
+        f'object {name!r}: bc3 must be "none", "all", "alternate" or a list of TexTargets '
+        f"names, got {value!r}",
+        field="bc3",
+        expected='"none", "all", "alternate", ["tName", ...]',
+        suggestion=_nearest(value, BC3_POLICIES) if isinstance(value, str) else None,
+    )
+
+
+def _check_bc3_targets(obj: SceneObject) -> None:
+    """Every name in a ``bc3`` list must be one of the object's receivers' ``TexTargets``."""
+    if isinstance(obj.bc3, str):
+        return
+    targets = [t for m in obj.shader.receivers for t in m.tex_targets]
+    for target in obj.bc3:
+        if target not in targets:
+            raise SceneError(
+                f"object {obj.name!r}: bc3 names {target!r}, which is not one of its TexTargets"
+                + (f" ({', '.join(targets)})" if targets else " (it has none)"),
+                field="bc3",
+                suggestion=_nearest(target, targets),
+            )
 
 
 def _as_bool(value, name: str) -> bool:

@@ -12,6 +12,29 @@ reads those results and
 - writes the per-vertex transfer of every vertex-target set as ``<out>/vertex/<object>.prt<i>.npy``
   ``(V, C, n²) float32`` (the runtime mesh's vertices when it has one).
 
+- writes ``<out>/scene.glb``, the runtime scene in glTF 2.0 with the PRT data in the
+  ``SUSHI_prt`` extension (:mod:`sushi_prt.runtime.gltf`; specification in
+  ``docs/extensions/SUSHI_prt/``).
+
+An object's ``bc3`` policy (scene file; :mod:`sushi_prt.runtime.bc3`) also writes the targets it
+chooses as BC3 (DXT5) ``<out>/textures/<name>.dds`` with a ``<name>.dds.json`` sidecar (the EXR
+is written as well); each texel-target entry's ``bc3`` gives the ``policy`` and, per compressed
+target, its file, ``format`` ``"BC3"``, per-channel ``scale`` and ``bias`` (value = code / 255 ·
+scale + bias) and ``error`` (RMS and max abs of the decoded texture against the float transfer
+over the covered texels).
+
+CPCA (a receiver with ``PCAWeightVectors``, :mod:`sushi_prt.runtime.cpca`) replaces the raw
+transfer: a vertex set is written as ``<out>/cpca/<object>.prt<i>.npz`` (the entry has no
+``file``; its ``cpca.file`` names the ``.npz``: ``weights (V, 4v)
+float32``, ``cluster (V,)`` uint8/uint16, ``mean (k, D)``, ``basis (k, 4v, D)`` float32, after
+resampling onto the runtime mesh); a texel set as its ``v`` ``TexTargets`` (target ``j`` holds
+weights ``4j .. 4j + 3`` in R, G, B, A), the cluster map
+``<out>/textures/<object>.prt<i>.cluster.exr`` (one float channel of exact integer ids), both
+dilated together by copying, and the same ``.npz`` (its ``weights`` and ``cluster`` in the
+set's texel order). The entry's ``cpca`` gives
+clusters, weights, the mode and seed, bytes stored against raw float32, the relative RMS error of
+the transfer and, for texels, how the runtime must filter across cluster borders.
+
 ``<out>/export.json`` lists every file written, with the resampling reports. Each entry's
 ``albedo`` says what shading does with the set (:mod:`sushi_prt.runtime.albedo`):
 ``{"applied": "transfer"}`` — ρ is inside the transfer, exit radiance L·T — or
@@ -22,6 +45,10 @@ onto it like the transfer) or
 ``"texture"`` (``file``: ``<out>/albedo/<object>.prt<i>.exr``, the albedo map at its own
 resolution as linear float RGB, to be sampled bilinearly with clamped edges through the ``uv``
 named: ``"mesh"``, the mesh's UVs, or ``"layout"``, the texel targets' layout).
+
+``instances`` lists the scene's instances (``instance_of``), which have no files of their own:
+each uses the files of its source (``instance_of``) with the lighting ``M(Q)^T L``, ``Q`` its
+``rotation`` relative to the source (:func:`sushi_prt.runtime.instancing.instance_entries`).
 
 Public names: :func:`export`, :func:`texel_samples_of`.
 """
@@ -44,7 +71,10 @@ from ..config.scene import Scene
 from ..sh.transfer import ALBEDO_AT_RUNTIME, ALBEDO_IN_TRANSFER
 from ..surface import texel
 from ..surface.resample import resample_vertex_data
+from . import bc3, cpca
 from .albedo import runtime_albedo
+from .gltf import write_scene_glb
+from .instancing import instance_entries
 
 __all__ = ["ALBEDO_CONVENTION", "export", "texel_samples_of"]
 
@@ -86,6 +116,12 @@ def export(scene: Scene, result: BakeResult, out: str | os.PathLike) -> dict:
         obj = scene.objects[name]
         settings = ts.meta["settings"]
         albedo = _export_albedo(scene, ts, out)
+        material = obj.shader.material(index)
+        if ts.layout is not None and cpca.material_options(material) is not None:
+            manifest["texel_targets"].append(
+                {**_export_texel_cpca(ts, material, out), "albedo": albedo}
+            )
+            continue
         if ts.layout is not None:
             samples = texel_samples_of(ts)
             images = texel.pack_channels(ts.transfer, samples)
@@ -96,6 +132,16 @@ def export(scene: Scene, result: BakeResult, out: str | os.PathLike) -> dict:
                 settings["dilation"],
                 coverage=samples.coverage,
             )
+            chosen = bc3.bc3_targets(obj.bc3, settings["tex_targets"])
+            compressed = bc3.export_bc3_targets(
+                out / "textures",
+                settings["tex_targets"],
+                images,
+                chosen,
+                settings["dilation"],
+                samples.coverage,
+                root=out,
+            )
             manifest["texel_targets"].append(
                 {
                     "object": name,
@@ -105,6 +151,7 @@ def export(scene: Scene, result: BakeResult, out: str | os.PathLike) -> dict:
                     "dilation": settings["dilation"],
                     "uv_source": ts.meta.get("uv_source", "mesh"),
                     "albedo": albedo,
+                    "bc3": {"policy": _policy_json(obj.bc3), "targets": compressed},
                 }
             )
             continue
@@ -115,6 +162,22 @@ def export(scene: Scene, result: BakeResult, out: str | os.PathLike) -> dict:
             manifest["resampled"].append(
                 {"object": name, "prt_index": index, "report": report.to_dict()}
             )
+        compressed = cpca.compress_set(transfer, material, seed=ts.meta.get("seed", 0))
+        if compressed is not None:
+            path = compressed.save(out / "cpca" / f"{name}.prt{index}.npz")
+            manifest["vertex"].append(
+                {
+                    "object": name,
+                    "prt_index": index,
+                    "shape": list(transfer.shape),
+                    "cpca": {
+                        **_cpca_entry(compressed, transfer),
+                        "file": str(path.relative_to(out)),
+                    },
+                    "albedo": albedo,
+                }
+            )
+            continue
         path = out / "vertex" / f"{name}.prt{index}.npy"
         data = np.ascontiguousarray(transfer, dtype=np.float32)
         atomic_write(path, lambda tmp, data=data: np.save(open(tmp, "wb"), data))
@@ -127,9 +190,61 @@ def export(scene: Scene, result: BakeResult, out: str | os.PathLike) -> dict:
                 "albedo": albedo,
             }
         )
+    manifest["instances"] = instance_entries(scene)  # no transfer files: the source's
+    manifest["scene"] = str(write_scene_glb(scene, result, out, manifest).relative_to(out))
     text = json.dumps(manifest, indent=2, sort_keys=True)
     atomic_write(out / "export.json", lambda tmp: Path(tmp).write_text(text))
     return manifest
+
+
+def _policy_json(policy) -> str | list[str]:
+    return policy if isinstance(policy, str) else list(policy)
+
+
+def _cpca_entry(compressed: cpca.Compressed, transfer: np.ndarray) -> dict:
+    """The manifest's ``cpca`` entry of a compressed set (module docstring)."""
+    return {
+        "clusters": compressed.clusters,
+        "weights": compressed.n_weights,
+        "high_quality": compressed.high_quality,
+        "seed": compressed.seed,
+        "cluster_dtype": str(compressed.cluster.dtype),
+        "bytes": compressed.nbytes,
+        "raw_bytes": compressed.raw_nbytes,
+        "rms_error": compressed.rms_error(transfer),
+    }
+
+
+def _export_texel_cpca(ts: TransferSet, material, out: Path) -> dict:
+    """Write a compressed texel set: one RGBA target per weight vector, the cluster map (both
+    dilated together), and the ``.npz`` with the cluster tables; returns its manifest entry."""
+    name, index, settings = ts.object, ts.prt_index, ts.meta["settings"]
+    samples = texel_samples_of(ts)
+    compressed = cpca.compress_set(ts.transfer, material, seed=ts.meta.get("seed", 0))
+    images, ids, coverage = cpca.weight_images(compressed, samples.xy, samples.resolution)
+    # dilated as one image, so every gutter texel copies weights and cluster of the same texel
+    stacked, _ = texel.dilate(
+        np.concatenate([*images, ids], axis=2), coverage, settings["dilation"]
+    )
+    images = [stacked[..., 4 * j : 4 * j + 4] for j in range(len(images))]
+    paths = texel.write_targets(out / "textures", settings["tex_targets"], images)
+    cluster_map = out / "textures" / f"{name}.prt{index}.cluster.exr"
+    write_exr(cluster_map, np.ascontiguousarray(stacked[..., -1:]))
+    tables = compressed.save(out / "cpca" / f"{name}.prt{index}.npz")
+    return {
+        "object": name,
+        "prt_index": index,
+        "files": [str(p.relative_to(out)) for p in paths],
+        "resolution": list(samples.resolution),
+        "dilation": settings["dilation"],
+        "uv_source": ts.meta.get("uv_source", "mesh"),
+        "cpca": {
+            **_cpca_entry(compressed, ts.transfer),
+            "file": str(tables.relative_to(out)),
+            "cluster_map": str(cluster_map.relative_to(out)),
+            "filtering": cpca.FILTERING,
+        },
+    }
 
 
 def _export_albedo(scene: Scene, ts: TransferSet, out: Path) -> dict:

@@ -4,7 +4,10 @@ Each light group's lights are projected into SH and summed into one signal per S
 (:mod:`sushi_prt.sh.lights`). An object's exit radiance is the sum, over its receiver materials
 i, of L_g(i) · T_i, where g(i) is the light group that lights PRT index i (the talk's indoor +
 outdoor sum), times the RGB albedo of the sets whose ρ is applied at run time
-(:mod:`sushi_prt.runtime.albedo`). The results are written as PLY meshes with 8-bit sRGB vertex
+(:mod:`sushi_prt.runtime.albedo`). A set whose receiver asks for CPCA (``PCAWeightVectors``) is
+lit from its compressed data (:meth:`sushi_prt.runtime.cpca.Compressed.relight`, compressed as
+export compresses it, on the simulation mesh), so relighting shows what the runtime shows. The
+results are written as PLY meshes with 8-bit sRGB vertex
 colours (and the linear radiance as float properties) and as a preview PNG rendered by Mitsuba
 through the scene's camera, each relit object an emitter of its radiance.
 
@@ -23,17 +26,17 @@ import numpy as np
 
 from ..baking.preprocess import BakeResult
 from ..base.atomic import atomic_write
-from ..base.errors import InputError, SceneError
+from ..base.errors import SceneError
 from ..base.imageio import write_exr, write_png
 from ..base.mesh import transform_points
-from ..config.lights import light_from_dict
 from ..config.scene import Camera, LightGroup, Scene
-from ..sh import lights as sh_lights
-from ..sh import projection as sh_projection
 from ..sh.transfer import exit_factor, exit_radiance
 from ..surface import texel, textures
+from . import cpca
 from .albedo import RuntimeAlbedo, resample_image, runtime_albedo, shade_texel_image
 from .export import texel_samples_of
+from .instancing import check_autonomous, instance_lighting
+from .lighting import index_lighting, light_group_signals  # re-exported: public names here
 
 __all__ = [
     "Relit",
@@ -45,27 +48,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-
-def light_group_signals(group: LightGroup, order: int) -> np.ndarray:
-    """One SH signal ``(3, order**2)``: the sum of the group's lights, windowed as asked."""
-    lights = [light_from_dict(x, order, base_dir=group.base_dir) for x in group.lights]
-    signal = sh_lights.sum_lights(lights, order=order)
-    if group.window == "hann":
-        signal = sh_projection.apply_window(signal, sh_projection.hann_window(order))
-    elif group.window == "dering":
-        signal, cutoff = sh_projection.dering(signal)
-        log.info("light group %r, order %d: deringing cutoff %.3g", group.name, order, cutoff)
-    return signal
-
-
-def index_lighting(scene: Scene, index: int, order: int) -> np.ndarray:
-    """The SH signal ``(3, order**2)`` of the light group that lights PRT material ``index``
-    (a located :class:`~sushi_prt.base.errors.InputError` when none does)."""
-    for group in scene.light_groups:
-        if index in group.prt_indices:
-            return light_group_signals(group, order)
-    raise InputError(f"no light group lights PRT material {index}", file=scene.file)
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,7 +62,9 @@ class Relit:
 
 
 def relight(scene: Scene, result: BakeResult) -> dict[str, Relit]:
-    """Light every receiving object with its light groups (pure blockers get no entry).
+    """Light every receiving object with its light groups (pure blockers get no entry), and
+    every instance: its source's transfer under the lighting carried into the source's frame
+    (:mod:`sushi_prt.runtime.instancing`), an entry under the instance's name.
 
     Each set's exit radiance is L·T, times its RGB albedo where ρ is applied at run time
     (:mod:`sushi_prt.runtime.albedo`; mono opaque sets). Vertex-target sets add it at the
@@ -109,7 +93,9 @@ def relight(scene: Scene, result: BakeResult) -> dict[str, Relit]:
             group_of[index] = group
     cache: dict[tuple[str, int], np.ndarray] = {}
     relit: dict[str, Relit] = {}
-    for obj in scene.objects.values():
+    for instance in scene.instances.values():
+        check_autonomous(scene, instance)
+    for obj in [*scene.objects.values(), *scene.instances.values()]:
         receivers = obj.shader.receivers
         if not receivers:
             continue
@@ -126,10 +112,18 @@ def relight(scene: Scene, result: BakeResult) -> dict[str, Relit]:
             key = (group.name, material.sh_order)
             if key not in cache:
                 cache[key] = light_group_signals(group, material.sh_order)
-            ts = result.sets[(obj.name, material.index)]
+            baked = obj.instance_of or obj.name  # an instance shares its source's transfer
+            ts = result.sets[(baked, material.index)]
             # an SSS receiver's outgoing Fresnel factor, averaged over views (no camera here)
             subsurface = ts.meta["settings"].get("subsurface")
-            radiance = exit_radiance(ts.transfer, cache[key]) * exit_factor(subsurface)
+            signal = cache[key]
+            if obj.instance_of is not None:  # the world's lighting in the source's frame
+                signal = instance_lighting(scene, obj, signal)
+            # a CPCA set is lit from its compressed data, as the runtime lights it
+            packed = cpca.compress_set(ts.transfer, material, seed=ts.meta.get("seed", 0))
+            radiance = (
+                exit_radiance(ts.transfer, signal) if packed is None else packed.relight(signal)
+            ) * exit_factor(subsurface)
             albedo = runtime_albedo(scene, ts)  # None: ρ is inside the transfer
             if ts.layout is None:
                 if albedo is not None:
@@ -222,13 +216,13 @@ def write_outputs(
     out = Path(out)
     written = []
     for name, lit in relit.items():
-        obj = scene.objects[name]
+        obj = scene.lookup(name)
         rgb = lit.vertex
         srgb = np.asarray(colour.cctf_encoding(np.clip(rgb, 0.0, 1.0), function="sRGB"))
         rgba = np.hstack([np.round(srgb * 255), np.full((len(rgb), 1), 255)]).astype(np.uint8)
         mesh = trimesh.Trimesh(
             transform_points(obj.world_from_object, obj.mesh.vertices),
-            obj.mesh.faces,
+            _front_faces(obj, obj.mesh.faces),
             vertex_colors=rgba,
             process=False,
         )
@@ -268,12 +262,13 @@ def render_preview(
     desc = {"type": "scene", "integrator": {"type": "path", "max_depth": 1}}  # emitters only
     desc["sensor"] = sensor_dict(mi, camera, spp)
     for k, (name, lit) in enumerate(relit.items()):
-        obj = scene.objects[name]
+        obj = scene.lookup(name)
         world = transform_points(obj.world_from_object, obj.mesh.vertices)
         if lit.image is None:
             radiance = {"type": "mesh_attribute", "name": "vertex_radiance"}
             emitter = mi.load_dict({"type": "area", "radiance": radiance})
-            mesh = mitsuba_mesh(mi, name, world, obj.mesh.faces, emitter=emitter)
+            faces = _front_faces(obj, obj.mesh.faces)
+            mesh = mitsuba_mesh(mi, name, world, faces, emitter=emitter)
             mesh.add_attribute(
                 "vertex_radiance", 3, mi.Float(lit.vertex.astype(np.float32).ravel())
             )
@@ -286,7 +281,7 @@ def render_preview(
                 mi,
                 name,
                 world[lit.layout["layout_vmap"]],
-                lit.layout["layout_faces"],
+                _front_faces(obj, lit.layout["layout_faces"]),
                 texcoords=uvs,
                 emitter=emitter,
             )
@@ -294,3 +289,11 @@ def render_preview(
     image = np.asarray(mi.render(mi.load_dict(desc)))[..., :3]
     write_png(path, image)
     return image
+
+
+def _front_faces(obj, faces: np.ndarray) -> np.ndarray:
+    """``faces`` with the winding reversed under a mirroring transform (det < 0), so that front
+    faces (and the preview's one-sided emitters) stay in front, as in the bake's world shapes."""
+    if np.linalg.det(obj.world_from_object[:3, :3]) < 0:
+        return faces[:, ::-1]
+    return faces

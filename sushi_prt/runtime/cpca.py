@@ -1,0 +1,518 @@
+"""Compression: clustered principal component analysis (CPCA) of transfer vectors, as D3DX does it.
+
+A sample's whole transfer vector ``x (D,)``, ``D = C * n²`` flattened channel-major
+(``k = c * n² + i``, as :mod:`sushi_prt.surface.texel` packs targets), is approximated by its
+cluster's mean plus a weighted sum of that cluster's principal directions::
+
+    x_p ≈ m_k + Σ_{j < r} w_pj b_kj,   k = cluster[p],  r = 4 · PCAWeightVectors
+
+(Sloan, Hall, Hart, Snyder 2003, "Clustered principal components for precomputed radiance
+transfer"; ``D3DXCreatePRTCompBuffer(Quality, NumClusters, NumPCA)``). The basis rows of a
+cluster are orthonormal and ordered by decreasing variance, so ``w_pj = b_kj · (x_p − m_k)``.
+
+- **Fast** (``HighQualityCPCA(0)``, D3DX's fast mode): k-means (seeded k-means++ start, Lloyd
+  iterations until at most 0.01 % of the samples change cluster or the inertia falls by less
+  than 0.01 %, 50 at most), then PCA of each cluster (eigenvectors of its covariance).
+- **High quality** (``HighQualityCPCA(1)``): Sloan et al.'s iterative CPCA, started from the
+  fast result: reassign every sample to the cluster whose affine subspace (mean + r directions)
+  reconstructs it with the least squared error, redo each cluster's PCA, until the total error
+  stops falling (relative decrease below ``1e-3``) or after 30 rounds. Each round cannot raise
+  the error (PCA is optimal for a fixed assignment, the reassignment for fixed bases), and the
+  best state seen is kept, so high quality is never worse than fast. The reassignment's
+  distances are float32 (``|x|² − 2x·m + |m|² − |B(x − m)|²``), so where the fast result is
+  already within ~5e-4 relative RMS they are rounding noise and high quality returns it.
+
+Both are deterministic for a seed (numpy's ``default_rng(seed)`` draws the k-means++ start from
+a subsample of at most 65 536 samples). Arithmetic is blocked float32 matrix products with float64
+accumulation of the sums (means, covariances, errors); no Python loop runs over samples.
+
+Run time (D3DX's): exit radiance is linear in the transfer, ``R_p = x_p · M`` with ``M (D, 3)``
+the lighting matrix (:func:`lighting_matrix`, the same product as
+:func:`sushi_prt.sh.transfer.exit_radiance`), so ``R_p = (m_k · M) + Σ_j w_pj (b_kj · M)``: per
+cluster ``r + 1`` RGB constants once per lighting (:meth:`Compressed.cluster_constants`), then an
+``r``-term dot product per sample (:meth:`Compressed.relight`) — the transfer is never
+decompressed.
+
+Storage (:meth:`Compressed.save`, an ``.npz``): ``weights (N, r) float32``, ``cluster (N,)``
+``uint8`` (k ≤ 256) or ``uint16`` (k ≤ 65 536), ``mean (k, D) float32``, ``basis (k, r, D)
+float32``, ``shape`` (the transfer's per-sample shape, e.g. ``[C, n²]``). :attr:`Compressed.nbytes`
+counts exactly these arrays.
+
+Per texel (:func:`weight_images`, :func:`sample_bilinear`): weight ``j`` goes to target
+``j // 4``, channel ``"RGBA"[j % 4]`` (the talk: one four-channel texture per weight vector), and
+the cluster ids to a one-channel map; dilation copies weights and cluster id of the same chart
+texel together. Bilinear filtering of the *weights* is wrong where texels of different clusters
+meet (the weights of different bases would be mixed), so the runtime fetches the four nearest
+texels unfiltered, reconstructs each texel's radiance with its own cluster's constants and then
+blends the four radiances with the bilinear weights. That equals bilinear filtering of the
+decompressed radiance image exactly, inside a cluster and across its border.
+
+Public names: :func:`cpca`, :class:`Compressed`, :func:`load`, :func:`material_options`,
+:func:`compress_set`, :func:`lighting_matrix`, :func:`weight_images`, :func:`sample_bilinear`,
+:data:`MAX_CLUSTERS`, :data:`FILTERING` (the runtime's filtering rule, as export.json states it).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike, NDArray
+
+from ..base.atomic import atomic_write
+from ..base.errors import InputError
+from ..config.header import PrtMaterial
+
+__all__ = [
+    "FILTERING",
+    "MAX_CLUSTERS",
+    "Compressed",
+    "compress_set",
+    "cpca",
+    "lighting_matrix",
+    "load",
+    "material_options",
+    "sample_bilinear",
+    "weight_images",
+]
+
+log = logging.getLogger(__name__)
+
+MAX_CLUSTERS = 65536  # cluster ids are stored as uint16
+FILTERING = (
+    "per-texel reconstruction before filtering: fetch the 4 nearest texels unfiltered (weights "
+    "and cluster id), shade each with its own cluster's constants (R = c_k0 + sum_j w_j c_kj), "
+    "then blend the 4 radiances bilinearly; never filter the weights across cluster borders"
+)
+_BLOCK = 1 << 16  # rows per blocked matrix product (28 MB of float32 at D = 108)
+_INIT_SAMPLES = 1 << 16  # k-means++ draws its start from at most this many samples
+_KMEANS_ROUNDS = 50  # Lloyd iterations at most
+_KMEANS_MOVED = 1e-4  # Lloyd stops when at most this fraction of the samples changes cluster
+_KMEANS_TOLERANCE = 1e-4  # ... or when the inertia falls by less than this fraction
+_HQ_ROUNDS = 30  # iterative CPCA rounds at most
+_HQ_TOLERANCE = 1e-3  # stop when the total error falls by less than this fraction
+
+
+@dataclass(frozen=True, eq=False)
+class Compressed:
+    """A CPCA-compressed transfer set (module docstring for the layout).
+
+    ``mean (k, D) float32``, ``basis (k, r, D) float32`` (orthonormal rows per cluster),
+    ``cluster (N,)`` uint8/uint16, ``weights (N, r) float32``; ``shape`` is the per-sample shape
+    of the input (``(C, n²)`` or ``(D,)``); ``high_quality`` and ``seed`` record how it was made.
+    """
+
+    mean: NDArray[np.float32]
+    basis: NDArray[np.float32]
+    cluster: NDArray[np.unsignedinteger]
+    weights: NDArray[np.float32]
+    shape: tuple[int, ...]
+    high_quality: bool = False
+    seed: int = 0
+
+    @property
+    def clusters(self) -> int:
+        return int(self.mean.shape[0])
+
+    @property
+    def n_weights(self) -> int:
+        return int(self.basis.shape[1])
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes stored: per-sample weights and cluster ids plus the cluster tables."""
+        return sum(a.nbytes for a in (self.weights, self.cluster, self.mean, self.basis))
+
+    @property
+    def raw_nbytes(self) -> int:
+        """Bytes of the uncompressed transfer as float32."""
+        return 4 * len(self.weights) * self.mean.shape[1]
+
+    def reconstruct(self) -> NDArray[np.float32]:
+        """The decompressed transfer, ``(N, *shape) float32``: ``m_k + Σ_j w_j b_kj``."""
+        n, d = len(self.weights), self.mean.shape[1]
+        out = np.empty((n, d), dtype=np.float32)
+        for k, rows in _members(self.cluster, self.clusters):
+            out[rows] = self.weights[rows] @ self.basis[k] + self.mean[k]
+        return out.reshape(n, *self.shape)
+
+    def cluster_constants(self, lighting: ArrayLike) -> NDArray[np.float32]:
+        """Per cluster the run time's constants under ``lighting (3, m²)`` (m ≥ n):
+        ``(k, 1 + r, 3) float32``, row 0 ``m_k · M``, row ``1 + j`` ``b_kj · M``."""
+        matrix = lighting_matrix(lighting, self.shape)
+        constants = np.concatenate([self.mean[:, None, :], self.basis], axis=1) @ matrix
+        return constants.astype(np.float32)
+
+    def relight(self, lighting: ArrayLike) -> NDArray[np.float32]:
+        """Exit radiance ``(N, 3) float32`` from the compressed data (no decompression):
+        ``R_p = c_k0 + Σ_j w_pj c_k,1+j`` with :meth:`cluster_constants` ``c``."""
+        constants = self.cluster_constants(lighting)
+        out = np.empty((len(self.weights), 3), dtype=np.float32)
+        for k, rows in _members(self.cluster, self.clusters):
+            out[rows] = self.weights[rows] @ constants[k, 1:] + constants[k, 0]
+        return out
+
+    def rms_error(self, transfer: ArrayLike) -> float:
+        """Relative RMS error of the reconstruction against ``transfer`` (the input):
+        ``‖x̂ − x‖_F / ‖x‖_F``."""
+        x = np.asarray(transfer, dtype=np.float32).reshape(len(self.weights), -1)
+        err = _residual_sum(x, self.mean, self.basis, self.cluster)
+        total = float(np.einsum("nd,nd->", x, x, dtype=np.float64))
+        return float(np.sqrt(err / total)) if total > 0 else float(np.sqrt(err))
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the ``.npz`` of the module docstring, atomically; returns the path."""
+        path = Path(path)
+        arrays = {
+            "weights": self.weights,
+            "cluster": self.cluster,
+            "mean": self.mean,
+            "basis": self.basis,
+            "shape": np.asarray(self.shape, dtype=np.int64),
+            "high_quality": np.asarray(self.high_quality),
+            "seed": np.asarray(self.seed, dtype=np.int64),
+        }
+        atomic_write(path, lambda tmp: np.savez(open(tmp, "wb"), **arrays))
+        return path
+
+
+def load(path: str | os.PathLike) -> Compressed:
+    """Read a :class:`Compressed` written by :meth:`Compressed.save`."""
+    with np.load(path) as data:
+        return Compressed(
+            mean=data["mean"],
+            basis=data["basis"],
+            cluster=data["cluster"],
+            weights=data["weights"],
+            shape=tuple(int(v) for v in data["shape"]),
+            high_quality=bool(data["high_quality"]),
+            seed=int(data["seed"]),
+        )
+
+
+def cpca(
+    transfer: ArrayLike,
+    clusters: int = 1,
+    weights: int = 4,
+    high_quality: bool = False,
+    seed: int = 0,
+) -> Compressed:
+    """Compress ``transfer`` (``(N, C, n²)`` or ``(N, D)``) into ``clusters`` clusters of
+    ``weights`` PCA weights per sample (module docstring); deterministic for ``seed``.
+
+    Raises :class:`InputError` for non-finite transfer, ``clusters`` outside ``1..min(N,
+    65536)`` and ``weights`` outside ``1..D``.
+    """
+    data = np.asarray(transfer)
+    if data.ndim not in (2, 3) or data.shape[0] < 1 or data[0].size < 1:
+        raise InputError(
+            f"transfer must have shape (N, C, n2) or (N, D), got {data.shape}", field="transfer"
+        )
+    n = data.shape[0]
+    x = np.ascontiguousarray(data.reshape(n, -1), dtype=np.float32)
+    d = x.shape[1]
+    if not np.isfinite(x).all():
+        raise InputError("transfer contains NaN or Inf", field="transfer")
+    _check_count(clusters, "PCAClusters", 1, min(n, MAX_CLUSTERS), f"at most the {n} samples")
+    _check_count(weights, "PCAWeightVectors", 1, d, f"at most the {d} coefficients")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    rng = np.random.default_rng(int(seed))
+    labels = _kmeans(x, int(clusters), rng)
+    mean, basis = _fit_bases(x, labels, int(clusters), int(weights))
+    if high_quality:
+        mean, basis, labels = _iterate(x, mean, basis, labels, int(weights))
+    dtype = np.uint8 if clusters <= 256 else np.uint16
+    w = np.empty((n, int(weights)), dtype=np.float32)
+    for k, rows in _members(labels, int(clusters)):
+        w[rows] = (x[rows] - mean[k]) @ basis[k].T
+    return Compressed(
+        mean=mean,
+        basis=basis,
+        cluster=labels.astype(dtype),
+        weights=w,
+        shape=tuple(int(s) for s in data.shape[1:]),
+        high_quality=bool(high_quality),
+        seed=int(seed),
+    )
+
+
+def material_options(material: PrtMaterial) -> dict | None:
+    """The CPCA settings a receiver's header asks for, ``{"clusters", "weights",
+    "high_quality"}``, or ``None`` without ``PCAWeightVectors`` (no compression). The options
+    were checked when the bake resolved them (:mod:`sushi_prt.baking.resolve`)."""
+    if material.pca_weight_vectors is None:
+        return None
+    return {
+        "clusters": int(material.pca_clusters or 1),
+        "weights": 4 * int(material.pca_weight_vectors),
+        "high_quality": bool(material.high_quality_cpca),
+    }
+
+
+def compress_set(transfer: ArrayLike, material: PrtMaterial, seed: int = 0) -> Compressed | None:
+    """``transfer`` compressed as ``material``'s header asks (:func:`material_options`), or
+    ``None`` when it asks for no compression. Export and relighting both call this, so what
+    relighting shows is what the runtime gets."""
+    options = material_options(material)
+    if options is None:
+        return None
+    try:
+        return cpca(transfer, seed=seed, **options)
+    except InputError as exc:
+        field = exc.field if exc.field in ("PCAClusters", "PCAWeightVectors") else None
+        raise InputError(
+            exc.message, file=material.file, line=material.line, field=field, expected=exc.expected
+        ) from exc
+
+
+def lighting_matrix(lighting: ArrayLike, shape: tuple[int, ...]) -> NDArray[np.float64]:
+    """``M (D, 3)`` with ``x · M`` = :func:`~sushi_prt.sh.transfer.exit_radiance` of a transfer
+    vector of per-sample ``shape`` ``(C, n²)`` (or ``(n²,)``, mono): mono transfer lights each
+    colour channel (``M[i, c] = L[c, i]``), ``C = 3`` channel ``c`` by ``L[c]``
+    (``M[c n² + i, c] = L[c, i]``)."""
+    light = np.asarray(lighting, dtype=np.float64)
+    channels, n2 = (1, shape[0]) if len(shape) == 1 else shape
+    if light.ndim != 2 or light.shape[0] != 3 or light.shape[1] < n2:
+        raise InputError(
+            f"lighting must have shape (3, m2) with m2 >= {n2}, got {light.shape}",
+            field="lighting",
+        )
+    if channels == 1:
+        return light[:, :n2].T.copy()
+    if channels != 3:
+        raise InputError(f"transfer must have 1 or 3 channels, got {channels}", field="transfer")
+    matrix = np.zeros((3 * n2, 3))
+    for c in range(3):
+        matrix[c * n2 : (c + 1) * n2, c] = light[c, :n2]
+    return matrix
+
+
+def weight_images(
+    compressed: Compressed, xy: ArrayLike, resolution: tuple[int, int]
+) -> tuple[list[NDArray[np.float32]], NDArray[np.float32], NDArray[np.bool_]]:
+    """Per-texel layout of ``compressed`` (samples at texels ``xy (T, 2)`` = ``(x, y)`` of a
+    ``(W, H)`` texture): ``r / 4`` weight images ``(H, W, 4) float32`` (image ``j`` holds
+    weights ``4j .. 4j + 3``), the cluster map ``(H, W, 1) float32`` (exact small integers) and
+    the coverage ``(H, W) bool``. Texels without a sample are 0."""
+    xy = np.asarray(xy, dtype=np.int64)
+    width, height = resolution
+    r = compressed.n_weights
+    count = -(-r // 4)
+    flat = np.zeros((height, width, 4 * count), dtype=np.float32)
+    flat[xy[:, 1], xy[:, 0], :r] = compressed.weights
+    ids = np.zeros((height, width, 1), dtype=np.float32)
+    ids[xy[:, 1], xy[:, 0], 0] = compressed.cluster
+    coverage = np.zeros((height, width), dtype=bool)
+    coverage[xy[:, 1], xy[:, 0]] = True
+    return [flat[..., 4 * j : 4 * j + 4].copy() for j in range(count)], ids, coverage
+
+
+def sample_bilinear(
+    weights: ArrayLike, cluster: ArrayLike, constants: ArrayLike, uvs: ArrayLike
+) -> NDArray[np.float64]:
+    """Filtered exit radiance ``(N, 3)`` at ``uvs (N, 2)`` from per-texel CPCA data, the way
+    the runtime must do it (module docstring): ``weights (H, W, r)``, ``cluster (H, W[, 1])``,
+    ``constants (k, 1 + r, 3)`` (:meth:`Compressed.cluster_constants`). The four nearest texels
+    (clamped at the edges, the convention of
+    :func:`sushi_prt.surface.textures.sample_bilinear`) are each reconstructed with their own
+    cluster, then blended bilinearly."""
+    w = np.asarray(weights, dtype=np.float64)
+    ids = np.asarray(cluster).reshape(w.shape[:2]).astype(np.int64)
+    table = np.asarray(constants, dtype=np.float64)
+    uvs = np.asarray(uvs, dtype=np.float64)
+    height, width = w.shape[:2]
+    px = uvs[:, 0] * width - 0.5
+    py = (1.0 - uvs[:, 1]) * height - 0.5
+    x0, y0 = np.floor(px), np.floor(py)
+    fx, fy = (px - x0)[:, None], (py - y0)[:, None]
+    x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
+
+    def radiance(y, x):
+        y, x = np.clip(y, 0, height - 1), np.clip(x, 0, width - 1)
+        k = ids[y, x]
+        return table[k, 0] + np.einsum("nj,njc->nc", w[y, x], table[k, 1:])
+
+    top = radiance(y0, x0) * (1.0 - fx) + radiance(y0, x0 + 1) * fx
+    bottom = radiance(y0 + 1, x0) * (1.0 - fx) + radiance(y0 + 1, x0 + 1) * fx
+    return top * (1.0 - fy) + bottom * fy
+
+
+# --------------------------------------------------------------------------------------------
+# Private helpers
+# --------------------------------------------------------------------------------------------
+
+
+def _check_count(value, field: str, lo: int, hi: int, bound: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
+        what = "clusters" if field == "PCAClusters" else "weights"
+        raise InputError(
+            f"CPCA needs {lo} to {hi} {what} ({bound}), got {value!r}",
+            field=field,
+            expected=f"an integer in {lo}..{hi}",
+        )
+
+
+def _members(labels: NDArray, k: int):
+    """``(cluster, row indices)`` of every non-empty cluster, in cluster order."""
+    order = np.argsort(labels, kind="stable")
+    bounds = np.searchsorted(labels[order], np.arange(k + 1))
+    for c in range(k):
+        if bounds[c + 1] > bounds[c]:
+            yield c, order[bounds[c] : bounds[c + 1]]
+
+
+def _blocks(n: int):
+    for start in range(0, n, _BLOCK):
+        yield slice(start, min(start + _BLOCK, n))
+
+
+def _kmeans(x: NDArray[np.float32], k: int, rng: np.random.Generator) -> NDArray[np.int64]:
+    """Labels ``(N,)`` of Lloyd's k-means from a k-means++ start (drawn from a subsample)."""
+    n = len(x)
+    if k == 1:
+        return np.zeros(n, dtype=np.int64)
+    pool = x if n <= _INIT_SAMPLES else x[np.sort(rng.choice(n, _INIT_SAMPLES, replace=False))]
+    centres = _kmeans_plus_plus(pool.astype(np.float64), k, rng)
+    labels = np.full(n, -1, dtype=np.int64)
+    x_norm = float(np.einsum("nd,nd->", x, x, dtype=np.float64))
+    previous = np.inf
+    for round_ in range(_KMEANS_ROUNDS):
+        c32 = centres.astype(np.float32)
+        c_norm = np.einsum("kd,kd->k", c32, c32)
+        new = np.empty(n, dtype=np.int64)
+        dist = np.empty(n, dtype=np.float32)
+        sums = np.zeros((k, x.shape[1]))
+        for s in _blocks(n):
+            # |x - c|² up to the per-row constant |x|²: the argmin is the same
+            part = c_norm - 2.0 * (x[s] @ c32.T)
+            new[s] = np.argmin(part, axis=1)
+            dist[s] = part[np.arange(len(part)), new[s]]
+            onehot = np.zeros((k, len(part)), dtype=np.float32)
+            onehot[new[s], np.arange(len(part))] = 1.0
+            sums += onehot @ x[s]
+        counts = np.bincount(new, minlength=k)
+        if (counts == 0).any():  # an empty cluster takes the sample farthest from its centre
+            far = dist + np.einsum("nd,nd->n", x, x)
+            for c in np.flatnonzero(counts == 0):
+                pick = int(np.argmax(far))
+                new[pick], far[pick] = c, -np.inf
+            counts = np.bincount(new, minlength=k)
+            sums = np.zeros((k, x.shape[1]))
+            np.add.at(sums, new, x)
+        moved = int(np.count_nonzero(new != labels))
+        inertia = x_norm + float(dist[np.isfinite(dist)].sum(dtype=np.float64))
+        log.debug("k-means round %d: %d samples moved, inertia %.6g", round_, moved, inertia)
+        labels = new
+        centres = sums / counts[:, None]
+        if moved <= _KMEANS_MOVED * n or previous - inertia <= _KMEANS_TOLERANCE * inertia:
+            break
+        previous = inertia
+    return labels
+
+
+def _kmeans_plus_plus(pool: NDArray[np.float64], k: int, rng: np.random.Generator) -> NDArray:
+    """k-means++ seeding (Arthur & Vassilvitskii 2007) over ``pool``: ``(k, D)`` centres."""
+    centres = [pool[rng.integers(len(pool))]]
+    nearest = np.einsum("nd,nd->n", pool - centres[0], pool - centres[0])
+    for _ in range(1, k):
+        total = nearest.sum()
+        if total <= 0:  # fewer distinct points than clusters: repeat one
+            pick = int(rng.integers(len(pool)))
+        else:
+            pick = int(np.searchsorted(np.cumsum(nearest), rng.random() * total))
+            pick = min(pick, len(pool) - 1)
+        centres.append(pool[pick])
+        diff = pool - pool[pick]
+        nearest = np.minimum(nearest, np.einsum("nd,nd->n", diff, diff))
+    return np.array(centres)
+
+
+def _fit_bases(
+    x: NDArray[np.float32], labels: NDArray, k: int, r: int
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """Each cluster's mean ``(k, D)`` and top-``r`` principal directions ``(k, r, D)``
+    (eigenvectors of the covariance, decreasing eigenvalue). An empty cluster gets mean 0 and
+    the first ``r`` unit vectors."""
+    d = x.shape[1]
+    mean = np.zeros((k, d), dtype=np.float32)
+    basis = np.tile(np.eye(r, d, dtype=np.float32), (k, 1, 1))
+    for c, rows in _members(labels, k):
+        members = x[rows]  # one gather per cluster
+        m32 = members.mean(axis=0, dtype=np.float64).astype(np.float32)
+        members -= m32
+        cov = np.zeros((d, d))
+        for s in _blocks(len(rows)):
+            cov += members[s].T @ members[s]
+        # the r largest eigenvalues' eigenvectors, ascending
+        _, vectors = scipy.linalg.eigh(cov, subset_by_index=(d - r, d - 1))
+        mean[c] = m32
+        basis[c] = vectors[:, ::-1].T.astype(np.float32)
+    return mean, basis
+
+
+def _errors(x: NDArray[np.float32], mean, basis) -> NDArray[np.float32]:
+    """Squared reconstruction error ``(N, k)`` of every sample in every cluster's subspace:
+    ``|x − m_k|² − |B_k (x − m_k)|²`` (blocked; float32 products)."""
+    n = len(x)
+    k, r, _ = basis.shape
+    stacked = basis.reshape(k * r, -1)
+    shift = np.einsum("krd,kd->kr", basis, mean).reshape(k * r)  # B_k m_k
+    m_norm = np.einsum("kd,kd->k", mean, mean)
+    out = np.empty((n, k), dtype=np.float32)
+    for s in _blocks(n):
+        xs = x[s]
+        x_norm = np.einsum("nd,nd->n", xs, xs)
+        dist = x_norm[:, None] - 2.0 * (xs @ mean.T) + m_norm
+        proj = (xs @ stacked.T - shift).reshape(len(xs), k, r)
+        out[s] = dist - np.einsum("nkr,nkr->nk", proj, proj)
+    return out
+
+
+def _residual_sum(x: NDArray[np.float32], mean, basis, labels) -> float:
+    """``Σ_p |x_p − x̂_p|²`` in float64, from the explicit reconstruction (accurate)."""
+    total = 0.0
+    for c, rows in _members(np.asarray(labels, dtype=np.int64), len(mean)):
+        for s in _blocks(len(rows)):
+            centred = x[rows[s]] - mean[c]
+            residual = centred - (centred @ basis[c].T) @ basis[c]
+            total += float(np.einsum("nd,nd->", residual, residual, dtype=np.float64))
+    return total
+
+
+def _iterate(x, mean, basis, labels, r: int):
+    """Sloan et al.'s iterative CPCA from ``(mean, basis, labels)``: the best state seen."""
+    k = len(mean)
+    start = (mean, basis, labels)
+    best, best_err = start, np.inf
+    for round_ in range(_HQ_ROUNDS):
+        errors = _errors(x, mean, basis)
+        err = float(errors[np.arange(len(x)), labels].sum(dtype=np.float64))
+        if err < best_err:
+            improved = best_err - err
+            best, best_err = (mean, basis, labels), err
+            if improved <= _HQ_TOLERANCE * err:
+                break
+        else:
+            break
+        new = np.argmin(errors, axis=1)
+        counts = np.bincount(new, minlength=k)
+        if (counts == 0).any():  # an empty cluster takes the worst-reconstructed sample
+            worst = errors[np.arange(len(x)), new]
+            for c in np.flatnonzero(counts == 0):
+                pick = int(np.argmax(worst))
+                new[pick], worst[pick] = c, -np.inf
+        if np.array_equal(new, labels):
+            break
+        labels = new
+        mean, basis = _fit_bases(x, labels, k, r)
+        log.debug("CPCA round %d: squared error %.6g", round_, err)
+    if best is not start:
+        accurate = _residual_sum(x, *best[:2], best[2])
+        if accurate > _residual_sum(x, *start[:2], start[2]):  # rounding: never worse than fast
+            best = start
+    return best
