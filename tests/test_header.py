@@ -488,7 +488,7 @@ def test_material_index_limit():
 @pytest.mark.parametrize(
     "options, reason",
     [
-        ("BindFrame(3)", "BindFrame(3): posing"),
+        ('BindFrame("walk")', 'BindFrame("walk"): a named bind frame'),
     ],
 )
 def test_unsupported_features(options, reason):
@@ -512,6 +512,7 @@ def test_unsupported_features(options, reason):
         "SSS(1) SSSMaterial(marble)",
         'SSS(1) SSSMaterial("Skin1") Refraction(1.4)',
         "HighQualityCPCA(1) PCAWeightVectors(7) PCAClusters(1)",  # CPCA: sushi_prt.runtime.cpca
+        "BindFrame(3)",  # posing: sushi_prt.baking.resolve.posed_object
     ],
 )
 def test_supported_materials(options):
@@ -523,13 +524,13 @@ def test_supported_materials(options):
 def test_unsupported_blocker_bind_frame():
     (blocker,) = parse_shader_text(shader('PrtBlocker1 BindFrame("rest")'))
     assert unsupported_features(blocker) == [
-        'BindFrame("rest"): posing the model at an animation frame is not supported yet'
+        'BindFrame("rest"): a named bind frame is not supported yet (give the frame number)'
     ]
 
 
 def test_unsupported_features_report_every_option_and_the_location():
-    m = receiver("Bounces(2) PCAClusters(4) BindFrame(1)")
-    assert [r.split(":")[0] for r in unsupported_features(m)] == ["BindFrame(1)"]  # CPCA is in
+    m = receiver('Bounces(2) PCAClusters(4) BindFrame("walk")')
+    assert [r.split(":")[0] for r in unsupported_features(m)] == ['BindFrame("walk")']
     with pytest.raises(NotSupportedYetError, match=rf"<string>:{HEADER_LINE}: PrtReceiver0"):
         check_supported(m)
 

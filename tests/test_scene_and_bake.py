@@ -79,7 +79,7 @@ def test_scene_file_errors_name_file_line_and_field(tmp_path):
 @pytest.mark.parametrize(
     "option",
     [
-        "BindFrame(1)",
+        'BindFrame("walk")',
     ],
 )
 def test_unimplemented_options_fail_the_bake_loudly(option):
@@ -225,13 +225,13 @@ def test_cli_demo_style_bake_and_relight(tmp_path):
         run + ["bake", str(bad), "--out", str(tmp_path / "c")], capture_output=True, text=True
     )
     assert done.returncode == 2 and "SHOrder" in done.stderr and "plane.fx:2" in done.stderr
-    unsupported = write_scene(tmp_path, OBJECT, shader="PrtReceiver0 BindFrame(1)")
+    unsupported = write_scene(tmp_path, OBJECT, shader='PrtReceiver0 BindFrame("walk")')
     done = subprocess.run(
         run + ["bake", str(unsupported), "--out", str(tmp_path / "d")],
         capture_output=True,
         text=True,
     )
-    assert done.returncode == 3 and "BindFrame(1)" in done.stderr
+    assert done.returncode == 3 and 'BindFrame("walk")' in done.stderr
     assert not (tmp_path / "d").exists(), "a refused bake writes nothing"
 
 

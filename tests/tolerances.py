@@ -530,6 +530,15 @@ CPCA = {
     # quadratic in a basis error of ~D u, so the rank-r error equals Eckart–Young's optimum to
     # ~1e-6 relative; measured ≤ 9e-9 (relative, squared error, r = 1, 4, 12). 1e-5.
     "eckart_young": 1e-5,
+    # float64: high-quality moments updated with the moved samples vs summed afresh: the same
+    # float64 terms added in another order, plus the removed ones: ~n u64 of the largest sum for
+    # n = 2000 terms, 4.4e-13; asked 1e-12.
+    "moments_update": 1e-12,
+    # float32: a reassignment distance |x|² + (|m|² − 2x·m) − Σ_j (x·b_j − b_j·m)² is a D + 1
+    # term float32 product and a sum of r squares, then a cancelling difference: ≤ ~(D + r + 2) u
+    # of |x|² + |m|² = 2.2e-6 at D = 27, r = 4; asked 4 (D + r + 2) u = 1.6e-5 (relative to
+    # |x|² + max |m|²).
+    "reassign_float32": 4 * (27 + 4 + 2) * U32,
     # float32: compressed relighting (m·M) + Σ_j w_j (b_j·M) vs (m + Σ_j w_j b_j)·M is the same
     # sum in another order: per sample ≤ (D + r + 2) u Σ_i |M_i| (|m_i| + Σ_j |w_j b_ji|)
     # (the test computes this bound per sample and channel); "relight_gamma" is the factor
@@ -547,4 +556,19 @@ CPCA = {
     # summed into float64) vs Compressed.relight: one or two float32 roundings, 4 u = 2.4e-7
     # (measured 0: the same products); the raw transfer's radiance differs by 7 % here
     "relight_shown": 4 * U32,
+}
+
+ANIMATION = {
+    # float64: morph_positions' einsum vs the hand-written sum base + Σ w_i Δ_i: the same
+    # products summed in another order, ≤ (T + 1) u64 Σ |terms| ≈ 1e-15 for terms of order 1
+    # (measured 8.9e-16). 1e-12.
+    "morph_closed_form": 1e-12,
+    # float32: the glTF stores positions and deltas as float32; the posed bowl vs the float64
+    # formula y = x² + z² + 0.5 · x/2 on the 2 × 2 plane (|terms| ≤ 2.5): 3 roundings of ≤ 2.5 u32
+    # each ≈ 4.5e-7 (measured 0: these values are exact in float32). 1e-6.
+    "morph_float32_target": 1e-6,
+    # float32: the skinned plane's keyframes vs the hand-posed plane (float64 rotation of the
+    # float32 positions): the stored quaternion and lift are float32, |p| ≤ 1.5: a few u32 of
+    # 1.5, ≈ 3e-7 (measured ≤ 1.4e-8). 1e-6.
+    "skin_float32_keys": 1e-6,
 }

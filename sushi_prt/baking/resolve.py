@@ -14,6 +14,9 @@ Every input check happens here, before any sample is taken or ray traced, and ra
 located at the option at fault (file, line, field):
 
 - options parsed but not implemented (:class:`~sushi_prt.base.errors.NotSupportedYetError`);
+- ``BindFrame(n)``: the member's mesh is posed at frame n of its animation
+  (:func:`posed_object`; a frame it does not have is an error), and every later stage — the
+  key's mesh digest, samples, shapes — reads the posed mesh;
   options that have no effect log a warning;
 - ``TexTargets`` that do not hold ``SHOrder`` × channels coefficients (with CPCA, one target
   per ``PCAWeightVectors``); CPCA options: more weights than coefficients, more clusters than
@@ -42,18 +45,19 @@ in the shader changes the albedo value, not the header line), and an edit that c
 the CPCA options).
 
 Public names: :data:`ESTIMATOR_VERSION`, :class:`ResolvedMember`, :class:`ResolvedSimulation`,
-:func:`resolve_simulation`, :func:`resolve_scene`, :func:`simulation_key`.
+:func:`posed_object`, :func:`resolve_simulation`, :func:`resolve_scene`, :func:`simulation_key`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
 from dataclasses import dataclass
 from functools import cached_property
 
-from ..base.errors import InputError
+from ..base.errors import InputError, NotSupportedYetError
 from ..base.materials import DipoleMaterial
 from ..config.header import PrtMaterial, check_supported, ignored_options, option_values
 from ..config.scene import Scene, SceneObject
@@ -67,6 +71,7 @@ __all__ = [
     "ESTIMATOR_VERSION",
     "ResolvedMember",
     "ResolvedSimulation",
+    "posed_object",
     "resolve_scene",
     "resolve_simulation",
     "simulation_key",
@@ -202,6 +207,7 @@ def resolve_simulation(scene: Scene, prt_index: int, seed: int = 0) -> ResolvedS
     materials = [obj.shader.material(prt_index) for obj in receivers + blockers]
     for obj, material in zip(receivers + blockers, materials, strict=True):
         _check_options(obj, material)
+        posed_object(obj, material)  # bind frames in range, before any member is resolved
     settings = _simulation_settings([m for m in materials if m.is_receiver])
     members = tuple(
         _resolve_member(obj, material, settings[0])
@@ -295,7 +301,48 @@ def _check_cpca(obj: SceneObject, material: PrtMaterial) -> None:
         )
 
 
+def posed_object(obj: SceneObject, material: PrtMaterial) -> SceneObject:
+    """``obj`` with its mesh posed at ``material``'s ``BindFrame(n)`` (itself without one):
+    frame n of its animation (:class:`~sushi_prt.base.animation.MeshAnimation`). A frame
+    beyond the animation, or a bind frame on a mesh without one, is an :class:`InputError`
+    at the option (shader file and line) naming the object and the mesh file; an animation
+    that cannot be posed yet (a skin with morph targets) is a :class:`NotSupportedYetError`
+    naming both."""
+    frame = material.bind_frame
+    if frame is None:
+        return obj
+    animation = obj.animation
+
+    def error(message: str, expected: str) -> InputError:
+        return InputError(
+            f"object {obj.name!r}: {message}",
+            file=material.file,
+            line=material.line,
+            field="BindFrame",
+            expected=expected,
+        )
+
+    if animation is None:
+        raise error(
+            f"BindFrame({frame}) on mesh {obj.mesh.source}, which has no animation",
+            "a mesh list, or a glTF/GLB with morph targets, in the scene file",
+        )
+    if animation.unsupported is not None:
+        raise NotSupportedYetError(
+            f"{material.file}:{material.line}: {material.name} BindFrame({frame}) (object "
+            f"{obj.name!r}): {animation.source}: {animation.unsupported}"
+        )
+    if frame >= animation.frame_count:
+        raise error(
+            f"BindFrame({frame}) is beyond the {animation.frame_count} frames of "
+            f"{animation.source}",
+            f"a frame in [0, {animation.frame_count - 1}]",
+        )
+    return dataclasses.replace(obj, mesh=animation.pose(frame))
+
+
 def _resolve_member(obj: SceneObject, material: PrtMaterial, bounces: int) -> ResolvedMember:
+    obj = posed_object(obj, material)
     kinds: list[SampleKind] = []
     if bounces > 1 or (material.is_receiver and not material.tex_targets):
         kinds.append("vertex")

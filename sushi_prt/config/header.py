@@ -363,7 +363,11 @@ class _Unsupported:
 
 # What the baker parses but does not implement yet. Delete a row when its feature lands.
 _NOT_SUPPORTED_YET: tuple[_Unsupported, ...] = (
-    _Unsupported("BindFrame", "posing the model at an animation frame is not supported yet"),
+    _Unsupported(
+        "BindFrame",
+        "a named bind frame is not supported yet (give the frame number)",
+        lambda m: isinstance(m.bind_frame, str),
+    ),
 )
 
 # Options that only subsurface scattering reads.

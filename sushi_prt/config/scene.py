@@ -8,7 +8,11 @@ Scene file format (TOML; paths are relative to the scene file)::
 
     [[object]]
     name = "floor"                       # unique
-    mesh = "meshes/floor.ply"            # PLY or OBJ
+    mesh = "meshes/floor.ply"            # PLY, OBJ, or glTF/GLB (first mesh; its morph
+                                         # targets or skin are its animation), or a list of
+                                         # per-frame meshes of one topology, drawn as frame 0:
+                                         # mesh = ["frame0.ply", "frame1.ply"]
+                                         # (BindFrame(n) poses it: sushi_prt.base.animation)
     shader = "shaders/floor.fx"          # a shader with a /*PRT ... */ header
     transform = { translate = [0, 0, 0], rotate_deg = [0, 90, 0], scale = 1.0 }
     # or: transform = { matrix = [[...4 rows of 4...]] } (world_from_object)
@@ -81,6 +85,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..base.animation import MeshAnimation, frame_list, load_gltf
 from ..base.errors import InputError, SceneError
 from ..base.mesh import MeshData, load_mesh, transform_points
 from ..base.mitsuba_scene import Shape
@@ -144,6 +149,7 @@ class SceneObject:
     sss_material: str | None = None  # overrides the header's subsurface coefficients
     instance_of: str | None = None  # an instance: the source object whose bake it shares
     bc3: str | tuple[str, ...] = "none"  # which TexTargets export also writes as BC3 (DDS)
+    animation: MeshAnimation | None = None  # frames BindFrame(n) poses `mesh` at (rest: mesh)
 
 
 @dataclass(frozen=True)
@@ -187,7 +193,7 @@ class Scene:
     def add_object(
         self,
         name: str,
-        mesh: str | os.PathLike | tuple | MeshData | None = None,
+        mesh: str | os.PathLike | tuple | list | MeshData | None = None,
         shader: str | os.PathLike | ShaderHeader | None = None,
         transform: np.ndarray | dict | None = None,
         variables: dict | None = None,
@@ -200,7 +206,8 @@ class Scene:
         instance_of: str | None = None,
         bc3: str | list[str] | tuple[str, ...] = "none",
     ) -> SceneObject:
-        """Add an object. ``mesh``: a PLY/OBJ path, ``(vertices, faces)`` or :class:`MeshData`;
+        """Add an object. ``mesh``: a PLY/OBJ/glTF/GLB path, ``(vertices, faces)``,
+        :class:`MeshData`, or a list of per-frame meshes (paths or MeshData) of one topology;
         ``shader``: a shader path, header text (``"PrtReceiver0 SHOrder(3)"``) or a parsed
         header; ``transform``: a 4x4 world_from_object matrix or a dict as in scene files;
         ``sss_material``: a measured subsurface material for its SSS(1) receivers.
@@ -235,9 +242,11 @@ class Scene:
         for key, value in (("mesh", mesh), ("shader", shader)):
             if value is None:
                 raise SceneError(f"object {name!r} has no {key}", field=key)
+        mesh, animation = _as_animated_mesh(mesh)
         obj = SceneObject(
             name=name,
-            mesh=_as_mesh(mesh),
+            mesh=mesh,
+            animation=animation,
             shader=_as_shader(shader),
             world_from_object=transform_matrix(transform),
             variables={k: _as_floats(v, f"variables.{k}") for k, v in (variables or {}).items()},
@@ -481,7 +490,11 @@ class _SceneLoader:
             runtime = table.get("runtime_mesh")
             scene.add_object(
                 table["name"],
-                mesh=self._path(table["mesh"], "mesh", i),
+                mesh=(
+                    [self._path(m, "mesh", i) for m in table["mesh"]]
+                    if isinstance(table["mesh"], list)
+                    else self._path(table["mesh"], "mesh", i)
+                ),
                 shader=self._path(table["shader"], "shader", i),
                 transform=table.get("transform"),
                 variables=table.get("variables"),
@@ -785,6 +798,19 @@ def _as_bool(value, name: str) -> bool:
     if not isinstance(value, bool):
         raise SceneError(f"must be true or false, got {value!r}", field=name)
     return value
+
+
+def _as_animated_mesh(mesh) -> tuple[MeshData, MeshAnimation | None]:
+    """The rest mesh and its animation: a glTF/GLB file's, or a list of per-frame meshes."""
+    if isinstance(mesh, list):
+        if not mesh:
+            raise SceneError("a mesh list needs at least one mesh", field="mesh")
+        meshes = [_as_mesh(m) for m in mesh]
+        animation = frame_list(meshes, ", ".join(m.source for m in meshes))
+        return animation.rest, animation
+    if isinstance(mesh, (str, os.PathLike)) and Path(mesh).suffix.lower() in (".gltf", ".glb"):
+        return load_gltf(mesh)
+    return _as_mesh(mesh), None
 
 
 def _as_mesh(mesh) -> MeshData:
