@@ -23,8 +23,9 @@ modes (``HighQualityCPCA(0)`` fast, ``(1)`` high quality) are measured:
 
 Then the 1 M-sample timing: ``--large`` samples × 108 values (the statue's SHOrder(6)
 Spectral(1) transfer tiled, each copy jittered by 1 % of its RMS, seeded), 16 clusters and
-4·4 = 16 weights, fast and high quality, one run each (goal: fast ≤ 60 s on 2 cores, high
-quality within 5× of fast).
+4·4 = 16 weights, fast and high quality, one run each, in the same process (goal: fast ≤ 60 s
+on 2 cores, high quality within 5× of fast; ``high_quality_over_fast`` is that ratio, the
+figure to compare across machines or loads).
 
 Goals reported (not enforced): at SHOrder(6) Spectral(1) a point ≥ 8× smaller with ≤ 1 %
 relit error; the error at the talk's ``PCAWeightVectors(7) PCAClusters(1)``; high quality
@@ -95,6 +96,7 @@ def large_timing(statue: np.ndarray, samples: int) -> dict:
         packed = cpca(data, 16, 16, hq, seed=0)
         out[f"{mode}_seconds"] = time.perf_counter() - start
         out[f"{mode}_transfer"] = packed.rms_error(data)
+    out["high_quality_over_fast"] = out["high_quality_seconds"] / out["fast_seconds"]
     return out
 
 
@@ -176,7 +178,9 @@ def main() -> None:
         large = large_timing(statue.transfer, args.large)
         print(
             f"{args.large} x 108, 16 clusters, 16 weights: fast {large['fast_seconds']:.1f} s, "
-            f"high quality {large['high_quality_seconds']:.1f} s",
+            f"high quality {large['high_quality_seconds']:.1f} s "
+            f"({large['high_quality_over_fast']:.2f}x fast; transfer error "
+            f"{large['fast_transfer']:.4f} fast, {large['high_quality_transfer']:.4f} HQ)",
             flush=True,
         )
     report = {

@@ -106,6 +106,65 @@ def test_high_quality_is_better_than_fast(clusters, weights):
     assert best.rms_error(x) < fast.rms_error(x), (best.rms_error(x), fast.rms_error(x))
 
 
+def test_moments_follow_moved_samples():
+    """The high-quality refit's per-cluster moments, updated with the samples that moved,
+    equal moments summed afresh for the new assignment (float64 sums of the same terms)."""
+    x = clustered_transfer(n=2000).reshape(2000, -1)
+    rng = np.random.default_rng(4)
+    labels = rng.integers(4, size=len(x))
+    origin = np.stack([x[labels == c].mean(axis=0) for c in range(4)])
+    moments = cp._Moments(x, labels, 4, origin)
+    moved = np.sort(rng.choice(len(x), 300, replace=False))
+    new = labels.copy()
+    new[moved] = rng.integers(4, size=len(moved))
+    moments.move(x, moved, labels[moved], new[moved])
+    fresh = cp._Moments(x, new, 4, origin)
+    np.testing.assert_array_equal(moments.count, fresh.count)
+    for name in ("first", "second"):
+        a, b = getattr(moments, name), getattr(fresh, name)
+        err = np.abs(a - b).max() / np.abs(b).max()
+        assert err <= TOL["moments_update"], (name, err)
+
+
+def test_reassignment_errors_are_the_subspace_residuals():
+    """The blocked float32 distances of a reassignment pass against the explicit float64
+    residual ``|x − m − Bᵀ B (x − m)|²`` of every sample in every cluster."""
+    x = clustered_transfer(n=5000, groups=6, rank=6).reshape(5000, -1)
+    labels = sushi_prt.cpca(x, 6, 4).cluster.astype(np.int64)
+    mean, basis = cp._fit_bases(x, labels, 6, 4)
+    centre = x.mean(axis=0)
+    x_norm = np.einsum("nd,nd->n", x - centre, x - centre)
+    new, worst, total = cp._reassign(x, centre, x_norm, mean, basis, labels)
+    exact = np.empty((len(x), 6))
+    for c in range(6):
+        centred = x.astype(np.float64) - mean[c]
+        b = basis[c].astype(np.float64)
+        residual = centred - (centred @ b.T) @ b
+        exact[:, c] = np.einsum("nd,nd->n", residual, residual)
+    scale = x_norm.astype(np.float64) + np.square(mean - centre).sum(axis=1).max()
+    err = np.abs(worst - exact[np.arange(len(x)), new]) / scale
+    assert err.max() <= TOL["reassign_float32"], err.max()
+    # the pick is the explicit argmin up to that rounding
+    picked = exact[np.arange(len(x)), new]
+    assert (picked <= exact.min(axis=1) + TOL["reassign_float32"] * scale).all()
+    own = exact[np.arange(len(x)), labels].sum()
+    assert abs(total - own) <= TOL["reassign_float32"] * scale.sum(), (total, own)
+
+
+def test_high_quality_error_falls_every_round(caplog):
+    """Each high-quality round's total squared error (logged) is below the previous one."""
+    x = clustered_transfer(groups=6, rank=6)
+    with caplog.at_level("DEBUG", logger="sushi_prt.runtime.cpca"):
+        sushi_prt.cpca(x, 4, 4, high_quality=True)
+    errors = [
+        float(r.getMessage().split("squared error ")[1].split(",")[0])
+        for r in caplog.records
+        if "CPCA round" in r.getMessage()
+    ]
+    assert len(errors) >= 2, errors
+    assert (np.diff(errors) < 0).all(), errors
+
+
 def test_save_and_load_round_trip(tmp_path):
     x = clustered_transfer()
     c = sushi_prt.cpca(x, 3, 4, True, seed=2)

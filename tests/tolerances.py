@@ -532,12 +532,12 @@ CPCA = {
     "eckart_young": 1e-5,
     # float64: high-quality moments updated with the moved samples vs summed afresh: the same
     # float64 terms added in another order, plus the removed ones: ~n u64 of the largest sum for
-    # n = 2000 terms, 4.4e-13; asked 1e-12.
+    # n = 2000 terms, 4.4e-13; measured 3.3e-16; asked 1e-12.
     "moments_update": 1e-12,
     # float32: a reassignment distance |x|² + (|m|² − 2x·m) − Σ_j (x·b_j − b_j·m)² is a D + 1
     # term float32 product and a sum of r squares, then a cancelling difference: ≤ ~(D + r + 2) u
     # of |x|² + |m|² = 2.2e-6 at D = 27, r = 4; asked 4 (D + r + 2) u = 1.6e-5 (relative to
-    # |x|² + max |m|²).
+    # |x|² + max |m|²); measured 3.3e-7.
     "reassign_float32": 4 * (27 + 4 + 2) * U32,
     # float32: compressed relighting (m·M) + Σ_j w_j (b_j·M) vs (m + Σ_j w_j b_j)·M is the same
     # sum in another order: per sample ≤ (D + r + 2) u Σ_i |M_i| (|m_i| + Σ_j |w_j b_ji|)

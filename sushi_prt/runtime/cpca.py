@@ -16,11 +16,19 @@ cluster are orthonormal and ordered by decreasing variance, so ``w_pj = b_kj · 
 - **High quality** (``HighQualityCPCA(1)``): Sloan et al.'s iterative CPCA, started from the
   fast result: reassign every sample to the cluster whose affine subspace (mean + r directions)
   reconstructs it with the least squared error, redo each cluster's PCA, until the total error
-  stops falling (relative decrease below ``1e-3``) or after 30 rounds. Each round cannot raise
+  stops falling (relative decrease below ``1e-3``) or after 25 rounds. Each round cannot raise
   the error (PCA is optimal for a fixed assignment, the reassignment for fixed bases), and the
   best state seen is kept, so high quality is never worse than fast. The reassignment's
   distances are float32 (``|x|² − 2x·m + |m|² − |B(x − m)|²``), so where the fast result is
   already within ~5e-4 relative RMS they are rounding noise and high quality returns it.
+  A round costs one pass over the samples: all ``k`` clusters' distances come from one
+  ``(b, D + 1) × (D + 1, k + k r)`` float32 product per block of 4096 rows (``|x|²`` computed
+  once), and the refit needs no second pass: each cluster's count, first and second moments
+  (float64, about its starting mean) are updated with the samples that moved, then its ``r``
+  top eigenvectors are recomputed (only for clusters whose membership changed). At 1 M × 108,
+  16 clusters and 16 weights a round takes ~1.7 s on 2 cores and the squared error still falls
+  by 0.2–0.5 % a round after round 12 (1274 → 313.2 by round 25, 309.9 by round 30): 25
+  rounds give relative RMS 0.0411 (30: 0.0409; fast 0.0829) at 4.2–4.4× the fast time.
 
 Both are deterministic for a seed (numpy's ``default_rng(seed)`` draws the k-means++ start from
 a subsample of at most 65 536 samples). Arithmetic is blocked float32 matrix products with float64
@@ -93,8 +101,9 @@ _INIT_SAMPLES = 1 << 16  # k-means++ draws its start from at most this many samp
 _KMEANS_ROUNDS = 50  # Lloyd iterations at most
 _KMEANS_MOVED = 1e-4  # Lloyd stops when at most this fraction of the samples changes cluster
 _KMEANS_TOLERANCE = 1e-4  # ... or when the inertia falls by less than this fraction
-_HQ_ROUNDS = 30  # iterative CPCA rounds at most
+_HQ_ROUNDS = 25  # iterative CPCA rounds at most (module docstring: the measured trade-off)
 _HQ_TOLERANCE = 1e-3  # stop when the total error falls by less than this fraction
+_HQ_BLOCK = 1 << 12  # rows per reassignment block: its (b, k + k r) float32 terms stay in cache
 
 
 @dataclass(frozen=True, eq=False)
@@ -366,9 +375,9 @@ def _members(labels: NDArray, k: int):
             yield c, order[bounds[c] : bounds[c + 1]]
 
 
-def _blocks(n: int):
-    for start in range(0, n, _BLOCK):
-        yield slice(start, min(start + _BLOCK, n))
+def _blocks(n: int, block: int = _BLOCK):
+    for start in range(0, n, block):
+        yield slice(start, min(start + block, n))
 
 
 def _kmeans(x: NDArray[np.float32], k: int, rng: np.random.Generator) -> NDArray[np.int64]:
@@ -455,24 +464,6 @@ def _fit_bases(
     return mean, basis
 
 
-def _errors(x: NDArray[np.float32], mean, basis) -> NDArray[np.float32]:
-    """Squared reconstruction error ``(N, k)`` of every sample in every cluster's subspace:
-    ``|x − m_k|² − |B_k (x − m_k)|²`` (blocked; float32 products)."""
-    n = len(x)
-    k, r, _ = basis.shape
-    stacked = basis.reshape(k * r, -1)
-    shift = np.einsum("krd,kd->kr", basis, mean).reshape(k * r)  # B_k m_k
-    m_norm = np.einsum("kd,kd->k", mean, mean)
-    out = np.empty((n, k), dtype=np.float32)
-    for s in _blocks(n):
-        xs = x[s]
-        x_norm = np.einsum("nd,nd->n", xs, xs)
-        dist = x_norm[:, None] - 2.0 * (xs @ mean.T) + m_norm
-        proj = (xs @ stacked.T - shift).reshape(len(xs), k, r)
-        out[s] = dist - np.einsum("nkr,nkr->nk", proj, proj)
-    return out
-
-
 def _residual_sum(x: NDArray[np.float32], mean, basis, labels) -> float:
     """``Σ_p |x_p − x̂_p|²`` in float64, from the explicit reconstruction (accurate)."""
     total = 0.0
@@ -485,13 +476,22 @@ def _residual_sum(x: NDArray[np.float32], mean, basis, labels) -> float:
 
 
 def _iterate(x, mean, basis, labels, r: int):
-    """Sloan et al.'s iterative CPCA from ``(mean, basis, labels)``: the best state seen."""
+    """Sloan et al.'s iterative CPCA from ``(mean, basis, labels)``: the best state seen.
+
+    Each round is one pass of :func:`_reassign` over the samples (one float32 matrix product per
+    block) and a refit from per-cluster moments that are updated with the samples that moved
+    (:class:`_Moments`), so only the first round touches every sample's outer product."""
     k = len(mean)
+    centre = x.mean(axis=0, dtype=np.float64).astype(np.float32)  # distances about the centroid
+    x_norm = np.empty(len(x), dtype=np.float32)  # (N,) |x − centre|², the same every round
+    for s in _blocks(len(x)):
+        shifted = x[s] - centre
+        x_norm[s] = np.einsum("nd,nd->n", shifted, shifted)
+    moments = _Moments(x, labels, k, mean)
     start = (mean, basis, labels)
     best, best_err = start, np.inf
     for round_ in range(_HQ_ROUNDS):
-        errors = _errors(x, mean, basis)
-        err = float(errors[np.arange(len(x)), labels].sum(dtype=np.float64))
+        new, worst, err = _reassign(x, centre, x_norm, mean, basis, labels)
         if err < best_err:
             improved = best_err - err
             best, best_err = (mean, basis, labels), err
@@ -499,20 +499,113 @@ def _iterate(x, mean, basis, labels, r: int):
                 break
         else:
             break
-        new = np.argmin(errors, axis=1)
         counts = np.bincount(new, minlength=k)
         if (counts == 0).any():  # an empty cluster takes the worst-reconstructed sample
-            worst = errors[np.arange(len(x)), new]
             for c in np.flatnonzero(counts == 0):
                 pick = int(np.argmax(worst))
                 new[pick], worst[pick] = c, -np.inf
-        if np.array_equal(new, labels):
+        moved = np.flatnonzero(new != labels)
+        if len(moved) == 0:
             break
+        changed = moments.move(x, moved, labels[moved], new[moved])
         labels = new
-        mean, basis = _fit_bases(x, labels, k, r)
-        log.debug("CPCA round %d: squared error %.6g", round_, err)
+        mean, basis = moments.fit(r, mean, basis, changed)
+        log.debug("CPCA round %d: squared error %.6g, %d samples moved", round_, err, len(moved))
     if best is not start:
         accurate = _residual_sum(x, *best[:2], best[2])
         if accurate > _residual_sum(x, *start[:2], start[2]):  # rounding: never worse than fast
             best = start
     return best
+
+
+def _reassign(x, centre, x_norm, mean, basis, labels):
+    """One reassignment pass: every sample's best cluster ``(N,) int64``, its squared error
+    there ``(N,) float32`` and the total squared error at ``labels`` (float64 sum).
+
+    The error is translation invariant; samples and means are taken about ``centre (D,)`` (the
+    data's centroid, ``x_norm (N,)`` = ``|x − centre|²``) so that a large common component
+    does not cancel in float32.
+
+    The error in cluster ``k`` is ``|x|² + (|m_k|² − 2 x·m_k) − Σ_j (x·b_kj − b_kj·m_k)²``.
+    With ``x`` extended by a constant 1 (``x' (b, D + 1)``, one block of ``b`` rows), one float32
+    product ``x' T`` with ``T (D + 1, k + k r)`` (columns ``−2 m_k | |m_k|²`` then ``b_kj |
+    −b_kj·m_k`` at ``k + j k + c``) gives both bracketed terms of every cluster; the sum over
+    ``j`` of the squares is a second product with the 0/1 matrix ``(k r, k)``."""
+    n, d = x.shape
+    k, r, _ = basis.shape
+    mean = mean - centre
+    table = np.empty((d + 1, k + r * k), dtype=np.float32)
+    table[:d, :k] = -2.0 * mean.T
+    table[d, :k] = np.einsum("kd,kd->k", mean, mean)
+    table[:d, k:] = basis.transpose(2, 1, 0).reshape(d, r * k)
+    table[d, k:] = -np.einsum("krd,kd->rk", basis, mean).reshape(r * k)
+    fold = np.zeros((r * k, k), dtype=np.float32)  # sums the r squares of each cluster
+    fold[np.arange(r * k), np.arange(r * k) % k] = 1.0
+    new = np.empty(n, dtype=np.int64)
+    worst = np.empty(n, dtype=np.float32)
+    total = 0.0
+    extended = np.ones((min(n, _HQ_BLOCK), d + 1), dtype=np.float32)  # x' of one block
+    for s in _blocks(n, _HQ_BLOCK):
+        rows = np.arange(s.stop - s.start)
+        xs = extended[: len(rows)]
+        np.subtract(x[s], centre, out=xs[:, :d])
+        product = xs @ table
+        proj = product[:, k:]
+        np.square(proj, out=proj)
+        err = product[:, :k] - proj @ fold
+        err += x_norm[s, None]
+        new[s] = np.argmin(err, axis=1)
+        worst[s] = err[rows, new[s]]
+        total += float(err[rows, labels[s]].sum(dtype=np.float64))
+    return new, worst, total
+
+
+class _Moments:
+    """Per-cluster sample count, first and second moments about a fixed per-cluster origin
+    ``o_k`` (the starting mean, so the float64 sums stay well conditioned): ``count (k,)``,
+    ``first (k, D) = Σ (x − o_k)``, ``second (k, D, D) = Σ (x − o_k)(x − o_k)ᵀ`` (float64), kept
+    exact under moves of samples between clusters."""
+
+    def __init__(self, x, labels, k: int, origin) -> None:
+        d = x.shape[1]
+        self.origin = np.asarray(origin, dtype=np.float64)
+        self.count = np.zeros(k, dtype=np.int64)
+        self.first = np.zeros((k, d))
+        self.second = np.zeros((k, d, d))
+        for c, rows in _members(labels, k):
+            for s in _blocks(len(rows)):
+                self._add(c, x[rows[s]], 1.0)
+
+    def _add(self, c: int, samples, sign: float) -> None:
+        y = samples.astype(np.float64) - self.origin[c]
+        self.count[c] += int(sign) * len(y)
+        self.first[c] += sign * y.sum(axis=0)
+        self.second[c] += sign * (y.T @ y)
+
+    def move(self, x, moved, old, new) -> NDArray[np.int64]:
+        """Move samples ``moved`` from clusters ``old`` to ``new``; the clusters changed."""
+        k = len(self.count)
+        for c, rows in _members(old, k):
+            for s in _blocks(len(rows)):
+                self._add(c, x[moved[rows[s]]], -1.0)
+        for c, rows in _members(new, k):
+            for s in _blocks(len(rows)):
+                self._add(c, x[moved[rows[s]]], 1.0)
+        return np.union1d(old, new)
+
+    def fit(self, r: int, mean, basis, changed):
+        """Mean ``(k, D)`` and top-``r`` principal directions ``(k, r, D)`` (float32) of the
+        clusters ``changed``; the others keep ``mean`` and ``basis``."""
+        mean, basis = mean.copy(), basis.copy()
+        d = mean.shape[1]
+        for c in changed:
+            count = self.count[c]
+            if count == 0:
+                mean[c], basis[c] = 0.0, np.eye(r, d, dtype=np.float32)
+                continue
+            centre = self.first[c] / count
+            scatter = self.second[c] - count * np.outer(centre, centre)
+            _, vectors = scipy.linalg.eigh(scatter, subset_by_index=(d - r, d - 1))
+            mean[c] = (self.origin[c] + centre).astype(np.float32)
+            basis[c] = vectors[:, ::-1].T.astype(np.float32)
+        return mean, basis
