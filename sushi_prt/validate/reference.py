@@ -33,8 +33,11 @@ from ..surface.samples import albedo_of, albedo_texture, world_normals
 __all__ = [
     "ReferenceRadiance",
     "SHSky",
+    "albedo_map_bsdf",
+    "off_surface_points",
     "path_traced_image",
     "path_traced_radiance",
+    "trace_radiance",
     "traceable_sky",
 ]
 
@@ -194,14 +197,7 @@ def _reference_scene(
         material = obj.shader.material(prt_index)
         normals = world_normals(obj) if smooth else None
         if material.diffuse_coef.kind == "texture":  # the same albedo map, through the UVs
-            image = albedo_texture(obj, material).image[..., :3]
-            bitmap = {
-                "type": "bitmap",
-                "bitmap": mi.Bitmap(np.ascontiguousarray(image)),
-                "raw": True,
-                "wrap_mode": "clamp",  # as the bake samples albedo maps (surface.textures)
-            }
-            bsdf = mi.load_dict({"type": "diffuse", "reflectance": bitmap})
+            bsdf = albedo_map_bsdf(mi, albedo_texture(obj, material))
             mesh = mitsuba_mesh(
                 mi,
                 obj.name,
@@ -259,3 +255,16 @@ def path_traced_image(
     mean, stderr = trace_radiance(mi, dr, mscene, origins, directions, spp, seed)
     width, height = camera.resolution
     return mean.reshape(height, width, 3), stderr.reshape(height, width, 3)
+
+
+def albedo_map_bsdf(mi, texture):
+    """A diffuse BSDF whose reflectance is ``texture`` (an albedo map, linear) read through the
+    mesh's UVs, with edge texels clamped as the bake samples albedo maps
+    (:func:`sushi_prt.surface.textures.sample_bilinear`; Mitsuba's default wrap is repeat)."""
+    bitmap = {
+        "type": "bitmap",
+        "bitmap": mi.Bitmap(np.ascontiguousarray(texture.image[..., :3])),
+        "raw": True,
+        "wrap_mode": "clamp",
+    }
+    return mi.load_dict({"type": "diffuse", "reflectance": bitmap})

@@ -84,7 +84,13 @@ from ..base.mitsuba_scene import camera_rays, mitsuba_mesh
 from ..config.scene import Camera, Scene, SceneObject, world_shape
 from ..sh.transfer import diffuse_transmittance
 from ..surface.samples import albedo_of, albedo_texture
-from .reference import ReferenceRadiance, SHSky, off_surface_points, trace_radiance
+from .reference import (
+    ReferenceRadiance,
+    SHSky,
+    albedo_map_bsdf,
+    off_surface_points,
+    trace_radiance,
+)
 
 __all__ = [
     "dipole_slab_radiance",
@@ -436,14 +442,7 @@ def _diffuse_mesh(mi, obj: SceneObject, vertices, faces, prt_index: int):
     builds it (per-vertex attribute, or the albedo map through the UVs)."""
     material = obj.shader.material(prt_index)
     if material.diffuse_coef.kind == "texture":
-        image = albedo_texture(obj, material).image[..., :3]
-        bitmap = {
-            "type": "bitmap",
-            "bitmap": mi.Bitmap(np.ascontiguousarray(image)),
-            "raw": True,
-            "wrap_mode": "clamp",  # as the bake samples albedo maps (surface.textures)
-        }
-        bsdf = mi.load_dict({"type": "diffuse", "reflectance": bitmap})
+        bsdf = albedo_map_bsdf(mi, albedo_texture(obj, material))
         uvs = obj.mesh.uvs * [1.0, -1.0] + [0.0, 1.0]
         return mitsuba_mesh(mi, obj.name, vertices, faces, texcoords=uvs, bsdf=bsdf)
     reflectance = {"type": "mesh_attribute", "name": "vertex_albedo"}
