@@ -144,12 +144,7 @@ def export(scene: Scene, result: BakeResult, out: str | os.PathLike) -> dict:
             )
             manifest["texel_targets"].append(
                 {
-                    "object": name,
-                    "prt_index": index,
-                    "files": [str(p.relative_to(out)) for p in paths],
-                    "resolution": list(samples.resolution),
-                    "dilation": settings["dilation"],
-                    "uv_source": ts.meta.get("uv_source", "mesh"),
+                    **_texel_entry(ts, samples, paths, out),
                     "albedo": albedo,
                     "bc3": {"policy": _policy_json(obj.bc3), "targets": compressed},
                 }
@@ -215,6 +210,19 @@ def _cpca_entry(compressed: cpca.Compressed, transfer: np.ndarray) -> dict:
     }
 
 
+def _texel_entry(ts: TransferSet, samples, paths, out: Path) -> dict:
+    """The fields every texel-target manifest entry has: the set, its target files (relative
+    to ``out``), the texel grid and where its UV layout comes from."""
+    return {
+        "object": ts.object,
+        "prt_index": ts.prt_index,
+        "files": [str(p.relative_to(out)) for p in paths],
+        "resolution": list(samples.resolution),
+        "dilation": ts.meta["settings"]["dilation"],
+        "uv_source": ts.meta.get("uv_source", "mesh"),
+    }
+
+
 def _export_texel_cpca(ts: TransferSet, material, out: Path) -> dict:
     """Write a compressed texel set: one RGBA target per weight vector, the cluster map (both
     dilated together), and the ``.npz`` with the cluster tables; returns its manifest entry."""
@@ -232,12 +240,7 @@ def _export_texel_cpca(ts: TransferSet, material, out: Path) -> dict:
     write_exr(cluster_map, np.ascontiguousarray(stacked[..., -1:]))
     tables = compressed.save(out / "cpca" / f"{name}.prt{index}.npz")
     return {
-        "object": name,
-        "prt_index": index,
-        "files": [str(p.relative_to(out)) for p in paths],
-        "resolution": list(samples.resolution),
-        "dilation": settings["dilation"],
-        "uv_source": ts.meta.get("uv_source", "mesh"),
+        **_texel_entry(ts, samples, paths, out),
         "cpca": {
             **_cpca_entry(compressed, ts.transfer),
             "file": str(tables.relative_to(out)),
