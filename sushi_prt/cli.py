@@ -187,12 +187,20 @@ def _rgb(text: str) -> tuple[float, float, float]:
     return values
 
 
-def _relight(scene_path: Path, bake_dir: Path, out: Path) -> None:
+def _relight(
+    scene_path: Path,
+    bake_dir: Path,
+    out: Path,
+    blends: list[str] | None = None,
+    time: float | None = None,
+) -> None:
+    from .runtime.blend import parse_blend
     from .runtime.relight import relight, write_outputs
 
+    blend = dict(parse_blend(text) for text in blends or [])
     scene = Scene.load(scene_path)
     result = BakeResult.load(bake_dir)
-    relit = relight(scene, result)
+    relit = relight(scene, result, blend=blend, time=time)
     write_outputs(scene, relit, out)
     print(f"relit {len(relit)} objects -> {out} (preview: {out / 'preview.png'})")
 
@@ -220,6 +228,16 @@ def main(argv: list[str] | None = None) -> int:
     p_relight.add_argument("scene", type=Path)
     p_relight.add_argument("bake_dir", type=Path)
     p_relight.add_argument("--out", type=Path, default=None, help="default: BAKE_DIR/relit")
+    p_relight.add_argument(
+        "--blend",
+        action="append",
+        metavar="OBJECT:A:B@W",
+        help="blend keys A and B of OBJECT with weight W in [0, 1] (repeatable), e.g. "
+        "statue:0:1@0.3; overrides the object's track",
+    )
+    p_relight.add_argument(
+        "--time", type=float, default=None, help="seconds: evaluate the scene's blend tracks"
+    )
 
     p_report = sub.add_parser("report", help="PRT against Mitsuba's path tracer: HTML report")
     p_report.add_argument("scene", type=Path)
@@ -277,7 +295,13 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "fit":
             _fit(args)
         elif args.command == "relight":
-            _relight(args.scene, args.bake_dir, args.out or args.bake_dir / "relit")
+            _relight(
+                args.scene,
+                args.bake_dir,
+                args.out or args.bake_dir / "relit",
+                args.blend,
+                args.time,
+            )
         else:
             _bake(DEFAULT_SCENE, args.out, args.seed, progress=sys.stderr.isatty())
             _export(DEFAULT_SCENE, args.out, args.out / "export")

@@ -65,7 +65,7 @@ class GlbBuffers:
         return path
 
 
-def write_morph_glb(path, vertices, faces, targets, weights, skin=False):
+def write_morph_glb(path, vertices, faces, targets, weights, skin=False, target_names=None):
     """A GLB: one mesh with morph ``targets (T, V, 3)`` and an animation whose ``weights``
     sampler has the keyframes ``weights (K, T)`` (times 0, 1, ...); with ``skin``, a skin."""
     buffers = GlbBuffers()
@@ -90,7 +90,13 @@ def write_morph_glb(path, vertices, faces, targets, weights, skin=False):
         path,
         scenes=[pygltflib.Scene(nodes=[0])],
         nodes=[pygltflib.Node(mesh=0, skin=0 if skin else None)],
-        meshes=[pygltflib.Mesh(primitives=[primitive], weights=[0.0] * len(targets))],
+        meshes=[
+            pygltflib.Mesh(
+                primitives=[primitive],
+                weights=[0.0] * len(targets),
+                extras={"targetNames": target_names} if target_names else {},
+            )
+        ],
         animations=[
             pygltflib.Animation(
                 samplers=[pygltflib.AnimationSampler(input=times, output=values)],
@@ -254,6 +260,45 @@ def test_bind_frame_of_a_morph_gltf_equals_a_bake_of_the_posed_ply(tmp_path, glb
     posed = bake_transfer(tmp_path, "glb", glb, f"PrtReceiver0 {OPTIONS} BindFrame(1)")
     direct = bake_transfer(tmp_path, "ply", ply, f"PrtReceiver0 {OPTIONS}")
     assert posed.tobytes() == direct.tobytes()
+
+
+def test_a_named_frame_of_a_mesh_list_is_its_file_stem(tmp_path, plane):
+    vertices, faces = plane
+    f0 = write_ply(tmp_path / "rest.ply", vertices, faces)
+    f1 = write_ply(tmp_path / "bowl.ply", vertices + bowl_targets(vertices)[0], faces)
+    named = bake_transfer(tmp_path, "named", [f0, f1], f'PrtReceiver0 {OPTIONS} BindFrame("bowl")')
+    numbered = bake_transfer(tmp_path, "numbered", [f0, f1], f"PrtReceiver0 {OPTIONS} BindFrame(1)")
+    assert named.tobytes() == numbered.tobytes()
+
+
+def test_a_named_frame_of_a_gltf_is_its_morph_target_alone(tmp_path, plane):
+    vertices, faces = plane
+    targets = bowl_targets(vertices)
+    glb = write_morph_glb(
+        tmp_path / "named.glb", vertices, faces, targets, WEIGHTS, target_names=["bowl", "tilt"]
+    )
+    _, animation = load_gltf(glb)
+    assert animation.names == ("bowl", "tilt")
+    tilted = animation.frame_mesh("tilt").vertices
+    # the base with the tilt alone at weight 1, against the closed form (float32 deltas)
+    expected = vertices + targets[1]
+    assert np.max(np.abs(tilted - expected)) <= TOL["morph_float32_target"], tilted - expected
+    ply = write_ply(tmp_path / "tilt.ply", tilted, faces)
+    named = bake_transfer(tmp_path, "named", glb, f'PrtReceiver0 {OPTIONS} BindFrame("tilt")')
+    direct = bake_transfer(tmp_path, "direct", ply, f"PrtReceiver0 {OPTIONS}")
+    assert named.tobytes() == direct.tobytes()
+
+
+def test_an_unknown_frame_name_is_a_located_error_listing_the_names(tmp_path, plane):
+    vertices, faces = plane
+    write_ply(tmp_path / "rest.ply", vertices, faces)
+    write_ply(tmp_path / "bowl.ply", vertices + 1, faces)
+    scene = write_scene(tmp_path, '["rest.ply", "bowl.ply"]', 'PrtReceiver0 BindFrame("bowel")')
+    with pytest.raises(InputError) as err:
+        sushi_prt.bake(scene, out=tmp_path / "out")
+    assert err.value.field == "BindFrame" and err.value.line == 2, err.value
+    assert "'bowel'" in err.value.message and "'rest', 'bowl'" in err.value.message, err.value
+    assert not (tmp_path / "out").exists(), "a refused bake writes nothing"
 
 
 def test_two_materials_each_posed_at_its_own_bind_frame(tmp_path, glb):

@@ -485,17 +485,32 @@ def test_material_index_limit():
 # --- Supported and ignored options -------------------------------------------------------------
 
 
-@pytest.mark.parametrize(
-    "options, reason",
-    [
-        ('BindFrame("walk")', 'BindFrame("walk"): a named bind frame'),
-    ],
-)
-def test_unsupported_features(options, reason):
-    m = receiver(options)
-    (found,) = unsupported_features(m)
-    assert found.startswith(reason)
-    with pytest.raises(NotSupportedYetError, match=re.escape(reason.split(":")[0])):
+def test_every_option_the_talk_names_is_implemented():
+    # the talk's options, each with a value, BindFrame by number and by name: none may stop a
+    # bake with "not supported yet"
+    for options in (
+        "SHOrder(6) Rays(2048) Bounces(3) SSS(1) Spectral(1)",
+        "HighQualityCPCA(1) PCAWeightVectors(7) PCAClusters(4)",
+        "BindFrame(1)",
+        'BindFrame("walk")',
+        'TexTargets("tA") Dilation(2)',
+    ):
+        m = receiver(options)
+        assert unsupported_features(m) == [], options
+        check_supported(m)
+
+
+def test_a_not_supported_yet_row_stops_the_bake_located(monkeypatch):
+    # the mechanism future options use while they are parsed but not built yet
+    from sushi_prt.config import header as header_module
+
+    row = header_module._Unsupported("Bounces", "bounces are switched off for this test")
+    monkeypatch.setattr(header_module, "_NOT_SUPPORTED_YET", (row,))
+    m = receiver("Bounces(2) PCAClusters(4)")
+    assert unsupported_features(m) == ["Bounces(2): bounces are switched off for this test"], (
+        unsupported_features(m)
+    )
+    with pytest.raises(NotSupportedYetError, match=rf"<string>:{HEADER_LINE}: PrtReceiver0"):
         check_supported(m)
 
 
@@ -521,18 +536,10 @@ def test_supported_materials(options):
     check_supported(m)
 
 
-def test_unsupported_blocker_bind_frame():
+def test_a_blocker_takes_a_named_bind_frame():
     (blocker,) = parse_shader_text(shader('PrtBlocker1 BindFrame("rest")'))
-    assert unsupported_features(blocker) == [
-        'BindFrame("rest"): a named bind frame is not supported yet (give the frame number)'
-    ]
-
-
-def test_unsupported_features_report_every_option_and_the_location():
-    m = receiver('Bounces(2) PCAClusters(4) BindFrame("walk")')
-    assert [r.split(":")[0] for r in unsupported_features(m)] == ['BindFrame("walk")']
-    with pytest.raises(NotSupportedYetError, match=rf"<string>:{HEADER_LINE}: PrtReceiver0"):
-        check_supported(m)
+    assert blocker.bind_frame == "rest"
+    assert unsupported_features(blocker) == []
 
 
 def test_ignored_options_without_sss():

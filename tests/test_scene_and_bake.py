@@ -13,7 +13,7 @@ from conftest import grid_plane, icosphere
 from tolerances import SCENE_AND_BAKE as TOL
 
 import sushi_prt
-from sushi_prt.base.errors import NotSupportedYetError, SceneError
+from sushi_prt.base.errors import InputError, SceneError
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_SCENE = REPO / "scenes" / "default" / "hall.toml"
@@ -76,18 +76,12 @@ def test_scene_file_errors_name_file_line_and_field(tmp_path):
     assert err.value.line == 5
 
 
-@pytest.mark.parametrize(
-    "option",
-    [
-        'BindFrame("walk")',
-    ],
-)
-def test_unimplemented_options_fail_the_bake_loudly(option):
+def test_a_named_bind_frame_on_a_mesh_without_frames_fails_the_bake_loudly():
     scene = sushi_prt.Scene()
-    scene.add_object("plane", mesh=grid_plane(), shader=f"PrtReceiver0 {option}")
-    with pytest.raises(NotSupportedYetError) as err:
+    scene.add_object("plane", mesh=grid_plane(), shader='PrtReceiver0 BindFrame("walk")')
+    with pytest.raises(InputError) as err:
         sushi_prt.bake(scene)
-    assert option.split("(")[0] in str(err.value) and "not supported yet" in str(err.value)
+    assert err.value.field == "BindFrame" and "no animation" in err.value.message, err.value
 
 
 def test_sss_only_options_without_sss_warn(caplog):
@@ -225,13 +219,13 @@ def test_cli_demo_style_bake_and_relight(tmp_path):
         run + ["bake", str(bad), "--out", str(tmp_path / "c")], capture_output=True, text=True
     )
     assert done.returncode == 2 and "SHOrder" in done.stderr and "plane.fx:2" in done.stderr
-    unsupported = write_scene(tmp_path, OBJECT, shader='PrtReceiver0 BindFrame("walk")')
+    unposable = write_scene(tmp_path, OBJECT, shader='PrtReceiver0 BindFrame("walk")')
     done = subprocess.run(
-        run + ["bake", str(unsupported), "--out", str(tmp_path / "d")],
+        run + ["bake", str(unposable), "--out", str(tmp_path / "d")],
         capture_output=True,
         text=True,
     )
-    assert done.returncode == 3 and 'BindFrame("walk")' in done.stderr
+    assert done.returncode == 2 and "BindFrame" in done.stderr, done.stderr
     assert not (tmp_path / "d").exists(), "a refused bake writes nothing"
 
 
@@ -256,7 +250,6 @@ def test_light_group_windows_remove_negative_radiance():
 
 def test_vertex_colour_albedo_without_colours_fails_before_any_ray(monkeypatch):
     import sushi_prt.baking.passes
-    from sushi_prt.base.errors import InputError
 
     monkeypatch.setattr(
         sushi_prt.baking.passes, "run_unit", lambda unit: pytest.fail("traced before checks")

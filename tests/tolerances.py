@@ -572,3 +572,14 @@ ANIMATION = {
     # 1.5, ≈ 3e-7 (measured ≤ 1.4e-8). 1e-6.
     "skin_float32_keys": 1e-6,
 }
+
+BLEND = {
+    # float64: relight's blended vertex radiance (each set's L·T times its key coefficient,
+    # summed) vs 0.7 a + 0.3 b of the keys' sums computed by hand: the same terms multiplied
+    # and added in another order, a few u64 (1.1e-16) relative to the largest radiance;
+    # blended positions likewise for |p| ≤ 1.5. 1e-12, relative (absolute for positions).
+    "lerp_float64": 1e-12,
+    # float32: a frame written as a PLY by trimesh (float32 positions) vs its float64 source,
+    # |p| ≤ 1.5: half a float32 ulp of 1.5 = 6e-8. 1e-7.
+    "ply_float32": 1e-7,
+}

@@ -332,6 +332,14 @@ def posed_object(obj: SceneObject, material: PrtMaterial) -> SceneObject:
             f"{material.file}:{material.line}: {material.name} BindFrame({frame}) (object "
             f"{obj.name!r}): {animation.source}: {animation.unsupported}"
         )
+    if isinstance(frame, str):
+        try:
+            return dataclasses.replace(obj, mesh=animation.frame_mesh(frame))
+        except InputError as exc:
+            raise error(
+                f"BindFrame({frame!r}): {exc.message} ({animation.source})",
+                "a frame name of the mesh, or a frame number",
+            ) from exc
     if frame >= animation.frame_count:
         raise error(
             f"BindFrame({frame}) is beyond the {animation.frame_count} frames of "

@@ -17,6 +17,11 @@ An animated object's mesh comes with a :class:`MeshAnimation`, one of:
   raises :class:`~sushi_prt.base.errors.NotSupportedYetError` with the reason): a skinned mesh
   that also has morph targets, ``CUBICSPLINE`` channels between their keyframes.
 
+A frame may also be named, ``BindFrame("name")``: in a mesh list, a frame's file stem
+(``BindFrame("bent")`` for ``bent.ply``); in a glTF mesh with morph targets, a target's name
+(``mesh.extras.targetNames``, as Blender and three.js write them), which poses the base with
+that target alone at weight 1. A skin has no named frames.
+
 glTF input (:func:`load_gltf`): the first primitive of the first mesh (triangles; ``POSITION``,
 ``indices``, optional ``NORMAL``, ``TEXCOORD_0`` with v flipped to "v up", ``COLOR_0``, and the
 ``POSITION`` deltas of its targets); the rest mesh is the base with the mesh's default
@@ -74,6 +79,34 @@ class MeshAnimation:
     joint_weights: np.ndarray | None = None  # (V, 4) float64, skin: their weights
     joint_matrices: np.ndarray | None = None  # (K, J, 4, 4) float64, skin: J_j at keyframe k
     unsupported: str | None = None  # why this animation cannot be posed yet
+    names: tuple[str, ...] = ()  # what BindFrame("name") may name (module docstring)
+
+    def frame_mesh(self, frame: int | str) -> MeshData:
+        """The mesh at a frame number (:meth:`pose`) or a frame name: a mesh list's file stem
+        (that frame), or a glTF morph target's name (``mesh.extras.targetNames``: the base
+        with that target alone at weight 1). An unknown name is an :class:`InputError`
+        listing the names there are."""
+        if not isinstance(frame, str):
+            return self.pose(frame)
+        if frame not in self.names:
+            there = ", ".join(repr(n) for n in self.names) or "none (give a frame number)"
+            raise InputError(
+                f"no frame named {frame!r}; the names are: {there}",
+                file=self.source,
+                field="BindFrame",
+            )
+        k = self.names.index(frame)
+        if self.kind == "frames":
+            return self.pose(k)
+        weights = np.zeros(len(self.deltas))
+        weights[k] = 1.0
+        return MeshData.from_arrays(
+            morph_positions(self.base, self.deltas, weights),
+            self.rest.faces,
+            colors=self.rest.colors,
+            uvs=self.rest.uvs,
+            source=f"{self.source}#{frame}",
+        )
 
     def pose(self, frame: int) -> MeshData:
         """The mesh at ``frame`` (0 <= frame < :attr:`frame_count`, checked by the caller)."""
@@ -136,7 +169,9 @@ def frame_list(meshes: list[MeshData], source: str) -> MeshAnimation:
                 "the frames of a mesh list must share one topology",
                 file=mesh.source,
             )
-    return MeshAnimation("frames", source, first, len(meshes), frames=tuple(meshes))
+    stems = tuple(Path(m.source).stem for m in meshes)
+    names = stems if len(set(stems)) == len(stems) else ()  # ambiguous stems name nothing
+    return MeshAnimation("frames", source, first, len(meshes), frames=tuple(meshes), names=names)
 
 
 def load_gltf(path: str | Path) -> tuple[MeshData, MeshAnimation | None]:
@@ -193,8 +228,19 @@ def load_gltf(path: str | Path) -> tuple[MeshData, MeshAnimation | None]:
     weights = _weight_keyframes(gltf, path, len(deltas))
     if weights is None:
         return rest, None
+    extras = gltf.meshes[0].extras or {}
+    names = extras.get("targetNames", []) if isinstance(extras, dict) else []
+    if not (len(names) == len(deltas) and all(isinstance(n, str) for n in names)):
+        names = []
     animation = MeshAnimation(
-        "morph", str(path), rest, len(weights), base=base, deltas=deltas, weights=weights
+        "morph",
+        str(path),
+        rest,
+        len(weights),
+        base=base,
+        deltas=deltas,
+        weights=weights,
+        names=tuple(names),
     )
     return rest, animation
 

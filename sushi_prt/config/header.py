@@ -362,13 +362,7 @@ class _Unsupported:
 
 
 # What the baker parses but does not implement yet. Delete a row when its feature lands.
-_NOT_SUPPORTED_YET: tuple[_Unsupported, ...] = (
-    _Unsupported(
-        "BindFrame",
-        "a named bind frame is not supported yet (give the frame number)",
-        lambda m: isinstance(m.bind_frame, str),
-    ),
-)
+_NOT_SUPPORTED_YET: tuple[_Unsupported, ...] = ()
 
 # Options that only subsurface scattering reads.
 _SSS_ONLY = ("Refraction", "ScatteringCoef", "AbsorptionCoef", "SSSMaterial")

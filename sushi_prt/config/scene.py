@@ -29,6 +29,11 @@ Scene file format (TOML; paths are relative to the scene file)::
                                          # "none" (default) | "all" | "alternate" (every other
                                          # target of each TexTargets list: 0, 2, 4, ...) |
                                          # ["tName", ...] (sushi_prt.runtime.bc3)
+    blend = [[2, 6], [7, 8]]             # blend keys: each a list of the shader's receiver
+                                         # indices, summed; the run time LERPs between keys
+                                         # by a blend position w in [0, keys - 1] (the talk's
+                                         # bind frames / statue scales); indices in no key are
+                                         # always summed (sushi_prt.runtime.blend)
 
     [[object]]
     name = "floor_copy"
@@ -44,6 +49,12 @@ Scene file format (TOML; paths are relative to the scene file)::
     type = "directional"                 # directional | sphere | cone | hemisphere | environment
     direction = [0.3, 1.0, 0.2]
     colour = [1.0, 0.95, 0.9]
+
+    [[track]]
+    object = "statue"                    # an object (or instance) with blend keys
+    times = [0.0, 4.0, 8.0]              # seconds, strictly increasing
+    weights = [0.0, 1.0, 0.0]            # blend position at each time, linear in between
+    loop = true                          # repeat with period times[-1] - times[0]
 
     [camera]
     origin = [0, 2, 8]
@@ -70,7 +81,8 @@ is an error, as are an unknown source, an instance of an instance (a chain or a 
 with no receiver material, and a scale other than 1 on a subsurface (SSS(1)) source. Instances
 are kept in :attr:`Scene.instances`, apart from :attr:`Scene.objects`.
 
-Public names: :class:`Scene`, :class:`SceneObject`, :class:`LightGroup`, :class:`Camera`,
+Public names: :class:`Scene`, :class:`SceneObject`, :class:`Track`, :class:`LightGroup`,
+:class:`Camera`,
 :func:`transform_matrix`, :func:`instance_similarity`.
 """
 
@@ -101,6 +113,7 @@ __all__ = [
     "LightGroup",
     "Scene",
     "SceneObject",
+    "Track",
     "instance_similarity",
     "transform_matrix",
 ]
@@ -118,6 +131,7 @@ _OBJECT_KEYS = (
     "sss_material",
     "instance_of",
     "bc3",
+    "blend",
 )
 _INSTANCE_KEYS = ("name", "instance_of", "transform")  # the rest is the source's
 INSTANCE_TOLERANCE = 1e-6
@@ -128,7 +142,8 @@ _TRANSFORM_KEYS = ("translate", "rotate_deg", "scale", "matrix")
 _GROUP_KEYS = ("name", "prt_indices", "window", "light")
 WINDOWS = ("none", "hann", "dering")  # per-band windowing of a light group's SH signal
 _CAMERA_KEYS = ("origin", "target", "up", "fov", "resolution")
-_TOP_KEYS = ("scene", "object", "light_group", "camera")
+_TOP_KEYS = ("scene", "object", "light_group", "track", "camera")
+_TRACK_KEYS = ("object", "times", "weights", "loop")
 _SCENE_KEYS = ("name", "mm_per_unit")
 
 
@@ -150,6 +165,28 @@ class SceneObject:
     instance_of: str | None = None  # an instance: the source object whose bake it shares
     bc3: str | tuple[str, ...] = "none"  # which TexTargets export also writes as BC3 (DDS)
     animation: MeshAnimation | None = None  # frames BindFrame(n) poses `mesh` at (rest: mesh)
+    blend: tuple[tuple[int, ...], ...] = ()  # blend keys: receiver indices summed per key,
+    # LERPed between keys at run time (sushi_prt.runtime.blend); indices in no key are summed
+
+
+@dataclass(frozen=True)
+class Track:
+    """An animation track of a blended object's blend position ``w`` in [0, keys − 1]:
+    ``weights[i]`` at ``times[i]`` (seconds, strictly increasing), linear in between, held
+    before the first and after the last time, or repeated with period ``times[-1] − times[0]``
+    when ``loop``."""
+
+    object: str
+    times: tuple[float, ...]
+    weights: tuple[float, ...]
+    loop: bool = False
+
+    def position(self, time: float) -> float:
+        """The blend position at ``time`` seconds."""
+        times = np.asarray(self.times)
+        if self.loop and len(times) > 1:
+            time = times[0] + (time - times[0]) % (times[-1] - times[0])
+        return float(np.interp(time, times, self.weights))
 
 
 @dataclass(frozen=True)
@@ -186,6 +223,7 @@ class Scene:
         self.objects: dict[str, SceneObject] = {}  # simulated objects
         self.instances: dict[str, SceneObject] = {}  # drawn copies of objects (instance_of)
         self.light_groups: list[LightGroup] = []
+        self.tracks: dict[str, Track] = {}  # blend-position tracks, by object or instance name
         self.camera: Camera | None = None
         self.file: str | None = None
 
@@ -205,12 +243,14 @@ class Scene:
         sss_material: str | None = None,
         instance_of: str | None = None,
         bc3: str | list[str] | tuple[str, ...] = "none",
+        blend: list | tuple | None = None,
     ) -> SceneObject:
         """Add an object. ``mesh``: a PLY/OBJ/glTF/GLB path, ``(vertices, faces)``,
         :class:`MeshData`, or a list of per-frame meshes (paths or MeshData) of one topology;
         ``shader``: a shader path, header text (``"PrtReceiver0 SHOrder(3)"``) or a parsed
         header; ``transform``: a 4x4 world_from_object matrix or a dict as in scene files;
-        ``sss_material``: a measured subsurface material for its SSS(1) receivers.
+        ``sss_material``: a measured subsurface material for its SSS(1) receivers;
+        ``blend``: blend keys, each a list of the shader's receiver indices (module docstring).
 
         ``instance_of``: the name of an object already added; the new object is an instance of
         it (module docstring), kept in :attr:`instances`, and takes only ``transform``: every
@@ -230,6 +270,7 @@ class Scene:
                 "runtime_mesh": runtime_mesh is not None,
                 "sss_material": sss_material is not None,
                 "bc3": bc3 != "none",
+                "blend": bool(blend),
             }
             for key, present in given.items():
                 if present:
@@ -258,6 +299,7 @@ class Scene:
             sss_material=_as_sss_material(sss_material),
             bc3=_as_bc3_policy(name, bc3),
         )
+        obj = dataclasses.replace(obj, blend=_as_blend(obj, blend))
         for var in obj.variables:
             if var not in obj.shader.variables:
                 raise SceneError(
@@ -332,6 +374,46 @@ class Scene:
         )
         self.light_groups.append(group)
         return group
+
+    def add_track(self, object: str, times, weights, loop: bool = False) -> Track:
+        """Animate the blend position of ``object`` (an object or instance with blend keys):
+        ``weights`` (each in [0, keys − 1]) at ``times`` (seconds, strictly increasing)."""
+        try:
+            obj = self.lookup(object)
+        except KeyError:
+            raise SceneError(
+                f"track names {object!r}, which is not an object or instance",
+                field="object",
+                suggestion=_nearest(str(object), [*self.objects, *self.instances]),
+            ) from None
+        if not obj.blend:
+            raise SceneError(
+                f"track of {object!r}: the object has no blend keys (its `blend` entry)",
+                field="object",
+            )
+        if object in self.tracks:
+            raise SceneError(f"a second track for {object!r}", field="object")
+        times = _as_floats(times, "times")
+        weights = _as_floats(weights, "weights")
+        if not times or len(weights) != len(times):
+            raise SceneError(
+                f"track of {object!r}: {len(times)} times and {len(weights)} weights; give "
+                "one weight per time, at least one",
+                field="weights",
+            )
+        if any(b <= a for a, b in zip(times, times[1:], strict=False)):
+            raise SceneError(f"track of {object!r}: times must increase strictly", field="times")
+        last = len(obj.blend) - 1
+        bad = [w for w in weights if not 0.0 <= w <= last]
+        if bad:
+            raise SceneError(
+                f"track of {object!r}: blend position {bad[0]} outside [0, {last}] "
+                f"({len(obj.blend)} keys)",
+                field="weights",
+            )
+        track = Track(object, times, weights, _as_bool(loop, "loop"))
+        self.tracks[object] = track
+        return track
 
     # ---- queries --------------------------------------------------------------------------
     def prt_indices(self) -> tuple[int, ...]:
@@ -454,6 +536,17 @@ class _SceneLoader:
                 self._add_object(scene, table, i)
         for i, table in enumerate(data.get("light_group", [])):
             self._add_group(scene, table, i)
+        for i, table in enumerate(data.get("track", [])):
+            self.check_keys(table, _TRACK_KEYS, f"[[track]] #{i + 1}", "track", i)
+            try:
+                scene.add_track(
+                    table.get("object"),
+                    table.get("times", []),
+                    table.get("weights", []),
+                    table.get("loop", False),
+                )
+            except SceneError as exc:
+                raise self.relocate(exc, "track", i) from exc
         if "camera" in data:
             scene.camera = self._camera(data["camera"])
         return scene
@@ -505,6 +598,7 @@ class _SceneLoader:
                 runtime_mesh=None if runtime is None else self._path(runtime, "runtime_mesh", i),
                 sss_material=table.get("sss_material"),
                 bc3=table.get("bc3", "none"),
+                blend=table.get("blend"),
             )
         except SceneError as exc:
             if exc.file is not None:
@@ -779,6 +873,48 @@ def _as_bc3_policy(name: str, value) -> str | tuple[str, ...]:
     )
 
 
+def _as_blend(obj: SceneObject, blend) -> tuple[tuple[int, ...], ...]:
+    """Blend keys: two or more lists of ``obj``'s receiver indices, no index in two keys."""
+    if blend is None:
+        return ()
+    receivers = [m.index for m in obj.shader.receivers]
+    expected = f"a list of two or more lists of receiver indices of {obj.name!r}: {receivers}"
+    if not isinstance(blend, (list, tuple)) or len(blend) < 2:
+        raise SceneError(
+            f"object {obj.name!r}: blend needs two or more keys", field="blend", expected=expected
+        )
+    keys, seen = [], set()
+    for key in blend:
+        key = [key] if isinstance(key, int) and not isinstance(key, bool) else key
+        if not (
+            isinstance(key, (list, tuple))
+            and key
+            and all(isinstance(i, int) and not isinstance(i, bool) for i in key)
+        ):
+            raise SceneError(
+                f"object {obj.name!r}: blend key {key!r} is not a list of indices",
+                field="blend",
+                expected=expected,
+            )
+        for index in key:
+            if index not in receivers:
+                raise SceneError(
+                    f"object {obj.name!r}: blend names PRT index {index}, which is not a "
+                    "receiver material of its shader",
+                    field="blend",
+                    expected=expected,
+                )
+            if index in seen:
+                raise SceneError(
+                    f"object {obj.name!r}: PRT index {index} is in two blend keys",
+                    field="blend",
+                    expected=expected,
+                )
+            seen.add(index)
+        keys.append(tuple(key))
+    return tuple(keys)
+
+
 def _check_bc3_targets(obj: SceneObject) -> None:
     """Every name in a ``bc3`` list must be one of the object's receivers' ``TexTargets``."""
     if isinstance(obj.bc3, str):
@@ -833,7 +969,9 @@ def _as_shader(shader) -> ShaderHeader:
         looks_like_path = "\n" not in shader and not shader.lstrip().lower().startswith(
             ("prt", "/*")
         )
-        if looks_like_path or Path(shader).is_file():
+        if looks_like_path or (
+            len(shader) < 4096 and "\n" not in shader and Path(shader).is_file()
+        ):
             return parse_shader_file(shader)  # a missing file is a HeaderError naming it
         return parse_shader_text(shader)
     raise InputError(f"shader must be a path, header text or ShaderHeader, got {type(shader)}")
@@ -856,4 +994,3 @@ def world_shape(obj: SceneObject) -> Shape:
     if np.linalg.det(obj.world_from_object[:3, :3]) < 0:
         faces = faces[:, ::-1]
     return Shape(obj.name, transform_points(obj.world_from_object, obj.mesh.vertices), faces)
-

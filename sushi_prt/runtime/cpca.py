@@ -41,10 +41,31 @@ cluster ``r + 1`` RGB constants once per lighting (:meth:`Compressed.cluster_con
 ``r``-term dot product per sample (:meth:`Compressed.relight`) — the transfer is never
 decompressed.
 
-Storage (:meth:`Compressed.save`, an ``.npz``): ``weights (N, r) float32``, ``cluster (N,)``
-``uint8`` (k ≤ 256) or ``uint16`` (k ≤ 65 536), ``mean (k, D) float32``, ``basis (k, r, D)
-float32``, ``shape`` (the transfer's per-sample shape, e.g. ``[C, n²]``). :attr:`Compressed.nbytes`
-counts exactly these arrays.
+Stored precision (D3DX's ``D3DXSHPRTCompNormalizeData``, "so that the PCA weights are between
+−1 and 1, for use with textures of limited precision"): :meth:`Compressed.normalize` scales, per
+cluster ``k`` and basis vector ``j``, the basis vector by ``s_kj = max_{p in k} |w_pj|`` and
+divides the weights by it (``x̂`` unchanged up to float32 rounding; the basis rows stay orthogonal,
+of norm ``s_kj``). :meth:`Compressed.stored` then quantises the weights to ``b``-bit signed
+normalised integers ``q = round(w · Q)``, ``Q = 2^(b−1) − 1`` (glTF's and the GPU's snorm:
+``w = max(q / Q, −1)``, :func:`decode_snorm`), ``b`` = 8 (snorm8: the talk's four-channel 8-bit
+textures, one per weight vector) or 16 (snorm16), or keeps them float32 (``b`` = 32), and can
+round the cluster tables (means and bases) to float16. The stored form's :meth:`reconstruct` and
+:meth:`relight` use the decoded weights and rounded tables, so every error measured of it
+includes quantisation: per value ``|x̂_stored − x̂| ≤ Σ_j |b_kj| / (2Q)`` (half a step of each
+weight times its basis vector) plus, with float16 tables, ``2⁻¹¹ (|m_k| + Σ_j |w_j b_kj|)``.
+
+The runtime's precision (:data:`RUNTIME_WEIGHT_BITS`, :data:`RUNTIME_TABLE_BITS`, what
+:func:`compress_set` returns, so relight, export and ``scene.glb`` use the same numbers):
+weights snorm8 (per vertex normalized BYTE VEC4 vertex attributes, per texel the v RGBA
+targets whose values are exactly ``q / 127``), cluster ids uint8 (k ≤ 256) or uint16, cluster
+tables float16. At SHOrder(6) Spectral(1) (D = 108) on the default statue it is the only
+setting that reaches 8× smaller at ≤ 1 % relit error (``benchmarks/cpca.py``).
+
+Storage (:meth:`Compressed.save`, an ``.npz``): ``weights (N, r)`` int8/int16 codes ``q`` (or
+float32), ``cluster (N,)`` ``uint8`` (k ≤ 256) or ``uint16`` (k ≤ 65 536), ``mean (k, D)`` and
+``basis (k, r, D)`` float16 or float32, ``weight_bits``, ``table_bits``, ``normalized`` and
+``shape`` (the transfer's per-sample shape, e.g. ``[C, n²]``). :attr:`Compressed.nbytes` counts
+the weights, ids and tables at exactly these sizes.
 
 Per texel (:func:`weight_images`, :func:`sample_bilinear`): weight ``j`` goes to target
 ``j // 4``, channel ``"RGBA"[j % 4]`` (the talk: one four-channel texture per weight vector), and
@@ -57,14 +78,16 @@ decompressed radiance image exactly, inside a cluster and across its border.
 
 Public names: :func:`cpca`, :class:`Compressed`, :func:`load`, :func:`material_options`,
 :func:`compress_set`, :func:`lighting_matrix`, :func:`weight_images`, :func:`sample_bilinear`,
-:data:`MAX_CLUSTERS`, :data:`FILTERING` (the runtime's filtering rule, as export.json states it).
+:func:`decode_snorm`, :data:`MAX_CLUSTERS`, :data:`WEIGHT_BITS`, :data:`TABLE_BITS`,
+:data:`RUNTIME_WEIGHT_BITS`, :data:`RUNTIME_TABLE_BITS`, :data:`FILTERING` (the runtime's
+filtering rule, as export.json states it).
 """
 
 from __future__ import annotations
 
 import logging
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -78,9 +101,14 @@ from ..config.header import PrtMaterial
 __all__ = [
     "FILTERING",
     "MAX_CLUSTERS",
+    "RUNTIME_TABLE_BITS",
+    "RUNTIME_WEIGHT_BITS",
+    "TABLE_BITS",
+    "WEIGHT_BITS",
     "Compressed",
     "compress_set",
     "cpca",
+    "decode_snorm",
     "lighting_matrix",
     "load",
     "material_options",
@@ -91,6 +119,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 MAX_CLUSTERS = 65536  # cluster ids are stored as uint16
+WEIGHT_BITS = (8, 16, 32)  # stored weights: snorm8, snorm16, float32
+TABLE_BITS = (16, 32)  # stored cluster tables (means, bases): float16, float32
+RUNTIME_WEIGHT_BITS = 8  # what export, scene.glb and relight use (module docstring)
+RUNTIME_TABLE_BITS = 16
 FILTERING = (
     "per-texel reconstruction before filtering: fetch the 4 nearest texels unfiltered (weights "
     "and cluster id), shade each with its own cluster's constants (R = c_k0 + sum_j w_j c_kj), "
@@ -104,15 +136,21 @@ _KMEANS_TOLERANCE = 1e-4  # ... or when the inertia falls by less than this frac
 _HQ_ROUNDS = 25  # iterative CPCA rounds at most (module docstring: the measured trade-off)
 _HQ_TOLERANCE = 1e-3  # stop when the total error falls by less than this fraction
 _HQ_BLOCK = 1 << 12  # rows per reassignment block: its (b, k + k r) float32 terms stay in cache
+_SNORM = {8: np.int8, 16: np.int16}  # stored weight codes
+_FLOAT16_MAX = float(np.finfo(np.float16).max)
 
 
 @dataclass(frozen=True, eq=False)
 class Compressed:
     """A CPCA-compressed transfer set (module docstring for the layout).
 
-    ``mean (k, D) float32``, ``basis (k, r, D) float32`` (orthonormal rows per cluster),
-    ``cluster (N,)`` uint8/uint16, ``weights (N, r) float32``; ``shape`` is the per-sample shape
-    of the input (``(C, n²)`` or ``(D,)``); ``high_quality`` and ``seed`` record how it was made.
+    ``mean (k, D) float32``, ``basis (k, r, D) float32`` (orthonormal rows per cluster; after
+    :meth:`normalize` orthogonal, of norm ``max |w|``), ``cluster (N,)`` uint8/uint16,
+    ``weights (N, r) float32``; ``shape`` is the per-sample shape of the input (``(C, n²)`` or
+    ``(D,)``); ``high_quality`` and ``seed`` record how it was made. ``weight_bits`` (8, 16:
+    ``weights`` are decoded snorm codes, :attr:`codes`; 32: float32) and ``table_bits`` (16:
+    ``mean`` and ``basis`` hold float16 values; 32) give the stored precision
+    (:meth:`stored`); ``normalized``: the weights lie in [−1, 1] (:meth:`normalize`).
     """
 
     mean: NDArray[np.float32]
@@ -122,6 +160,9 @@ class Compressed:
     shape: tuple[int, ...]
     high_quality: bool = False
     seed: int = 0
+    weight_bits: int = 32
+    table_bits: int = 32
+    normalized: bool = False
 
     @property
     def clusters(self) -> int:
@@ -133,8 +174,77 @@ class Compressed:
 
     @property
     def nbytes(self) -> int:
-        """Bytes stored: per-sample weights and cluster ids plus the cluster tables."""
-        return sum(a.nbytes for a in (self.weights, self.cluster, self.mean, self.basis))
+        """Bytes stored: per-sample weights (``weight_bits`` each) and cluster ids plus the
+        cluster tables (``table_bits`` per value)."""
+        weights = self.weights.size * self.weight_bits // 8
+        tables = (self.mean.size + self.basis.size) * self.table_bits // 8
+        return weights + self.cluster.nbytes + tables
+
+    @property
+    def codes(self) -> NDArray:
+        """The weights as stored: ``(N, r)`` int8/int16 snorm codes ``q`` (``weights`` =
+        :func:`decode_snorm` ``(q)``) for 8/16 bits, the float32 weights for 32."""
+        if self.weight_bits == 32:
+            return self.weights
+        scale = np.float32(2 ** (self.weight_bits - 1) - 1)
+        return np.rint(self.weights * scale).astype(_SNORM[self.weight_bits])
+
+    def normalize(self) -> Compressed:
+        """D3DX's ``D3DXSHPRTCompNormalizeData``: per cluster ``k`` and basis vector ``j`` the
+        basis vector times ``s_kj = max_{p in k} |w_pj|`` and the weights divided by it, so
+        they lie in [−1, 1]; :meth:`reconstruct` is unchanged up to float32 rounding (two
+        roundings per term). ``s_kj = 1`` where the weights are all 0."""
+        if self.normalized:
+            return self
+        scale = np.ones((self.clusters, self.n_weights), dtype=np.float32)  # (k, r) s_kj
+        for k, rows in _members(self.cluster, self.clusters):
+            peak = np.abs(self.weights[rows]).max(axis=0)
+            scale[k] = np.where(peak > 0, peak, np.float32(1.0))
+        weights = np.clip(self.weights / scale[self.cluster], -1.0, 1.0).astype(np.float32)
+        return replace(self, basis=self.basis * scale[:, :, None], weights=weights, normalized=True)
+
+    def stored(
+        self, weight_bits: int = RUNTIME_WEIGHT_BITS, table_bits: int = RUNTIME_TABLE_BITS
+    ) -> Compressed:
+        """The form that is stored (module docstring): :meth:`normalize`, then the weights
+        quantised to ``weight_bits``-bit snorm codes ``q = round(w (2^(b−1) − 1))`` (8, 16; 32
+        keeps float32 weights and does not normalise) and the tables rounded to float16
+        (``table_bits`` 16; 32 keeps float32). Its ``weights``, ``mean`` and ``basis`` are the
+        decoded float32 values a runtime reads, so :meth:`reconstruct`, :meth:`relight` and
+        :meth:`rms_error` include the quantisation. Raises ``ValueError`` for other bit counts
+        or when this is already stored at another precision; :class:`InputError` when a table
+        value exceeds float16's range."""
+        if weight_bits not in WEIGHT_BITS:
+            raise ValueError(f"weight_bits must be one of {WEIGHT_BITS}, got {weight_bits!r}")
+        if table_bits not in TABLE_BITS:
+            raise ValueError(f"table_bits must be one of {TABLE_BITS}, got {table_bits!r}")
+        if (self.weight_bits, self.table_bits) == (weight_bits, table_bits):
+            return self
+        if (self.weight_bits, self.table_bits) != (32, 32):
+            raise ValueError(
+                f"already stored at {self.weight_bits}/{self.table_bits} bits; quantise the "
+                "float32 result of cpca() instead"
+            )
+        packed = self
+        if weight_bits != 32:
+            packed = self.normalize()
+            scale = np.float32(2 ** (weight_bits - 1) - 1)
+            codes = np.clip(np.rint(packed.weights * scale), -scale, scale)
+            packed = replace(
+                packed,
+                weights=decode_snorm(codes.astype(_SNORM[weight_bits])),
+                weight_bits=weight_bits,
+            )
+        if table_bits == 16:
+            tables = (packed.mean, packed.basis)
+            if max(float(np.abs(t).max(initial=0.0)) for t in tables) > _FLOAT16_MAX:
+                raise InputError(
+                    f"CPCA tables exceed float16's range ({_FLOAT16_MAX:g}): store them at 32 bits",
+                    field="transfer",
+                )
+            mean, basis = (t.astype(np.float16).astype(np.float32) for t in tables)
+            packed = replace(packed, mean=mean, basis=basis, table_bits=16)
+        return packed
 
     @property
     def raw_nbytes(self) -> int:
@@ -167,40 +277,66 @@ class Compressed:
 
     def rms_error(self, transfer: ArrayLike) -> float:
         """Relative RMS error of the reconstruction against ``transfer`` (the input):
-        ``‖x̂ − x‖_F / ‖x‖_F``."""
+        ``‖x̂ − x‖_F / ‖x‖_F`` (of the stored weights and tables, quantisation included)."""
         x = np.asarray(transfer, dtype=np.float32).reshape(len(self.weights), -1)
-        err = _residual_sum(x, self.mean, self.basis, self.cluster)
+        err = 0.0
+        for k, rows in _members(self.cluster, self.clusters):
+            for s in _blocks(len(rows)):
+                members = rows[s]
+                residual = self.weights[members] @ self.basis[k] + self.mean[k] - x[members]
+                err += float(np.einsum("nd,nd->", residual, residual, dtype=np.float64))
         total = float(np.einsum("nd,nd->", x, x, dtype=np.float64))
         return float(np.sqrt(err / total)) if total > 0 else float(np.sqrt(err))
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the ``.npz`` of the module docstring, atomically; returns the path."""
         path = Path(path)
+        table = np.float16 if self.table_bits == 16 else np.float32
         arrays = {
-            "weights": self.weights,
+            "weights": self.codes,
             "cluster": self.cluster,
-            "mean": self.mean,
-            "basis": self.basis,
+            "mean": self.mean.astype(table),
+            "basis": self.basis.astype(table),
             "shape": np.asarray(self.shape, dtype=np.int64),
             "high_quality": np.asarray(self.high_quality),
             "seed": np.asarray(self.seed, dtype=np.int64),
+            "weight_bits": np.asarray(self.weight_bits, dtype=np.int64),
+            "table_bits": np.asarray(self.table_bits, dtype=np.int64),
+            "normalized": np.asarray(self.normalized),
         }
         atomic_write(path, lambda tmp: np.savez(open(tmp, "wb"), **arrays))
         return path
 
 
 def load(path: str | os.PathLike) -> Compressed:
-    """Read a :class:`Compressed` written by :meth:`Compressed.save`."""
+    """Read a :class:`Compressed` written by :meth:`Compressed.save` (snorm codes decoded with
+    :func:`decode_snorm`, float16 tables widened to float32: the values it was saved with)."""
     with np.load(path) as data:
+        bits = int(data["weight_bits"]) if "weight_bits" in data else 32
+        weights = data["weights"] if bits == 32 else decode_snorm(data["weights"])
         return Compressed(
-            mean=data["mean"],
-            basis=data["basis"],
+            mean=data["mean"].astype(np.float32),
+            basis=data["basis"].astype(np.float32),
             cluster=data["cluster"],
-            weights=data["weights"],
+            weights=weights,
             shape=tuple(int(v) for v in data["shape"]),
             high_quality=bool(data["high_quality"]),
             seed=int(data["seed"]),
+            weight_bits=bits,
+            table_bits=int(data["table_bits"]) if "table_bits" in data else 32,
+            normalized=bool(data["normalized"]) if "normalized" in data else False,
         )
+
+
+def decode_snorm(codes: ArrayLike) -> NDArray[np.float32]:
+    """Signed normalised integers (int8 or int16 ``q``) as float32 ``max(q / Q, −1)``,
+    ``Q = 2^(b−1) − 1``: glTF's decoding of a normalized BYTE/SHORT accessor and the GPU's of
+    an snorm texture."""
+    q = np.asarray(codes)
+    if q.dtype not in (np.int8, np.int16):
+        raise ValueError(f"snorm codes must be int8 or int16, got {q.dtype}")
+    scale = np.float32(np.iinfo(q.dtype).max)
+    return np.maximum(q.astype(np.float32) / scale, np.float32(-1.0))
 
 
 def cpca(
@@ -263,15 +399,22 @@ def material_options(material: PrtMaterial) -> dict | None:
     }
 
 
-def compress_set(transfer: ArrayLike, material: PrtMaterial, seed: int = 0) -> Compressed | None:
-    """``transfer`` compressed as ``material``'s header asks (:func:`material_options`), or
+def compress_set(
+    transfer: ArrayLike,
+    material: PrtMaterial,
+    seed: int = 0,
+    weight_bits: int = RUNTIME_WEIGHT_BITS,
+    table_bits: int = RUNTIME_TABLE_BITS,
+) -> Compressed | None:
+    """``transfer`` compressed as ``material``'s header asks (:func:`material_options`) and in
+    its stored form (:meth:`Compressed.stored`, by default the runtime's precision), or
     ``None`` when it asks for no compression. Export and relighting both call this, so what
-    relighting shows is what the runtime gets."""
+    relighting shows is what the runtime gets, quantisation included."""
     options = material_options(material)
     if options is None:
         return None
     try:
-        return cpca(transfer, seed=seed, **options)
+        return cpca(transfer, seed=seed, **options).stored(weight_bits, table_bits)
     except InputError as exc:
         field = exc.field if exc.field in ("PCAClusters", "PCAWeightVectors") else None
         raise InputError(

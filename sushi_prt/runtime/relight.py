@@ -28,12 +28,13 @@ from ..baking.preprocess import BakeResult
 from ..base.atomic import atomic_write
 from ..base.errors import SceneError
 from ..base.imageio import write_exr, write_png
-from ..base.mesh import transform_points
+from ..base.mesh import MeshData, transform_points
 from ..config.scene import Camera, LightGroup, Scene
 from ..sh.transfer import exit_factor, exit_radiance
 from ..surface import texel, textures
 from . import cpca
 from .albedo import RuntimeAlbedo, resample_image, runtime_albedo, shade_texel_image
+from .blend import Blend, blend_coefficients, blended_mesh, check_blend_names, material_weight
 from .export import texel_samples_of
 from .instancing import check_autonomous, instance_lighting
 from .lighting import index_lighting, light_group_signals  # re-exported: public names here
@@ -59,9 +60,12 @@ class Relit:
     vertex: np.ndarray
     image: np.ndarray | None = None
     layout: dict | None = None
+    mesh: MeshData | None = None  # the object-space mesh drawn (a blend of poses), if not rest
 
 
-def relight(scene: Scene, result: BakeResult) -> dict[str, Relit]:
+def relight(
+    scene: Scene, result: BakeResult, blend: Blend | None = None, time: float | None = None
+) -> dict[str, Relit]:
     """Light every receiving object with its light groups (pure blockers get no entry), and
     every instance: its source's transfer under the lighting carried into the source's frame
     (:mod:`sushi_prt.runtime.instancing`), an entry under the instance's name.
@@ -79,7 +83,13 @@ def relight(scene: Scene, result: BakeResult) -> dict[str, Relit]:
     resolutions in each axis (the albedo map's own, when it is at least as fine); the other
     parts are upsampled bilinearly to it. At the vertices such a set gives the L·T image times
     the map, each sampled at the vertex's UV.
+
+    An object with blend keys weights each set by its key's coefficient
+    (:mod:`sushi_prt.runtime.blend`): ``blend`` (``{"statue": (0, 1, 0.3)}``) where it names
+    the object, else its track at ``time`` seconds (0 when None), else key 0; keys of bind
+    frames also blend the drawn positions (:attr:`Relit.mesh`).
     """
+    check_blend_names(scene, blend)
     group_of: dict[int, LightGroup] = {}
     for group in scene.light_groups:
         for index in group.prt_indices:
@@ -100,6 +110,7 @@ def relight(scene: Scene, result: BakeResult) -> dict[str, Relit]:
         if not receivers:
             continue
         vertex = np.zeros((len(obj.mesh.vertices), 3))
+        coefficients = blend_coefficients(scene, obj, blend, time)
         texel_sum, samples, layout = None, None, None
         textured: list[tuple[np.ndarray, RuntimeAlbedo]] = []  # (L·T per texel, albedo map)
         for material in receivers:
@@ -123,7 +134,7 @@ def relight(scene: Scene, result: BakeResult) -> dict[str, Relit]:
             packed = cpca.compress_set(ts.transfer, material, seed=ts.meta.get("seed", 0))
             radiance = (
                 exit_radiance(ts.transfer, signal) if packed is None else packed.relight(signal)
-            ) * exit_factor(subsurface)
+            ) * (exit_factor(subsurface) * material_weight(obj, material.index, coefficients))
             albedo = runtime_albedo(scene, ts)  # None: ρ is inside the transfer
             if ts.layout is None:
                 if albedo is not None:
@@ -146,7 +157,8 @@ def relight(scene: Scene, result: BakeResult) -> dict[str, Relit]:
             image is not None and not np.all(np.isfinite(image))
         ):
             raise SceneError(f"non-finite radiance for object {obj.name!r}")
-        relit[obj.name] = Relit(vertex, image, layout)
+        drawn = blended_mesh(obj, coefficients)
+        relit[obj.name] = Relit(vertex, image, layout, None if drawn is obj.mesh else drawn)
     return relit
 
 
@@ -217,12 +229,13 @@ def write_outputs(
     written = []
     for name, lit in relit.items():
         obj = scene.lookup(name)
+        drawn = lit.mesh or obj.mesh
         rgb = lit.vertex
         srgb = np.asarray(colour.cctf_encoding(np.clip(rgb, 0.0, 1.0), function="sRGB"))
         rgba = np.hstack([np.round(srgb * 255), np.full((len(rgb), 1), 255)]).astype(np.uint8)
         mesh = trimesh.Trimesh(
-            transform_points(obj.world_from_object, obj.mesh.vertices),
-            _front_faces(obj, obj.mesh.faces),
+            transform_points(obj.world_from_object, drawn.vertices),
+            _front_faces(obj, drawn.faces),
             vertex_colors=rgba,
             process=False,
         )
@@ -263,7 +276,7 @@ def render_preview(
     desc["sensor"] = sensor_dict(mi, camera, spp)
     for k, (name, lit) in enumerate(relit.items()):
         obj = scene.lookup(name)
-        world = transform_points(obj.world_from_object, obj.mesh.vertices)
+        world = transform_points(obj.world_from_object, (lit.mesh or obj.mesh).vertices)
         if lit.image is None:
             radiance = {"type": "mesh_attribute", "name": "vertex_radiance"}
             emitter = mi.load_dict({"type": "area", "radiance": radiance})
