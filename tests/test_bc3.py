@@ -276,3 +276,40 @@ def test_export_writes_the_dds_of_the_chosen_targets_only(tmp_path):
         on_disk["texel_targets"][0]["bc3"]["targets"][0]["bias"]
         == entry["bc3"]["targets"][0]["bias"]
     )
+
+
+def test_relight_lights_the_chosen_targets_as_the_exported_dds_decode(tmp_path):
+    # the run time reads the DDS export writes: relight must light exactly those texels
+    from sushi_prt.runtime.relight import relight
+    from sushi_prt.sh.transfer import exit_radiance
+
+    scene = sushi_prt.Scene()
+    header = 'PrtReceiver0 SHOrder(2) Rays(64) Spectral(1) TexTargets("t0", "t1", "t2") Dilation(1)'
+    scene.add_object("plane", mesh=uv_plane(), shader=header, texel_resolution=18, bc3="alternate")
+    ball_v, ball_f = icosphere(1, radius=0.4, centre=(0.0, 0.6, 0.0))
+    scene.add_object("ball", mesh=(ball_v, ball_f), shader="PrtBlocker0")
+    sun = {"type": "directional", "direction": [0.3, 1, 0.2], "colour": [1.0, 0.8, 0.6]}
+    scene.add_light_group("sun", [0], [sun])
+    result = sushi_prt.bake(scene, out=tmp_path / "bake")
+    export(scene, result, tmp_path / "export")
+    ts = result.sets[("plane", 0)]
+    samples = texel_samples_of(ts)
+    x, y = samples.xy[:, 0], samples.xy[:, 1]
+    flat = ts.transfer.reshape(len(samples), -1).copy()
+    for k in (0, 2):  # the alternate policy's targets, read back from the DDS files
+        decoded = bc3.read_bc3(tmp_path / "export" / "textures" / f"t{k}.dds").decode()
+        width = min(4, flat.shape[1] - 4 * k)
+        flat[:, 4 * k : 4 * k + width] = decoded[y, x, :width]
+    from_dds = exit_radiance(flat.reshape(ts.transfer.shape), index_signal(scene))
+    image = relight(scene, result)["plane"].image
+    shown = image[y, x]
+    float32 = TOL["relight_from_dds"] * np.abs(from_dds).max()
+    assert np.abs(shown - from_dds).max() <= float32, np.abs(shown - from_dds).max()
+    raw = exit_radiance(ts.transfer, index_signal(scene))
+    assert np.abs(raw - from_dds).max() > 10 * float32, "BC3 is lossy: relight shows the loss"
+
+
+def index_signal(scene):
+    from sushi_prt.runtime.lighting import index_lighting
+
+    return index_lighting(scene, 0, 2)

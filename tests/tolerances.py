@@ -500,6 +500,11 @@ BC3 = {
     # texture2ddecoder truncates interpolated levels, our decode_blocks rounds to nearest (the
     # D3D format leaves this rounding to the implementation): they differ by at most 1 code
     "decoders": 1,
+    # float32: relight's texel radiance of BC3-chosen targets (stored_transfer: the decode of the
+    # same deterministic encoding) vs L·T of the transfer read back from the exported DDS: the
+    # same float32 values, lit in float64 and dilated by the image path; ≤ a few u32 of the
+    # peak (measured 0). 1e-6 relative to the peak radiance.
+    "relight_from_dds": 1e-6,
 }
 
 GLTF = {

@@ -50,7 +50,8 @@ Public names: :data:`BC3_POLICIES` (from the configuration), :class:`Bc3Texture`
 :func:`bc3_targets`, :func:`compress_image`, :func:`quantize`, :func:`dequantize`,
 :func:`encode_blocks`, :func:`decode_bc3`, :func:`decode_blocks`, :func:`texture_error`,
 :func:`write_dds`, :func:`read_dds`, :func:`write_bc3`, :func:`read_bc3`,
-:func:`export_bc3_targets`.
+:func:`encode_target`, :func:`export_bc3_targets`, :func:`stored_transfer` (what relight and
+the glTF loader light a BC3 set with).
 """
 
 from __future__ import annotations
@@ -80,10 +81,12 @@ __all__ = [
     "decode_blocks",
     "dequantize",
     "encode_blocks",
+    "encode_target",
     "export_bc3_targets",
     "read_bc3",
     "quantize",
     "read_dds",
+    "stored_transfer",
     "texture_error",
     "write_bc3",
     "write_dds",
@@ -392,11 +395,7 @@ def export_bc3_targets(
     for name, image in zip(names, images, strict=True):
         if name not in chosen:
             continue
-        pixels = np.asarray(image, dtype=np.float32)
-        valid = covered
-        if dilation:
-            pixels, valid = texel.dilate(pixels, covered, dilation)
-        tex = compress_image(pixels, valid)
+        tex = encode_target(image, covered, dilation)
         path = Path(folder) / f"{name}.dds"
         sidecar = write_bc3(path, tex)
         base = Path(folder if root is None else root)
@@ -411,6 +410,44 @@ def export_bc3_targets(
             }
         )
     return entries
+
+
+def encode_target(image: ArrayLike, coverage: ArrayLike, dilation: int) -> Bc3Texture:
+    """One target image ``(H, W, 4)`` (undilated) as export encodes it: dilated by
+    ``dilation`` texels from ``coverage``, then :func:`compress_image` over the dilated valid
+    region."""
+    pixels = np.asarray(image, dtype=np.float32)
+    valid = np.asarray(coverage, dtype=bool)
+    if dilation:
+        pixels, valid = texel.dilate(pixels, valid, dilation)
+    return compress_image(pixels, valid)
+
+
+def stored_transfer(
+    transfer: ArrayLike,
+    samples: texel.TexelSamples,
+    names: Sequence[str],
+    chosen: Sequence[str],
+    dilation: int,
+) -> NDArray[np.float32]:
+    """The texel transfer ``(T, C, n²)`` a run time reads when the ``chosen`` of its targets
+    ``names`` are BC3: those targets' coefficients replaced by their decoded BC3 texels
+    (encoded as :func:`export_bc3_targets` encodes them, so equal to decoding the DDS export
+    writes), the others unchanged. Without chosen targets, ``transfer`` itself."""
+    data = np.asarray(transfer, dtype=np.float32)
+    if not chosen:
+        return data
+    images = texel.pack_channels(data, samples)
+    count, (n_samples, channels, n2) = len(images), data.shape
+    flat = np.zeros((n_samples, 4 * count), dtype=np.float32)
+    flat[:, : channels * n2] = data.reshape(n_samples, -1)
+    x, y = samples.xy[:, 0], samples.xy[:, 1]
+    for j, (name, image) in enumerate(zip(names, images, strict=True)):
+        if name in chosen:
+            flat[:, 4 * j : 4 * j + 4] = encode_target(image, samples.coverage, dilation).decode()[
+                y, x
+            ]
+    return flat[:, : channels * n2].reshape(data.shape)
 
 
 # --------------------------------------------------------------------------------------------

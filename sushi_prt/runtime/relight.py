@@ -6,7 +6,9 @@ i, of L_g(i) · T_i, where g(i) is the light group that lights PRT index i (the 
 outdoor sum), times the RGB albedo of the sets whose ρ is applied at run time
 (:mod:`sushi_prt.runtime.albedo`). A set whose receiver asks for CPCA (``PCAWeightVectors``) is
 lit from its compressed data (:meth:`sushi_prt.runtime.cpca.Compressed.relight`, compressed as
-export compresses it, on the simulation mesh), so relighting shows what the runtime shows. The
+export compresses it, on the simulation mesh), and the texel targets an object's ``bc3`` policy
+chooses from their decoded BC3 texels (:func:`sushi_prt.runtime.bc3.stored_transfer`), so
+relighting shows what the runtime shows. The
 results are written as PLY meshes with 8-bit sRGB vertex
 colours (and the linear radiance as float properties) and as a preview PNG rendered by Mitsuba
 through the scene's camera, each relit object an emitter of its radiance.
@@ -32,7 +34,7 @@ from ..base.mesh import MeshData, transform_points
 from ..config.scene import Camera, LightGroup, Scene
 from ..sh.transfer import exit_factor, exit_radiance
 from ..surface import texel, textures
-from . import cpca
+from . import bc3, cpca
 from .albedo import RuntimeAlbedo, resample_image, runtime_albedo, shade_texel_image
 from .blend import Blend, blend_coefficients, blended_mesh, check_blend_names, material_weight
 from .export import texel_samples_of
@@ -132,8 +134,19 @@ def relight(
                 signal = instance_lighting(scene, obj, signal)
             # a CPCA set is lit from its compressed data, as the runtime lights it
             packed = cpca.compress_set(ts.transfer, material, seed=ts.meta.get("seed", 0))
+            transfer = ts.transfer
+            if ts.layout is not None and packed is None and obj.bc3 != "none":
+                # the chosen targets as the run time reads them: their BC3 decode
+                settings = ts.meta["settings"]
+                transfer = bc3.stored_transfer(
+                    transfer,
+                    texel_samples_of(ts),
+                    settings["tex_targets"],
+                    bc3.bc3_targets(obj.bc3, settings["tex_targets"]),
+                    settings["dilation"],
+                )
             radiance = (
-                exit_radiance(ts.transfer, signal) if packed is None else packed.relight(signal)
+                exit_radiance(transfer, signal) if packed is None else packed.relight(signal)
             ) * (exit_factor(subsurface) * material_weight(obj, material.index, coefficients))
             albedo = runtime_albedo(scene, ts)  # None: ρ is inside the transfer
             if ts.layout is None:
