@@ -192,17 +192,38 @@ def _relight(
     bake_dir: Path,
     out: Path,
     blends: list[str] | None = None,
-    time: float | None = None,
+    at_time: float | None = None,
+    rotate_deg: float = 0.0,
+    groups: list[str] | None = None,
 ) -> None:
     from .runtime.blend import parse_blend
     from .runtime.relight import relight, write_outputs
 
     blend = dict(parse_blend(text) for text in blends or [])
+    scales = dict(_group_scale(text) for text in groups or [])
     scene = Scene.load(scene_path)
     result = BakeResult.load(bake_dir)
-    relit = relight(scene, result, blend=blend, time=time)
+    relit = relight(
+        scene, result, blend=blend, time=at_time, rotate_deg=rotate_deg, group_scales=scales
+    )
     write_outputs(scene, relit, out)
     print(f"relit {len(relit)} objects -> {out} (preview: {out / 'preview.png'})")
+
+
+def _group_scale(text: str) -> tuple[str, float]:
+    """``"indoor=0.5"`` -> ``("indoor", 0.5)``; ``"indoor=off"`` is 0."""
+    name, _, value = text.partition("=")
+    try:
+        scale = 0.0 if value.strip().lower() == "off" else float(value)
+    except ValueError:
+        scale = float("nan")
+    if not name or not _ or not scale >= 0:
+        raise InputError(
+            f"cannot read light-group scale {text!r}",
+            field="--group",
+            expected="NAME=SCALE with SCALE >= 0 (0 or off: the group is off), e.g. indoor=0.5",
+        )
+    return name.strip(), scale
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -237,6 +258,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     p_relight.add_argument(
         "--time", type=float, default=None, help="seconds: evaluate the scene's blend tracks"
+    )
+    p_relight.add_argument(
+        "--rotate",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="rotate every light group's lighting by DEG about the vertical (counter-clockwise "
+        "seen from above)",
+    )
+    p_relight.add_argument(
+        "--group",
+        action="append",
+        metavar="NAME=SCALE",
+        help="scale a light group (0 or off turns it off; repeatable), e.g. indoor=off",
     )
 
     p_report = sub.add_parser("report", help="PRT against Mitsuba's path tracer: HTML report")
@@ -301,6 +336,8 @@ def main(argv: list[str] | None = None) -> int:
                 args.out or args.bake_dir / "relit",
                 args.blend,
                 args.time,
+                args.rotate,
+                args.group,
             )
         else:
             _bake(DEFAULT_SCENE, args.out, args.seed, progress=sys.stderr.isatty())

@@ -588,3 +588,14 @@ BLEND = {
     # |p| ≤ 1.5: half a float32 ulp of 1.5 = 6e-8. 1e-7.
     "ply_float32": 1e-7,
 }
+
+RELIGHT_CONTROLS = {
+    # float64: an SH rotation matrix built by recurrence (sh.basis.rotation_matrix) applied to a
+    # projected sun vs the sun projected at the rotated direction: ~order² products of terms
+    # ≤ 1, rounding ≈ 1e-15 relative (measured ≤ 3e-15); the relight test sums a few such
+    # signals' L·T (factor 10 there). 1e-12 relative to the largest value.
+    "rotation_float64": 1e-12,
+    # float64: relight's sum of the groups' L·T vs the sum of relights with one group each:
+    # the same terms added in another order, a few u64. 1e-12 relative.
+    "sum_float64": 1e-12,
+}

@@ -17,7 +17,8 @@ Which coefficients an object gets (:func:`blend_coefficients`): an explicit blen
 its scene-file track at the given time (0 when none is given), else key 0.
 
 Public names: :data:`Blend`, :func:`parse_blend`, :func:`key_coefficients`,
-:func:`blend_coefficients`, :func:`material_weight`, :func:`blended_mesh`.
+:func:`blend_coefficients`, :func:`coefficients_of`, :func:`check_blend_names`,
+:func:`material_weight`, :func:`blended_mesh`.
 """
 
 from __future__ import annotations
@@ -30,12 +31,14 @@ import numpy as np
 
 from ..base.errors import InputError
 from ..base.mesh import MeshData, vertex_normals
-from ..config.scene import Scene, SceneObject
+from ..config.scene import Scene, SceneObject, Track
 
 __all__ = [
     "Blend",
     "blend_coefficients",
     "blended_mesh",
+    "check_blend_names",
+    "coefficients_of",
     "key_coefficients",
     "material_weight",
     "parse_blend",
@@ -93,20 +96,32 @@ def blend_coefficients(
     lacks is an :class:`InputError`."""
     if not obj.blend:
         return None
-    keys = len(obj.blend)
-    if blend and obj.name in blend:
-        a, b, weight = blend[obj.name]
+    explicit = (blend or {}).get(obj.name)
+    return coefficients_of(obj.name, len(obj.blend), explicit, scene.tracks.get(obj.name), time)
+
+
+def coefficients_of(
+    name: str,
+    keys: int,
+    explicit: tuple[int, int, float] | None,
+    track: Track | None,
+    time: float | None,
+) -> np.ndarray:
+    """Key coefficients ``(keys,)`` of the object ``name``: ``explicit = (a, b, w)`` gives
+    c_a = 1 − w, c_b = w; else ``track`` at ``time`` (0 when None); else key 0. The one rule,
+    used by relight and the glTF loader."""
+    if explicit is not None:
+        a, b, weight = explicit
         for key in (a, b):
             if not 0 <= key < keys:
                 raise InputError(
-                    f"blend {obj.name}:{a}:{b}@{weight:g}: {obj.name!r} has keys 0..{keys - 1}",
+                    f"blend {name}:{a}:{b}@{weight:g}: {name!r} has keys 0..{keys - 1}",
                     field="--blend",
                 )
         c = np.zeros(keys)
         c[a] += 1.0 - weight
         c[b] += weight
         return c
-    track = scene.tracks.get(obj.name)
     if track is not None:
         return key_coefficients(keys, track.position(0.0 if time is None else time))
     return key_coefficients(keys, 0.0)

@@ -5,7 +5,14 @@ one signal ``(3, order**2)`` per SH order, linear RGB radiance, index l² + l + 
 group asks. Used by relight, the report, fitting and the glTF export (which stores the signals
 next to the lights' parameters), so every consumer lights a set with the same numbers.
 
-Public names: :func:`light_group_signals`, :func:`index_lighting`.
+Run-time controls (relight's ``--rotate`` and ``--group``, the viewer's sliders): the lighting
+rotated about the world's vertical axis, L'(ω) = L(R⁻¹ω) with R the rotation by ``degrees``
+about +Y (counter-clockwise seen from above), i.e. L' = M(R) L per channel
+(:func:`rotate_about_vertical`), and each group scaled by a factor (0 turns it off)
+(:func:`controlled_signal`).
+
+Public names: :func:`light_group_signals`, :func:`index_lighting`, :func:`rotate_about_vertical`,
+:func:`controlled_signal`, :func:`check_group_scales`.
 """
 
 from __future__ import annotations
@@ -19,8 +26,15 @@ from ..config.lights import light_from_dict
 from ..config.scene import LightGroup, Scene
 from ..sh import lights as sh_lights
 from ..sh import projection as sh_projection
+from ..sh.orthogonal import orthogonal_matrix
 
-__all__ = ["index_lighting", "light_group_signals"]
+__all__ = [
+    "check_group_scales",
+    "controlled_signal",
+    "index_lighting",
+    "light_group_signals",
+    "rotate_about_vertical",
+]
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +49,44 @@ def light_group_signals(group: LightGroup, order: int) -> np.ndarray:
         signal, cutoff = sh_projection.dering(signal)
         log.info("light group %r, order %d: deringing cutoff %.3g", group.name, order, cutoff)
     return signal
+
+
+def rotate_about_vertical(signal: np.ndarray, degrees: float) -> np.ndarray:
+    """``signal (C, n²)`` rotated by ``degrees`` about +Y: M(R) L per channel (module
+    docstring); a direction d of the lighting moves to R d."""
+    signal = np.asarray(signal, dtype=np.float64)
+    if degrees == 0.0:
+        return signal
+    order = int(round(np.sqrt(signal.shape[-1])))
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    rotation = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    return signal @ orthogonal_matrix(rotation, order).T  # rows: (M(R) L)^T
+
+
+def controlled_signal(
+    group: LightGroup, order: int, rotate_deg: float = 0.0, scale: float = 1.0
+) -> np.ndarray:
+    """The group's signal ``(3, order**2)`` scaled by ``scale`` and rotated by ``rotate_deg``
+    about the vertical."""
+    return rotate_about_vertical(light_group_signals(group, order) * float(scale), rotate_deg)
+
+
+def check_group_scales(scene: Scene, scales: dict[str, float] | None) -> None:
+    """Every group a scale names exists, and every scale is a finite number ≥ 0."""
+    names = [g.name for g in scene.light_groups]
+    for name, value in (scales or {}).items():
+        if name not in names:
+            raise InputError(
+                f"no light group {name!r}",
+                field="--group",
+                expected=", ".join(names) or "no light groups in the scene",
+                file=scene.file,
+            )
+        if not (np.isfinite(value) and value >= 0):
+            raise InputError(
+                f"light group {name!r}: scale {value!r} is not a finite number >= 0",
+                field="--group",
+            )
 
 
 def index_lighting(scene: Scene, index: int, order: int) -> np.ndarray:

@@ -39,7 +39,12 @@ from .albedo import RuntimeAlbedo, resample_image, runtime_albedo, shade_texel_i
 from .blend import Blend, blend_coefficients, blended_mesh, check_blend_names, material_weight
 from .export import texel_samples_of
 from .instancing import check_autonomous, instance_lighting
-from .lighting import index_lighting, light_group_signals  # re-exported: public names here
+from .lighting import (  # index_lighting, light_group_signals: re-exported public names
+    check_group_scales,
+    controlled_signal,
+    index_lighting,
+    light_group_signals,
+)
 
 __all__ = [
     "Relit",
@@ -66,7 +71,12 @@ class Relit:
 
 
 def relight(
-    scene: Scene, result: BakeResult, blend: Blend | None = None, time: float | None = None
+    scene: Scene,
+    result: BakeResult,
+    blend: Blend | None = None,
+    time: float | None = None,
+    rotate_deg: float = 0.0,
+    group_scales: dict[str, float] | None = None,
 ) -> dict[str, Relit]:
     """Light every receiving object with its light groups (pure blockers get no entry), and
     every instance: its source's transfer under the lighting carried into the source's frame
@@ -90,8 +100,14 @@ def relight(
     (:mod:`sushi_prt.runtime.blend`): ``blend`` (``{"statue": (0, 1, 0.3)}``) where it names
     the object, else its track at ``time`` seconds (0 when None), else key 0; keys of bind
     frames also blend the drawn positions (:attr:`Relit.mesh`).
+
+    The run-time controls (:mod:`sushi_prt.runtime.lighting`): every light group's lighting
+    rotated by ``rotate_deg`` about the vertical, and scaled by ``group_scales[name]`` (0 turns
+    a group off; unnamed groups keep 1).
     """
     check_blend_names(scene, blend)
+    check_group_scales(scene, group_scales)
+    scales = group_scales or {}
     group_of: dict[int, LightGroup] = {}
     for group in scene.light_groups:
         for index in group.prt_indices:
@@ -124,7 +140,9 @@ def relight(
                 continue
             key = (group.name, material.sh_order)
             if key not in cache:
-                cache[key] = light_group_signals(group, material.sh_order)
+                cache[key] = controlled_signal(
+                    group, material.sh_order, rotate_deg, scales.get(group.name, 1.0)
+                )
             baked = obj.instance_of or obj.name  # an instance shares its source's transfer
             ts = result.sets[(baked, material.index)]
             # an SSS receiver's outgoing Fresnel factor, averaged over views (no camera here)
