@@ -9,30 +9,38 @@ Run::
 without it the scene is baked into ``build/cpca-hall`` first (reused when up to date).
 
 For every transfer set chosen (default: all; ``--sets object.index,...``) and every point of the
-grid ``PCAClusters`` × ``PCAWeightVectors`` (1, 4, 16, 64 × 1, 2, 4, 7, where 4v ≤ C·n²), both
-modes (``HighQualityCPCA(0)`` fast, ``(1)`` high quality) are measured:
+grid ``PCAClusters`` × ``PCAWeightVectors`` (1, 4, 16, 64 × 1, 2, 4, 6, 7, where 4v ≤ C·n²), both
+modes (``HighQualityCPCA(0)`` fast, ``(1)`` high quality) are compressed once each, and every
+stored precision of that result (``Compressed.stored(weight_bits, table_bits)``: weights
+float32, snorm16 or snorm8 after D3DX's normalisation, cluster tables float32 or float16; the
+runtime's is 8/16) is measured:
 
 - ``ratio``: raw float32 bytes / compressed bytes; compressed bytes count the per-sample weights
-  (float32) and cluster ids (uint8 up to 256 clusters) plus the cluster tables (means and bases,
-  float32) — what export writes;
+  at their stored precision (``weight_bits``) and cluster ids (uint8 up to 256 clusters) plus the
+  cluster tables (means and bases, ``table_bits``) — what export writes;
 - ``transfer``: relative RMS error of the transfer, ‖x̂ − x‖ / ‖x‖ over all samples and values;
 - ``relit``: relative RMS error of the exit radiance L·T under the light group that lights the
   set's PRT index (``sushi_prt.runtime.relight.index_lighting``), over samples and RGB (the
-  albedo and Fresnel factors applied at shading scale both sides alike and are left out);
-- ``seconds``: wall time of the compression, median of ``--runs`` runs.
+  albedo and Fresnel factors applied at shading scale both sides alike and are left out), lit
+  from the stored weights and tables (``Compressed.relight``), so quantisation is included;
+- ``seconds``: wall time of the compression (float32), median of ``--runs`` runs.
 
 Then the 1 M-sample timing: ``--large`` samples × 108 values (the statue's SHOrder(6)
 Spectral(1) transfer tiled, each copy jittered by 1 % of its RMS, seeded), 16 clusters and
 4·4 = 16 weights, fast and high quality, one run each, in the same process (goal: fast ≤ 60 s
 on 2 cores, high quality within 5× of fast; ``high_quality_over_fast`` is that ratio, the
-figure to compare across machines or loads).
+figure to compare across machines, and ``high_quality_over_fast_cpu`` the same ratio of process
+CPU time, which other processes' load hardly moves: run with ``OPENBLAS_NUM_THREADS=1`` for a
+CPU time free of BLAS threads spinning; ``load_average`` is recorded with it).
 
-Goals reported (not enforced): at SHOrder(6) Spectral(1) a point ≥ 8× smaller with ≤ 1 %
-relit error; the error at the talk's ``PCAWeightVectors(7) PCAClusters(1)``; high quality
-strictly below fast at equal size for every PCAClusters ≥ 2.
+Goals reported (not enforced): at SHOrder(6) Spectral(1) the points ≥ 8× smaller with ≤ 1 %
+relit error, and the best error at ≥ 8× and best ratio at ≤ 1 % per precision; the error at the
+talk's ``PCAWeightVectors(7)`` (every PCAClusters); high quality strictly below fast at equal
+size (the same precision) for every PCAClusters ≥ 2.
 
-Writes ``benchmarks/results/cpca.json``, prints a table, and with ``--plot`` draws relit error
-against compression ratio.
+Writes ``benchmarks/results/cpca.json`` (with the bake's set shapes), prints a table, and with
+``--plot`` draws relit error against compression ratio: the SHOrder(6) Spectral(1) statue at
+every precision, and every set at the runtime's precision, fast against high quality.
 """
 
 from __future__ import annotations
@@ -48,7 +56,7 @@ from pathlib import Path
 import numpy as np
 
 import sushi_prt
-from sushi_prt.runtime.cpca import cpca
+from sushi_prt.runtime.cpca import RUNTIME_TABLE_BITS, RUNTIME_WEIGHT_BITS, cpca
 from sushi_prt.runtime.relight import index_lighting
 from sushi_prt.sh.transfer import exit_radiance
 
@@ -56,7 +64,9 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 SCENE = ROOT / "scenes" / "default" / "hall.toml"
 CLUSTERS = (1, 4, 16, 64)
-VECTORS = (1, 2, 4, 7)
+VECTORS = (1, 2, 4, 6, 7)
+PRECISIONS = ((32, 32), (16, 32), (16, 16), (8, 32), (8, 16))  # (weight_bits, table_bits)
+RUNTIME = (RUNTIME_WEIGHT_BITS, RUNTIME_TABLE_BITS)
 
 
 def relative_rms(a: np.ndarray, b: np.ndarray) -> float:
@@ -64,23 +74,33 @@ def relative_rms(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(a - b) / np.linalg.norm(b))
 
 
-def measure(transfer, lighting, clusters, weights, high_quality, runs) -> dict:
+def measure(transfer, lighting, clusters, weights, high_quality, runs) -> list[dict]:
+    """One row per stored precision of one compression (timed over ``runs``)."""
     times = []
     for _ in range(runs):
         start = time.perf_counter()
         packed = cpca(transfer, clusters, weights, high_quality, seed=0)
         times.append(time.perf_counter() - start)
-    return {
-        "clusters": clusters,
-        "weights": weights,
-        "high_quality": high_quality,
-        "bytes": packed.nbytes,
-        "raw_bytes": packed.raw_nbytes,
-        "ratio": packed.raw_nbytes / packed.nbytes,
-        "transfer": relative_rms(packed.reconstruct(), transfer),
-        "relit": relative_rms(packed.relight(lighting), exit_radiance(transfer, lighting)),
-        "seconds": statistics.median(times),
-    }
+    reference = exit_radiance(transfer, lighting)
+    rows = []
+    for weight_bits, table_bits in PRECISIONS:
+        stored = packed.stored(weight_bits, table_bits)
+        rows.append(
+            {
+                "clusters": clusters,
+                "weights": weights,
+                "high_quality": high_quality,
+                "weight_bits": weight_bits,
+                "table_bits": table_bits,
+                "bytes": stored.nbytes,
+                "raw_bytes": stored.raw_nbytes,
+                "ratio": stored.raw_nbytes / stored.nbytes,
+                "transfer": relative_rms(stored.reconstruct(), transfer),
+                "relit": relative_rms(stored.relight(lighting), reference),
+                "seconds": statistics.median(times),
+            }
+        )
+    return rows
 
 
 def large_timing(statue: np.ndarray, samples: int) -> dict:
@@ -92,11 +112,18 @@ def large_timing(statue: np.ndarray, samples: int) -> dict:
     data = (data + rng.normal(scale=scale, size=data.shape).astype(np.float32)).astype(np.float32)
     out = {"samples": samples, "values": int(data.shape[1]), "clusters": 16, "weights": 16}
     for mode, hq in (("fast", False), ("high_quality", True)):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         packed = cpca(data, 16, 16, hq, seed=0)
         out[f"{mode}_seconds"] = time.perf_counter() - start
+        out[f"{mode}_cpu_seconds"] = time.process_time() - cpu  # all threads: robust to load
         out[f"{mode}_transfer"] = packed.rms_error(data)
+        start = time.perf_counter()
+        stored = packed.stored(*RUNTIME)
+        out[f"{mode}_stored_seconds"] = time.perf_counter() - start
+        out[f"{mode}_stored_transfer"] = stored.rms_error(data)
     out["high_quality_over_fast"] = out["high_quality_seconds"] / out["fast_seconds"]
+    out["high_quality_over_fast_cpu"] = out["high_quality_cpu_seconds"] / out["fast_cpu_seconds"]
+    out["load_average"] = os.getloadavg()  # other processes on the machine during the timing
     return out
 
 
@@ -106,21 +133,59 @@ def plot(rows: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(7, 4.5), layout="constrained")
-    ax = fig.add_subplot()
-    for (name, shape), group in _by_set(rows).items():
+    fig = Figure(figsize=(12, 5), layout="constrained")
+    left, right = fig.subplots(1, 2, sharey=True)
+    statue = [r for r in rows if r["set"] == "statue.2"]
+    for (bits, tables), colour in zip(PRECISIONS, ("C0", "C1", "C2", "C3", "C4"), strict=True):
         for hq, marker in ((False, "o"), (True, "^")):
-            pts = sorted((r["ratio"], r["relit"]) for r in group if r["high_quality"] == hq)
-            label = f"{name} {shape} {'high quality' if hq else 'fast'}"
-            ax.plot(*zip(*pts, strict=True), marker=marker, linestyle="none", label=label)
-    ax.axhline(0.01, color="grey", linewidth=0.8, linestyle="--")
-    ax.axvline(8.0, color="grey", linewidth=0.8, linestyle="--")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("compression ratio (raw float32 / compressed bytes)")
-    ax.set_ylabel("relative RMS error of relit radiance")
-    ax.set_title("CPCA of the default scene's transfer (PCAClusters × PCAWeightVectors grid)")
-    ax.legend(fontsize=6)
+            pts = sorted(
+                (r["ratio"], r["relit"])
+                for r in statue
+                if (r["weight_bits"], r["table_bits"], r["high_quality"]) == (bits, tables, hq)
+            )
+            if pts:
+                label = f"weights {bits} bit, tables {tables} bit, {'HQ' if hq else 'fast'}"
+                left.plot(
+                    *zip(*pts, strict=True),
+                    marker=marker,
+                    color=colour,
+                    linestyle="none",
+                    fillstyle="full" if hq else "none",
+                    label=label,
+                )
+    shape = statue[0]["shape"] if statue else "?"
+    left.set_title(f"statue {tuple(shape)}: every stored precision")
+    objects = sorted({name.rsplit(".", 1)[0] for name, _ in _by_set(rows)})
+    colours = {obj: f"C{k % 10}" for k, obj in enumerate(objects)}  # one colour per object
+    labelled = set()
+    for (name, shape), group in _by_set(rows).items():
+        obj = name.rsplit(".", 1)[0]
+        for hq, marker in ((False, "o"), (True, "^")):
+            pts = sorted(
+                (r["ratio"], r["relit"])
+                for r in group
+                if r["high_quality"] == hq and (r["weight_bits"], r["table_bits"]) == RUNTIME
+            )
+            label = f"{obj} {tuple(shape[1:])} {'HQ' if hq else 'fast'}"
+            right.plot(
+                *zip(*pts, strict=True),
+                marker=marker,
+                color=colours[obj],
+                fillstyle="full" if hq else "none",
+                linestyle="none",
+                label=None if (obj, hq) in labelled else label,
+            )
+            labelled.add((obj, hq))
+    right.set_title(f"every set, runtime precision (weights {RUNTIME[0]}, tables {RUNTIME[1]} bit)")
+    for ax in (left, right):
+        ax.axhline(0.01, color="grey", linewidth=0.8, linestyle="--")
+        ax.axvline(8.0, color="grey", linewidth=0.8, linestyle="--")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("compression ratio (raw float32 / stored bytes)")
+        ax.legend(fontsize=6)
+    left.set_ylabel("relative RMS error of relit radiance")
+    fig.suptitle("CPCA of the default scene's transfer (PCAClusters × PCAWeightVectors grid)")
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=150)
 
@@ -161,16 +226,17 @@ def main() -> None:
                 if 4 * v > channels * n2 or clusters > len(transfer):
                     continue
                 for hq in (False, True):
-                    row = measure(transfer, lighting, clusters, 4 * v, hq, args.runs)
-                    row.update(set=f"{name}.{index}", shape=list(transfer.shape))
-                    rows.append(row)
-                    print(
-                        f"{name}.{index:<2} {str(tuple(transfer.shape)):>15} k={clusters:<3}"
-                        f" v={v} {'HQ  ' if hq else 'fast'} ratio {row['ratio']:6.2f}"
-                        f"  transfer {row['transfer']:.4f}  relit {row['relit']:.5f}"
-                        f"  {row['seconds']:.3f} s",
-                        flush=True,
-                    )
+                    for row in measure(transfer, lighting, clusters, 4 * v, hq, args.runs):
+                        row.update(set=f"{name}.{index}", shape=list(transfer.shape))
+                        rows.append(row)
+                        print(
+                            f"{name}.{index:<2} {str(tuple(transfer.shape)):>15} k={clusters:<3}"
+                            f" v={v} {'HQ  ' if hq else 'fast'}"
+                            f" w{row['weight_bits']:<2}/t{row['table_bits']:<2}"
+                            f" ratio {row['ratio']:6.2f}  transfer {row['transfer']:.4f}"
+                            f"  relit {row['relit']:.5f}  {row['seconds']:.3f} s",
+                            flush=True,
+                        )
     goals = _goals(rows)
     large = None
     statue = result.sets.get(("statue", 2))
@@ -189,6 +255,11 @@ def main() -> None:
             "processor": platform.processor() or platform.machine(),
             "numpy": np.__version__,
         },
+        "bake": {
+            "folder": str(args.bake or ROOT / "build" / "cpca-hall"),
+            "sets": {f"{n}.{i}": list(ts.transfer.shape) for (n, i), ts in result.sets.items()},
+        },
+        "runtime_precision": {"weight_bits": RUNTIME[0], "table_bits": RUNTIME[1]},
         "rows": rows,
         "goals": goals,
         "large": large,
@@ -200,40 +271,73 @@ def main() -> None:
         plot(rows, Path(args.plot))
 
 
+_KEYS = ("set", "clusters", "weights", "high_quality", "weight_bits", "table_bits")
+
+
 def _goals(rows: list[dict]) -> dict:
     big = [r for r in rows if r["shape"][1:] == [3, 36]]
     meets = [r for r in big if r["ratio"] >= 8.0 and r["relit"] <= 0.01]
-    talk = [r for r in big if r["clusters"] == 1 and r["weights"] == 28]
+    talk = [r for r in big if r["weights"] == 28]
+    best = {}
+    for bits in PRECISIONS:
+        group = [r for r in big if (r["weight_bits"], r["table_bits"]) == bits]
+        small = [r for r in group if r["ratio"] >= 8.0]
+        good = [r for r in group if r["relit"] <= 0.01]
+        best[f"weights{bits[0]}_tables{bits[1]}"] = {
+            "lowest_relit_at_8x": (
+                {k: r[k] for k in (*_KEYS, "ratio", "relit")}
+                if (r := min(small, key=lambda r: r["relit"], default=None))
+                else None
+            ),
+            "highest_ratio_at_1pct": (
+                {k: r[k] for k in (*_KEYS, "ratio", "relit")}
+                if (r := max(good, key=lambda r: r["ratio"], default=None))
+                else None
+            ),
+        }
     hq_wins = []
     for r in rows:
         if r["high_quality"] or r["clusters"] < 2:
             continue
-        (hq,) = [
-            h
-            for h in rows
-            if h["high_quality"]
-            and (h["set"], h["clusters"], h["weights"]) == (r["set"], r["clusters"], r["weights"])
-        ]
+        same = ("set", "clusters", "weights", "weight_bits", "table_bits")
+        (hq,) = [h for h in rows if h["high_quality"] and all(h[k] == r[k] for k in same)]
+        assert hq["bytes"] == r["bytes"]
         hq_wins.append((hq["transfer"] < r["transfer"], r["transfer"] < 1e-6, r["set"], r))
     lossy = [w for w in hq_wins if not w[1]]
     return {
         "order6_spectral_8x_at_1pct": [
-            {k: r[k] for k in ("set", "clusters", "weights", "high_quality", "ratio", "relit")}
-            for r in meets
+            {k: r[k] for k in (*_KEYS, "ratio", "relit")} for r in meets
         ],
+        "order6_spectral_best": best,
         "talk_PCAWeightVectors7": [
-            {k: r[k] for k in ("set", "high_quality", "ratio", "transfer", "relit")} for r in talk
+            {k: r[k] for k in (*_KEYS, "ratio", "transfer", "relit")} for r in talk
         ],
         "high_quality_strictly_better": (
             f"{sum(w[0] for w in lossy)} of {len(lossy)} points with PCAClusters >= 2 whose fast "
             f"error is > 1e-6 ({len(hq_wins) - len(lossy)} points are exact in both modes)"
         ),
+        # per stored precision: HQ better / lossy points, and the largest fast transfer error
+        # among the others (ties: HQ returns the fast result where its error is rounding noise;
+        # quantised, where the quantisation error exceeds what HQ gains)
+        "high_quality_strictly_better_by_precision": {
+            f"weights{bits[0]}_tables{bits[1]}": {
+                "better": sum(w[0] for w in lossy if _bits(w[3]) == bits),
+                "points": sum(1 for w in lossy if _bits(w[3]) == bits),
+                "largest_fast_error_not_better": max(
+                    (w[3]["transfer"] for w in lossy if _bits(w[3]) == bits and not w[0]),
+                    default=None,
+                ),
+            }
+            for bits in PRECISIONS
+        },
         "high_quality_not_better": [
-            {k: w[3][k] for k in ("set", "clusters", "weights", "transfer")}
-            for w in lossy
-            if not w[0]
+            {k: w[3][k] for k in (*_KEYS[:3], *_KEYS[4:], "transfer")} for w in lossy if not w[0]
         ],
     }
+
+
+def _bits(row: dict) -> tuple[int, int]:
+    return row["weight_bits"], row["table_bits"]
 
 
 if __name__ == "__main__":

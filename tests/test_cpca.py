@@ -1,5 +1,6 @@
 """CPCA compression (sushi_prt.runtime.cpca): exactness, Eckart–Young, determinism, the
-high-quality iteration, compressed relighting, option checks, cluster borders per texel, export."""
+high-quality iteration, D3DX's normalisation and the stored (quantised) precision, compressed
+relighting, option checks, cluster borders per texel, export."""
 
 from __future__ import annotations
 
@@ -196,13 +197,144 @@ def test_non_finite_transfer_is_refused():
         sushi_prt.cpca(x)
 
 
+# --- Normalisation and stored precision ---------------------------------------------------------
+
+
+def terms_of(c: cp.Compressed) -> np.ndarray:
+    """``(N, D)`` per value ``|m_k| + Σ_j |w_j b_kj|``: the magnitude rounding bounds scale with."""
+    return np.abs(c.mean[c.cluster]) + np.einsum(
+        "nj,njd->nd", np.abs(c.weights), np.abs(c.basis[c.cluster])
+    )
+
+
+@pytest.mark.parametrize("high_quality, weights", [(False, 4), (True, 8), (False, 27)])
+def test_normalisation_leaves_the_reconstruction_unchanged(high_quality, weights):
+    """D3DX's normalisation: weights in [−1, 1], each (cluster, basis vector) reaching |w| = 1,
+    bases still orthogonal, and x̂ unchanged up to float32 rounding."""
+    x = clustered_transfer()
+    c = sushi_prt.cpca(x, 5, weights, high_quality, seed=1)
+    n = c.normalize()
+    assert n.normalized and not c.normalized and n.normalize() is n
+    assert np.abs(n.weights).max() <= 1.0
+    for k in range(c.clusters):
+        rows = c.cluster == k
+        np.testing.assert_array_equal(np.abs(n.weights[rows]).max(axis=0), 1.0)
+        gram = n.basis[k].astype(np.float64) @ n.basis[k].T
+        off = np.abs(gram - np.diag(np.diag(gram))).max() / np.diag(gram).max()
+        assert off < TOL["exact_per_coefficient"] * 27, off
+    r = c.n_weights
+    bound = TOL["normalize_gamma"] * (2 * r + 4) * U32 * terms_of(c).reshape(x.shape)
+    excess = np.abs(n.reconstruct().astype(np.float64) - c.reconstruct()) / bound
+    assert excess.max() <= 1.0, excess.max()
+    assert n.nbytes == c.nbytes  # normalising alone stores the same float32 arrays
+
+
+@pytest.mark.parametrize("bits", [8, 16])
+def test_quantised_weights_lie_on_the_snorm_grid(bits):
+    """Stored weights are q / Q with integer |q| ≤ Q = 2^(b−1) − 1 (decoded as glTF does),
+    the full range used in every (cluster, basis vector)."""
+    x = clustered_transfer()
+    c = sushi_prt.cpca(x, 4, 8, seed=2).stored(bits, 32)
+    q = 2 ** (bits - 1) - 1
+    assert c.codes.dtype == (np.int8 if bits == 8 else np.int16)
+    assert np.abs(c.codes.astype(np.int64)).max() == q
+    np.testing.assert_array_equal(c.weights, cp.decode_snorm(c.codes))
+    assert np.abs(c.weights).max() <= 1.0
+    np.testing.assert_array_equal(np.rint(c.weights.astype(np.float64) * q), c.codes)
+    for k in range(c.clusters):
+        np.testing.assert_array_equal(np.abs(c.codes[c.cluster == k]).max(axis=0), q)
+    assert c.nbytes == 3000 * 8 * bits // 8 + 3000 + 4 * (4 * 27 + 4 * 8 * 27)
+
+
+def test_decode_snorm_is_gltfs_normalized_decoding():
+    """glTF: f = max(c / 127, −1) for BYTE, max(c / 32767, −1) for SHORT."""
+    codes = np.array([-128, -127, -1, 0, 1, 64, 127], dtype=np.int8)
+    expected = np.maximum(codes / 127.0, -1.0).astype(np.float32)
+    np.testing.assert_array_equal(cp.decode_snorm(codes), expected)
+    short = np.array([-32768, -32767, 0, 16384, 32767], dtype=np.int16)
+    half = np.float32(16384) / np.float32(32767)  # float32 division, as a GPU decodes
+    np.testing.assert_array_equal(cp.decode_snorm(short), [-1.0, -1.0, 0.0, half, 1.0])
+    assert cp.decode_snorm(codes).dtype == np.float32
+    with pytest.raises(ValueError, match="int8 or int16"):
+        cp.decode_snorm(np.array([1, 2], dtype=np.uint8))
+
+
+@pytest.mark.parametrize("bits, tables", [(8, 32), (16, 32), (8, 16), (32, 16)])
+def test_quantisation_error_within_its_closed_form_bound(bits, tables):
+    """Per value |x̂_stored − x̂_normalised| ≤ Σ_j |b_kj| / (2Q) (half a step per weight; 0 for
+    float32 weights) + 2⁻¹¹ (|m| + Σ|w_j b_kj|) + 2⁻²⁵ (1 + Σ|w_j|) with float16 tables, plus
+    float32 rounding; and the bound is not loose by orders of magnitude."""
+    x = clustered_transfer()
+    c = sushi_prt.cpca(x, 4, 8, seed=3)
+    reference = c.normalize() if bits != 32 else c
+    stored = c.stored(bits, tables)
+    r = c.n_weights
+    basis = np.abs(reference.basis[reference.cluster].astype(np.float64))  # (N, r, D)
+    step = 0.0 if bits == 32 else 1.0 / (2 * (2 ** (bits - 1) - 1))
+    bound = step * basis.sum(axis=1)
+    magnitude = terms_of(reference)
+    if tables == 16:
+        bound += TOL["float16_roundoff"] * magnitude
+        weights = np.abs(reference.weights.astype(np.float64)).sum(axis=1, keepdims=True)
+        bound += TOL["float16_subnormal"] * (1.0 + weights)
+    bound += TOL["quantise_gamma"] * (2 * r + 4) * U32 * magnitude
+    diff = np.abs(stored.reconstruct().astype(np.float64) - reference.reconstruct())
+    excess = diff.reshape(len(x), -1) / bound
+    assert excess.max() <= 1.0, excess.max()
+    assert excess.max() > 0.05, excess.max()  # a bound of the right size, not a vacuous one
+
+
+def test_stored_rms_error_includes_quantisation():
+    x = clustered_transfer(groups=6, rank=6)
+    c = sushi_prt.cpca(x, 4, 8, seed=0)
+    s8, s16 = c.stored(8, 16), c.stored(16, 32)
+    explicit = relative_error(s8.reconstruct(), x)
+    assert s8.rms_error(x) == pytest.approx(explicit, rel=1e-6)
+    assert s8.rms_error(x) > s16.rms_error(x) >= c.rms_error(x) * (1 - 1e-6)
+    assert s8.nbytes < s16.nbytes < c.nbytes
+
+
+def test_stored_save_and_load_round_trip(tmp_path):
+    """The .npz holds int8 codes and float16 tables; loading gives back the very values."""
+    x = clustered_transfer()
+    c = sushi_prt.cpca(x, 3, 4, True, seed=2).stored(8, 16)
+    path = c.save(tmp_path / "s.npz")
+    with np.load(path) as data:
+        assert data["weights"].dtype == np.int8 and data["mean"].dtype == np.float16
+        assert data["basis"].dtype == np.float16 and data["cluster"].dtype == np.uint8
+    back = cp.load(path)
+    for name in ("weights", "mean", "basis", "cluster"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(c, name))
+    assert (back.weight_bits, back.table_bits, back.normalized) == (8, 16, True)
+    assert back.nbytes == c.nbytes == 3000 * (4 + 1) + 2 * (3 * 27 + 3 * 4 * 27)
+
+
+def test_bad_precisions_are_refused():
+    x = clustered_transfer()
+    c = sushi_prt.cpca(x, 2, 4)
+    with pytest.raises(ValueError, match="weight_bits"):
+        c.stored(12, 32)
+    with pytest.raises(ValueError, match="table_bits"):
+        c.stored(8, 8)
+    with pytest.raises(ValueError, match="already stored"):
+        c.stored(8, 16).stored(16, 32)
+    assert c.stored(32, 32) is c
+    big = sushi_prt.cpca(x * np.float32(1e5), 2, 4)
+    with pytest.raises(InputError, match="float16"):
+        big.stored(8, 16)
+
+
 # --- Relighting from the compressed data -------------------------------------------------------
 
 
-@pytest.mark.parametrize("channels", [1, 3])
-def test_compressed_relighting_equals_relighting_the_reconstruction(channels):
+@pytest.mark.parametrize(
+    "channels, precision", [(1, (32, 32)), (3, (32, 32)), (3, (16, 32)), (1, (8, 16)), (3, (8, 16))]
+)
+def test_compressed_relighting_equals_relighting_the_reconstruction(channels, precision):
+    """Lit from the stored weights and tables, relighting equals L · (the stored transfer's
+    reconstruction) up to float32 rounding, at every precision."""
     x = clustered_transfer(channels=channels, n2=16)
-    c = sushi_prt.cpca(x, clusters=4, weights=8)
+    c = sushi_prt.cpca(x, clusters=4, weights=8).stored(*precision)
     lighting = np.random.default_rng(5).normal(size=(3, 25))  # a higher order is truncated
     compressed = c.relight(lighting).astype(np.float64)
     reference = exit_radiance(c.reconstruct(), lighting)
@@ -331,10 +463,13 @@ def test_export_writes_compressed_vertex_sets(compressed_bake):
     info = entry["cpca"]
     assert info["file"] == "cpca/ball.prt0.npz" and entry["shape"] == [162, 1, 9]
     assert (info["clusters"], info["weights"], info["high_quality"]) == (2, 4, True)
+    assert (info["weight_bits"], info["table_bits"]) == (cp.RUNTIME_WEIGHT_BITS, 16) == (8, 16)
     back = cp.load(out / info["file"])
     transfer = result.sets[("ball", 0)].transfer
-    expected = cp.cpca(transfer, 2, 4, True, seed=0)
-    np.testing.assert_array_equal(back.weights, expected.weights)
+    expected = cp.cpca(transfer, 2, 4, True, seed=0).stored()  # the runtime's precision
+    for name in ("weights", "mean", "basis", "cluster"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(expected, name))
+    assert info["bytes"] == back.nbytes == 162 * (4 + 1) + 2 * (2 * 9 + 2 * 4 * 9)
     assert back.reconstruct().shape == transfer.shape
     assert relative_error(back.reconstruct(), transfer) == pytest.approx(info["rms_error"])
     (saved,) = [e for e in json.loads((out / "export.json").read_text())["vertex"] if "cpca" in e]
@@ -354,6 +489,10 @@ def test_export_writes_weight_targets_and_cluster_map(compressed_bake):
     ys, xs = samples.xy[:, 1], samples.xy[:, 0]
     np.testing.assert_array_equal(weights[ys, xs], back.weights)
     np.testing.assert_array_equal(ids[ys, xs], back.cluster)
+    # the targets hold exactly the decoded snorm8 weights q / 127: an RGBA8 snorm upload is lossless
+    codes = np.rint(weights.astype(np.float64) * 127)
+    assert np.abs(codes).max() <= 127
+    np.testing.assert_array_equal(cp.decode_snorm(codes.astype(np.int8)), weights)
     assert back.clusters == 3 and set(np.unique(back.cluster)) <= {0, 1, 2}
     # dilated together: every gutter texel holds the weights and cluster of one chart texel
     chart = {(tuple(w), k) for w, k in zip(back.weights, back.cluster, strict=True)}
@@ -370,7 +509,7 @@ def test_relight_uses_the_compressed_path(compressed_bake):
     lit = sushi_prt.relight(scene, result)["ball"].vertex
     transfer = result.sets[("ball", 0)].transfer
     lighting = index_lighting(scene, 0, 3)
-    runtime = cp.cpca(transfer, 2, 4, True, seed=0).relight(lighting)
+    runtime = cp.cpca(transfer, 2, 4, True, seed=0).stored().relight(lighting)  # quantised
     np.testing.assert_allclose(lit, runtime, rtol=TOL["relight_shown"], atol=0)
     raw = exit_radiance(transfer, lighting)
     assert np.abs(lit - raw).max() > 10 * TOL["relight_shown"] * np.abs(raw).max()

@@ -21,6 +21,7 @@ from tolerances import GLTF as TOL
 import sushi_prt
 from sushi_prt.base.imageio import write_exr
 from sushi_prt.base.mesh import MeshData
+from sushi_prt.runtime import cpca
 from sushi_prt.runtime.export import export, texel_samples_of
 from sushi_prt.runtime.gltf import EXTENSION, load_scene
 from sushi_prt.runtime.lighting import index_lighting
@@ -315,6 +316,63 @@ def schema_validators():
     }
 
 
+def test_cpca_weights_and_cluster_ids_are_vertex_attributes(small):
+    """A per-vertex CPCA set's weights are application-specific VEC4 attributes of normalized
+    BYTE (snorm8) and its ids an UNSIGNED_BYTE attribute padded to a 4-byte stride; its tables
+    float16 bit patterns. Decoded, they are exactly what export's .npz stores (and relight
+    lights from)."""
+    import pygltflib
+
+    *_, glb = small
+    gltf = pygltflib.GLTF2.load_binary(str(glb))
+    ext = gltf.extensions[EXTENSION]
+    (rock,) = [n for n in gltf.nodes if n.name == "rock"]
+    (index,) = rock.extensions[EXTENSION]["transferSets"]
+    info = ext["transferSets"][index]["cpca"]
+    assert (info["weightPrecision"], info["tablePrecision"]) == ("snorm8", "float16")
+    assert "weights" not in info and "cluster" not in info
+    assert info["attributes"] == {"weights": ["_PRT_WEIGHTS0"], "cluster": "_PRT_CLUSTER"}
+    attributes = gltf.meshes[rock.mesh].primitives[0].attributes
+    weights = gltf.accessors[attributes._PRT_WEIGHTS0]
+    assert (weights.type, weights.componentType, weights.normalized) == ("VEC4", 5120, True)
+    ids = gltf.accessors[attributes._PRT_CLUSTER]
+    assert (ids.type, ids.componentType) == ("SCALAR", 5121)
+    assert gltf.bufferViews[ids.bufferView].byteStride == 4
+    for name in ("mean", "basis"):
+        assert gltf.accessors[info[name]].componentType == 5123  # binary16 bit patterns
+    stored = cpca.load(glb.parent / "cpca" / "rock.prt3.npz")
+    packed = load_scene(glb).set("rock", 3).compressed
+    for name in ("weights", "cluster", "mean", "basis"):
+        np.testing.assert_array_equal(getattr(packed, name), getattr(stored, name))
+    assert (packed.weight_bits, packed.table_bits) == (8, 16)
+
+
+def test_two_compressed_sets_of_one_primitive_get_their_own_attributes(tmp_path):
+    scene = sushi_prt.Scene()
+    scene.add_object(
+        "plane",
+        mesh=uv_plane(4),
+        shader="PrtReceiver0 SHOrder(3) Rays(64) PCAWeightVectors(1) PCAClusters(2)\n"
+        "PrtReceiver1 SHOrder(3) Rays(64) Spectral(1) PCAWeightVectors(2) PCAClusters(3)",
+    )
+    sun = {"type": "directional", "direction": [0.3, 1, 0.2], "colour": [1.0, 0.8, 0.6]}
+    scene.add_light_group("sun", [0, 1], [sun])
+    result = sushi_prt.bake(scene)
+    export(scene, result, tmp_path / "export")
+    glb = tmp_path / "export" / "scene.glb"
+    assert_valid(validate(glb))
+    runtime = load_scene(glb)
+    sets = runtime.extension["transferSets"]
+    assert [s["cpca"]["attributes"] for s in sets] == [
+        {"weights": ["_PRT_WEIGHTS0"], "cluster": "_PRT_CLUSTER"},
+        {"weights": ["_PRT1_WEIGHTS0", "_PRT1_WEIGHTS1"], "cluster": "_PRT1_CLUSTER"},
+    ]
+    theirs = relight(scene, result)["plane"].vertex
+    ours = runtime.nodes["plane"].exit_radiance()["vertex"]
+    err = np.abs(ours - theirs).max()
+    assert err <= TOL["cpca_float32"] * np.abs(theirs).max(), err
+
+
 def test_the_written_extension_follows_its_json_schemas(small):
     *_, glb = small
     import pygltflib
@@ -364,3 +422,40 @@ def test_default_scene_glb_is_valid_and_relights_like_the_bake(tmp_path):
         bounds = sum(bound(ts.transfer, node.lighting(ts)) for ts in node.sets)
         err = np.abs(ours - relit[name].vertex)
         assert np.all(err <= bounds), (name, err.max())
+
+
+def test_bc3_blocks_are_in_the_glb_and_the_loader_lights_from_them(tmp_path):
+    from sushi_prt.runtime import bc3
+
+    scene = sushi_prt.Scene()
+    names = ", ".join(f'"t{k}"' for k in range(3))
+    header = f"PrtReceiver0 SHOrder(2) Rays(64) Spectral(1) Dilation(1) TexTargets({names})"
+    scene.add_object("plane", mesh=uv_plane(4), shader=header, texel_resolution=10, bc3="all")
+    ball_v, ball_f = icosphere(1, radius=0.4, centre=(0.0, 0.6, 0.0))
+    scene.add_object("ball", mesh=(ball_v, ball_f), shader="PrtBlocker0")
+    sun = {"type": "directional", "direction": [0.3, 1, 0.2], "colour": [1.0, 0.8, 0.6]}
+    scene.add_light_group("sun", [0], [sun])
+    result = sushi_prt.bake(scene)
+    export(scene, result, tmp_path / "export")
+    glb = tmp_path / "export" / "scene.glb"
+    assert_valid(validate(glb))
+    import pygltflib
+
+    gltf = pygltflib.GLTF2.load_binary(str(glb))
+    runtime = load_scene(glb)
+    (ts,) = runtime.nodes["plane"].sets
+    entries = runtime.extension["transferSets"][0]["texels"]["bc3"]
+    assert [e["target"] for e in entries] == [0, 1, 2]
+    for entry in entries:  # the glb's blocks are the DDS file's
+        view = gltf.bufferViews[entry["blocks"]]
+        start = view.byteOffset or 0
+        inside = gltf.binary_blob()[start : start + view.byteLength]
+        assert inside == bc3.read_dds(tmp_path / "export" / entry["uri"])[0], entry["uri"]
+    xy = ts.texels["xy"]
+    theirs = relight(scene, result)["plane"].image[xy[:, 1], xy[:, 0]]
+    ours = ts.exit_radiance()
+    lighting = index_lighting(scene, 0, 2)
+    err = np.abs(ours - theirs)
+    assert np.all(err <= bound(ts.transfer, lighting)), err.max()
+    raw = result.sets[("plane", 0)].transfer
+    assert not np.array_equal(ts.transfer, raw), "the BC3 targets are lossy"

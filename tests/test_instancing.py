@@ -465,10 +465,17 @@ def test_default_scene_bakes_one_column_for_three():
     assert {n: o.instance_of for n, o in instances.items()} == {
         "column_right_front": "column_left_front",
         "column_left_back": "column_left_front",
+        "wall_right": "wall_left",  # the shell's mirrored right half (test_default_scene.py)
+        "back_wall_right": "back_wall_left",
+        "roof_right": "roof_left",
     }
-    assert [o.name for o in scene.members(1)[0]] == ["column_left_front"]  # alone: autonomous
-    assert [o.name for o in scene.members(3)[0]] == ["column_right_back"]  # the tinted one
-    rotations = [instance_transform(scene, o)[0] for o in instances.values()]
+    for index in (10, 11):  # outdoor and indoor: alone, autonomous
+        assert [o.name for o in scene.members(index)[0]] == ["column_left_front"], index
+        assert scene.members(index)[1] == [], index
+    for index in (12, 13):  # the tinted one
+        assert [o.name for o in scene.members(index)[0]] == ["column_right_back"], index
+    columns = {n: o for n, o in instances.items() if o.instance_of == "column_left_front"}
+    rotations = [instance_transform(scene, o)[0] for o in columns.values()]
     assert all(abs(q[1, 1] - 1.0) < 1e-12 for q in rotations)  # about the vertical ...
     assert all(np.abs(q - np.eye(3)).max() > 0.5 for q in rotations)  # ... and not trivially
     blockers = {o.name: o for o in scene.members(0)[1]}

@@ -36,12 +36,20 @@ OBJECT = '[[object]]\nname = "plane"\nmesh = "plane.ply"\nshader = "plane.fx"\n'
 
 
 def test_default_scene_loads_with_its_blocker_choices():
+    # the full structure is checked in test_default_scene.py; here the talk's floor pair
     scene = sushi_prt.Scene.load(DEFAULT_SCENE)
-    receivers, blockers = scene.members(0)
-    assert {o.name for o in receivers} == {"floor", "back_wall"}
-    assert {o.name for o in blockers} >= {"column_left_front", "pedestal", "statue"}
-    receivers, blockers = scene.members(1)  # columns are exported with no blocker
-    assert blockers == [] and all(o.name.startswith("column") for o in receivers)
+    receivers, blockers = scene.members(0)  # outdoor: the walls and roof block too
+    assert [o.name for o in receivers] == ["floor"], [o.name for o in receivers]
+    names = {o.name for o in blockers}
+    assert names >= {"column_left_front", "pedestal", "statue", "roof_left", "wall_left"}, names
+    receivers, blockers = scene.members(1)  # indoor: only the pedestal and the statue
+    assert [o.name for o in receivers] == ["floor"], [o.name for o in receivers]
+    names = {o.name for o in blockers}
+    assert names == {"pedestal", "statue"}, names
+    for index in (10, 11, 12, 13):  # columns are exported with no blocker
+        receivers, blockers = scene.members(index)
+        got = ([o.name for o in receivers], [o.name for o in blockers])
+        assert got[1] == [] and [n[:6] for n in got[0]] == ["column"], (index, got)
     assert scene.objects["column_right_back"].variables["cStone"] == (0.7, 0.72, 0.8)
 
 

@@ -561,6 +561,24 @@ CPCA = {
     # summed into float64) vs Compressed.relight: one or two float32 roundings, 4 u = 2.4e-7
     # (measured 0: the same products); the raw transfer's radiance differs by 7 % here
     "relight_shown": 4 * U32,
+    # float32: D3DX's normalisation (w / s, b · s: one rounding each, so each term w_j b_j moves
+    # by ≤ 2u of itself) and the two float32 reconstructions m + Σ_j w_j b_j (r + 1 terms, each
+    # ≤ (r + 1) u Σ|terms|): per value |x̂_normalised − x̂| ≤ (2r + 4) u (|m| + Σ_j |w_j b_j|);
+    # "normalize_gamma" multiplies that bound. Measured ≤ 0.30 of it (r = 4, 8, 27).
+    "normalize_gamma": 1.0,
+    # closed form + float32: quantising a normalised weight to q / Q moves it by ≤ 1 / (2Q) (half
+    # a step; the decode q / Q adds one float32 rounding, ≤ u), so per value
+    # |x̂_stored − x̂_normalised| ≤ Σ_j |b_kj| / (2Q) plus the two reconstructions' rounding,
+    # (2r + 4) u (|m| + Σ_j |w_j b_j|) as above; "quantise_gamma" multiplies the rounding part
+    # (the step part is exact and nearly attained: measured 0.96–0.98 of the whole bound for
+    # snorm8 / snorm16, 0.87 for float16 tables alone, where one basis vector dominates a value).
+    "quantise_gamma": 1.0,
+    # closed form: float16's unit roundoff 2⁻¹¹ — rounding a table value to binary16 moves it
+    # by ≤ 2⁻¹¹ of itself in the normal range and by ≤ 2⁻²⁵ (half the subnormal spacing) below
+    # 2⁻¹⁴, so per value |x̂_f16 − x̂_f32| ≤ 2⁻¹¹ (|m| + Σ_j |w_j b_j|) + 2⁻²⁵ (1 + Σ_j |w_j|)
+    # plus the float32 rounding above
+    "float16_roundoff": 2.0**-11,
+    "float16_subnormal": 2.0**-25,
 }
 
 ANIMATION = {
@@ -587,6 +605,23 @@ BLEND = {
     # float32: a frame written as a PLY by trimesh (float32 positions) vs its float64 source,
     # |p| ≤ 1.5: half a float32 ulp of 1.5 = 6e-8. 1e-7.
     "ply_float32": 1e-7,
+}
+
+# tests/test_gltf_blend.py. Relighting the loaded blended scene is held to GLTF's float32 signal
+# bound of each set times its key coefficient: the tests' track times and positions are float32
+# numbers, so the stored track is the scene's and the coefficients are relight's (asserted
+# exactly); relight multiplies c into the exit factor, the loader after ρ — the same float64
+# product in another order, a few u64, far below the float32 bound.
+GLTF_BLEND = {
+    # float32: a loaded posed vertex POSITION + Σ_j c_j Δ_j (float32 POSITION and deltas, summed
+    # in float64) vs blended_mesh's float64 Σ_k c_k pose_k: one rounding of the key-0 pose and
+    # one of each delta, ≤ u32 (|p_0| + Σ_j c_j |Δ_j|) per coordinate; 2 u32 of that leaves a
+    # factor 2 (measured 0 on PLY frames, which are float32 already)
+    "pose_float32": 2 * U32,
+    # float32: a morph weight of the glTF animation, sampled LINEAR from float32 keyframes, vs
+    # c_j of the track's position: the stored weight (≤ u32 · 1) and a crossing time rounded to
+    # float32 (≤ u32 |t| · |dc/dt|); 2 u32 · (1 + max|t| max|dw/dt|) leaves a factor 2
+    "animation_float32": 2 * U32,
 }
 
 RELIGHT_CONTROLS = {

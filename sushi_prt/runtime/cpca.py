@@ -16,19 +16,27 @@ cluster are orthonormal and ordered by decreasing variance, so ``w_pj = b_kj · 
 - **High quality** (``HighQualityCPCA(1)``): Sloan et al.'s iterative CPCA, started from the
   fast result: reassign every sample to the cluster whose affine subspace (mean + r directions)
   reconstructs it with the least squared error, redo each cluster's PCA, until the total error
-  stops falling (relative decrease below ``1e-3``) or after 25 rounds. Each round cannot raise
+  stops falling (relative decrease below ``1e-3``) or after 16 rounds. Each round cannot raise
   the error (PCA is optimal for a fixed assignment, the reassignment for fixed bases), and the
   best state seen is kept, so high quality is never worse than fast. The reassignment's
-  distances are float32 (``|x|² − 2x·m + |m|² − |B(x − m)|²``), so where the fast result is
-  already within ~5e-4 relative RMS they are rounding noise and high quality returns it.
+  distances are float32 (``|x|² − 2x·m + |m|² − |B(x − m)|²``); where the fit is so close that
+  the float32 total no longer falls, a round is accepted or refused by the float64 residual
+  (one extra pass), and where the fast result is already within ~1e-4 relative RMS (~2e-3 for
+  clusters of a few dozen samples fitted by 24 or more directions) even the float32
+  reassignment is rounding noise and high quality returns the fast result.
   A round costs one pass over the samples: all ``k`` clusters' distances come from one
   ``(b, D + 1) × (D + 1, k + k r)`` float32 product per block of 4096 rows (``|x|²`` computed
   once), and the refit needs no second pass: each cluster's count, first and second moments
   (float64, about its starting mean) are updated with the samples that moved, then its ``r``
   top eigenvectors are recomputed (only for clusters whose membership changed). At 1 M × 108,
-  16 clusters and 16 weights a round takes ~1.7 s on 2 cores and the squared error still falls
-  by 0.2–0.5 % a round after round 12 (1274 → 313.2 by round 25, 309.9 by round 30): 25
-  rounds give relative RMS 0.0411 (30: 0.0409; fast 0.0829) at 4.2–4.4× the fast time.
+  16 clusters and 16 weights a round takes ~1.6 s of one core. On the 5 760-vertex statue tiled
+  the squared error fell by 0.2–0.5 % a round after round 12 (1274 → 313.2 by round 25, 309.9
+  by round 30; relative RMS 0.0411 at 25, fast 0.0829); on the 11 520-vertex statue k-means
+  converges in 25 Lloyd rounds, so fast costs half as much, and running to the 1e-3 rule took
+  21 rounds, 5.7× the fast CPU time (squared error 262.9 → 79.9 within 16 rounds, 77.2 within
+  21: relative RMS 0.0305 and 0.0300, fast 0.0554). The cap of 16 rounds keeps high quality
+  within 5× the fast time for ~1.5 % more error: ``benchmarks/cpca.py --large`` measured 3.5×
+  the fast CPU time, relative RMS 0.0298 (fast 0.0554) on the final bake of that statue.
 
 Both are deterministic for a seed (numpy's ``default_rng(seed)`` draws the k-means++ start from
 a subsample of at most 65 536 samples). Arithmetic is blocked float32 matrix products with float64
@@ -58,8 +66,9 @@ The runtime's precision (:data:`RUNTIME_WEIGHT_BITS`, :data:`RUNTIME_TABLE_BITS`
 :func:`compress_set` returns, so relight, export and ``scene.glb`` use the same numbers):
 weights snorm8 (per vertex normalized BYTE VEC4 vertex attributes, per texel the v RGBA
 targets whose values are exactly ``q / 127``), cluster ids uint8 (k ≤ 256) or uint16, cluster
-tables float16. At SHOrder(6) Spectral(1) (D = 108) on the default statue it is the only
-setting that reaches 8× smaller at ≤ 1 % relit error (``benchmarks/cpca.py``).
+tables float16: the talk's 8-bit textures, and on the default statue at SHOrder(6) Spectral(1)
+(D = 108) the most compact stored form at ≤ 1 % relit error, quantisation adding little to the
+fit's own error (``benchmarks/cpca.py``, the README's CPCA table).
 
 Storage (:meth:`Compressed.save`, an ``.npz``): ``weights (N, r)`` int8/int16 codes ``q`` (or
 float32), ``cluster (N,)`` ``uint8`` (k ≤ 256) or ``uint16`` (k ≤ 65 536), ``mean (k, D)`` and
@@ -85,6 +94,7 @@ filtering rule, as export.json states it).
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
 from dataclasses import dataclass, replace
@@ -133,7 +143,7 @@ _INIT_SAMPLES = 1 << 16  # k-means++ draws its start from at most this many samp
 _KMEANS_ROUNDS = 50  # Lloyd iterations at most
 _KMEANS_MOVED = 1e-4  # Lloyd stops when at most this fraction of the samples changes cluster
 _KMEANS_TOLERANCE = 1e-4  # ... or when the inertia falls by less than this fraction
-_HQ_ROUNDS = 25  # iterative CPCA rounds at most (module docstring: the measured trade-off)
+_HQ_ROUNDS = 16  # iterative CPCA rounds at most (module docstring: the measured trade-off)
 _HQ_TOLERANCE = 1e-3  # stop when the total error falls by less than this fraction
 _HQ_BLOCK = 1 << 12  # rows per reassignment block: its (b, k + k r) float32 terms stay in cache
 _SNORM = {8: np.int8, 16: np.int16}  # stored weight codes
@@ -413,13 +423,37 @@ def compress_set(
     options = material_options(material)
     if options is None:
         return None
+    data = np.ascontiguousarray(transfer, dtype=np.float32)
+    key = (
+        hashlib.sha256(data.tobytes()).hexdigest(),
+        data.shape,
+        tuple(sorted(options.items())),
+        seed,
+        weight_bits,
+        table_bits,
+    )
+    if key in _COMPRESSED:  # export and relight of one process compress a set once
+        return _COMPRESSED[key]
     try:
-        return cpca(transfer, seed=seed, **options).stored(weight_bits, table_bits)
+        packed = cpca(data, seed=seed, **options).stored(weight_bits, table_bits)
     except InputError as exc:
         field = exc.field if exc.field in ("PCAClusters", "PCAWeightVectors") else None
         raise InputError(
             exc.message, file=material.file, line=material.line, field=field, expected=exc.expected
         ) from exc
+    if len(_COMPRESSED) >= _COMPRESSED_MAX:
+        _COMPRESSED.pop(next(iter(_COMPRESSED)))
+    for value in vars(packed).values():  # shared by later calls: read-only
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)
+    _COMPRESSED[key] = packed
+    return packed
+
+
+# compress_set's results by (transfer digest, shape, options, seed, precision): deterministic
+# for a seed, so a second call (relight after export) returns the same object; oldest out first
+_COMPRESSED: dict[tuple, Compressed] = {}
+_COMPRESSED_MAX = 32
 
 
 def lighting_matrix(lighting: ArrayLike, shape: tuple[int, ...]) -> NDArray[np.float64]:
@@ -633,15 +667,25 @@ def _iterate(x, mean, basis, labels, r: int):
     moments = _Moments(x, labels, k, mean)
     start = (mean, basis, labels)
     best, best_err = start, np.inf
+    best_accurate = None  # float64 residual of `best`, computed only when float32 cannot tell
     for round_ in range(_HQ_ROUNDS):
         new, worst, err = _reassign(x, centre, x_norm, mean, basis, labels)
         if err < best_err:
             improved = best_err - err
-            best, best_err = (mean, basis, labels), err
+            best, best_err, best_accurate = (mean, basis, labels), err, None
             if improved <= _HQ_TOLERANCE * err:
                 break
         else:
-            break
+            # the float32 totals tie within rounding (a near-exact fit): decide in float64
+            accurate = _residual_sum(x, mean, basis, labels)
+            if best_accurate is None:
+                best_accurate = _residual_sum(x, *best[:2], best[2])
+            if not accurate < best_accurate:
+                break
+            improved = best_accurate - accurate
+            best, best_err, best_accurate = (mean, basis, labels), err, accurate
+            if improved <= _HQ_TOLERANCE * accurate:
+                break
         counts = np.bincount(new, minlength=k)
         if (counts == 0).any():  # an empty cluster takes the worst-reconstructed sample
             for c in np.flatnonzero(counts == 0):

@@ -24,16 +24,19 @@ scale + bias) and ``error`` (RMS and max abs of the decoded texture against the 
 over the covered texels).
 
 CPCA (a receiver with ``PCAWeightVectors``, :mod:`sushi_prt.runtime.cpca`) replaces the raw
-transfer: a vertex set is written as ``<out>/cpca/<object>.prt<i>.npz`` (the entry has no
-``file``; its ``cpca.file`` names the ``.npz``: ``weights (V, 4v)
-float32``, ``cluster (V,)`` uint8/uint16, ``mean (k, D)``, ``basis (k, 4v, D)`` float32, after
-resampling onto the runtime mesh); a texel set as its ``v`` ``TexTargets`` (target ``j`` holds
-weights ``4j .. 4j + 3`` in R, G, B, A), the cluster map
-``<out>/textures/<object>.prt<i>.cluster.exr`` (one float channel of exact integer ids), both
-dilated together by copying, and the same ``.npz`` (its ``weights`` and ``cluster`` in the
-set's texel order). The entry's ``cpca`` gives
-clusters, weights, the mode and seed, bytes stored against raw float32, the relative RMS error of
-the transfer and, for texels, how the runtime must filter across cluster borders.
+transfer, at the runtime's stored precision (:func:`sushi_prt.runtime.cpca.compress_set`: D3DX's
+normalisation, weights as snorm8 codes, cluster tables float16): a vertex set is written as
+``<out>/cpca/<object>.prt<i>.npz`` (the entry has no ``file``; its ``cpca.file`` names the
+``.npz``: ``weights (V, 4v)`` int8 codes ``q`` (weight ``max(q / 127, −1)``), ``cluster (V,)``
+uint8/uint16, ``mean (k, D)``, ``basis (k, 4v, D)`` float16, after resampling onto the runtime
+mesh); a texel set as its ``v`` ``TexTargets`` (target ``j`` holds weights ``4j .. 4j + 3`` in
+R, G, B, A, float EXR holding exactly the decoded ``q / 127``, so an RGBA8 snorm upload of
+``round(127 w)`` is lossless), the cluster map ``<out>/textures/<object>.prt<i>.cluster.exr``
+(one float channel of exact integer ids), both dilated together by copying, and the same
+``.npz`` (its ``weights`` and ``cluster`` in the set's texel order). The entry's ``cpca`` gives
+clusters, weights, the mode and seed, the stored precision (``weight_bits``, ``table_bits``),
+bytes stored against raw float32, the relative RMS error of the stored transfer (quantisation
+included) and, for texels, how the runtime must filter across cluster borders.
 
 ``<out>/export.json`` lists every file written, with the resampling reports. Each entry's
 ``albedo`` says what shading does with the set (:mod:`sushi_prt.runtime.albedo`):
@@ -49,6 +52,13 @@ named: ``"mesh"``, the mesh's UVs, or ``"layout"``, the texel targets' layout).
 ``instances`` lists the scene's instances (``instance_of``), which have no files of their own:
 each uses the files of its source (``instance_of``) with the lighting ``M(Q)^T L``, ``Q`` its
 ``rotation`` relative to the source (:func:`sushi_prt.runtime.instancing.instance_entries`).
+
+``blends`` lists every object and instance with blend keys (:mod:`sushi_prt.runtime.blend`):
+its ``keys`` (PRT indices per key; sets in no key are always summed), ``bind_frames`` (the
+``BindFrame`` of each key where the keys pose the mesh, else null: material keys, one geometry)
+and ``track`` (``times`` in seconds, blend positions ``weights``, ``loop``; null without one);
+each set entry of a key has its ``blend_key``. In ``scene.glb`` bind-frame keys are morph
+targets of the node's mesh and tracks glTF animations (:mod:`sushi_prt.runtime.gltf`).
 
 Public names: :func:`export`, :func:`texel_samples_of`.
 """
@@ -73,6 +83,7 @@ from ..surface import texel
 from ..surface.resample import resample_vertex_data
 from . import bc3, cpca
 from .albedo import runtime_albedo
+from .blend import blended_mesh
 from .gltf import write_scene_glb
 from .instancing import instance_entries
 
@@ -186,10 +197,42 @@ def export(scene: Scene, result: BakeResult, out: str | os.PathLike) -> dict:
             }
         )
     manifest["instances"] = instance_entries(scene)  # no transfer files: the source's
+    manifest["blends"] = _blend_entries(scene)
+    for entry in manifest["vertex"] + manifest["texel_targets"]:  # each set's blend key
+        keys = scene.objects[entry["object"]].blend
+        key = next((k for k, members in enumerate(keys) if entry["prt_index"] in members), None)
+        if key is not None:
+            entry["blend_key"] = key
     manifest["scene"] = str(write_scene_glb(scene, result, out, manifest).relative_to(out))
     text = json.dumps(manifest, indent=2, sort_keys=True)
     atomic_write(out / "export.json", lambda tmp: Path(tmp).write_text(text))
     return manifest
+
+
+def _blend_entries(scene: Scene) -> list[dict]:
+    """The manifest's ``blends`` (module docstring): every object and instance with blend
+    keys, its keys, their bind frames where they pose the mesh, and its track."""
+    entries = []
+    for obj in [*scene.objects.values(), *scene.instances.values()]:
+        if not obj.blend:
+            continue
+        posed = blended_mesh(obj, np.eye(len(obj.blend))[0]) is not obj.mesh
+        frames = [
+            next(m.bind_frame for m in obj.shader.receivers if m.index in key) for key in obj.blend
+        ]
+        track = scene.tracks.get(obj.name)
+        if track is not None:
+            track = {"times": list(track.times), "weights": list(track.weights), "loop": track.loop}
+        entries.append(
+            {
+                "object": obj.name,
+                "instance_of": obj.instance_of,
+                "keys": [list(key) for key in obj.blend],
+                "bind_frames": frames if posed else None,
+                "track": track,
+            }
+        )
+    return entries
 
 
 def _policy_json(policy) -> str | list[str]:
@@ -204,6 +247,8 @@ def _cpca_entry(compressed: cpca.Compressed, transfer: np.ndarray) -> dict:
         "high_quality": compressed.high_quality,
         "seed": compressed.seed,
         "cluster_dtype": str(compressed.cluster.dtype),
+        "weight_bits": compressed.weight_bits,
+        "table_bits": compressed.table_bits,
         "bytes": compressed.nbytes,
         "raw_bytes": compressed.raw_nbytes,
         "rms_error": compressed.rms_error(transfer),

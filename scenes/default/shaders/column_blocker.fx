@@ -1,7 +1,7 @@
 // The shadow of an instanced column on the floor: instances (`instance_of` in the scene file)
 // take part in no simulation, so each instanced column has this blocker-only stand-in in the
-// floor's simulation (PRT material 0), where its stone colour tints the light it bounces onto
-// the floor — the talk's "export the other half as an outdoor blocker".
+// floor's outdoor simulation (PRT material 0), where its stone colour tints the light it
+// bounces onto the floor.
 /*PRT
 PrtBlocker0 DiffuseCoef(cStone)
 */

@@ -1,8 +1,10 @@
-// The column with the bluish stone: column.fx's materials, with its own PRT material (3), so the
-// baked column of material 1 is alone in its simulation and its instances are exact (an
-// instance's transfer would carry a neighbour's shadow along with its rotation).
+// The column with the bluish stone: column.fx's materials with their own PRT indices (12
+// outdoor, 13 indoor), so the baked column of materials 10 and 11 stays alone in its
+// simulations and its instances stay exact (an instance's transfer would carry a neighbour's
+// shadow along with its rotation).
 /*PRT
-PrtReceiver3 SHOrder(4) Rays(512) Spectral(1) DiffuseCoef(cStone)
+PrtReceiver12 SHOrder(4) Rays(512) Spectral(1) DiffuseCoef(cStone)
+PrtReceiver13 SHOrder(4) Rays(512) Spectral(1) DiffuseCoef(cStone)
 PrtBlocker0 DiffuseCoef(cStone)
 */
 
