@@ -68,6 +68,23 @@ fi
 rc=0; node tools/gltf/validate.mjs >/dev/null 2>&1 || rc=$?  # no argument: usage, status 2
 [ "$rc" -eq 2 ] || fail "node cannot run tools/gltf/validate.mjs (node $(node --version 2>&1); ES modules need node >= 14)"
 
+# The viewer: Debian's chromium (headless, SwiftShader's WebGL2), driven by Playwright's Python
+# package (in the test extra; its own browser download is not used), and three.js from npm
+# (pinned in tools/viewer/package-lock.json), copied into the package by scripts/vendor_viewer.py.
+[ -x /usr/bin/chromium ] || [ -n "${SUSHI_PRT_CHROMIUM:-}" ] || apt_install chromium
+if [ -f tools/viewer/package-lock.json ]; then
+  viewer_stamp=tools/viewer/node_modules/.sushi-prt-installed
+  if [ ! -f "$viewer_stamp" ] || [ tools/viewer/package-lock.json -nt "$viewer_stamp" ]; then
+    say "installing the viewer's npm packages (npm ci in tools/viewer)"
+    (cd tools/viewer && npm ci --no-audit --no-fund --loglevel=error) \
+      || fail "npm ci in tools/viewer failed (needs the npm registry)"
+    touch "$viewer_stamp"
+  fi
+  if [ -f scripts/vendor_viewer.py ]; then
+    .venv/bin/python scripts/vendor_viewer.py || fail "scripts/vendor_viewer.py failed"
+  fi
+fi
+
 .venv/bin/python -c "import sushi_prt.base.backend as b; b.mitsuba()" \
   || fail "sushi-prt is installed but Mitsuba/Dr.Jit cannot start (see the message above)"
 say "ready (.venv)"

@@ -26,6 +26,13 @@ Subcommands and their options::
         writes fit.json, loss.png and target/start/fitted images (sushi_prt.fit)
     sushi-prt [-v] demo [--out DIR] [--seed N]
         bake, export and relight the default scene (default DIR: build/hall)
+    sushi-prt [-v] view BAKE_OR_EXPORT_DIR [--port N] [--scene SCENE.toml]
+              [--snapshot OUT.png [--width W --height H] [--rotate DEG] [--sun-elevation DEG]
+               [--group NAME=SCALE ...] [--blend OBJECT:A:B@W ...] [--time T] [--exposure E]]
+        serve the WebGL viewer of the runtime scene (export's scene.glb) on 127.0.0.1 and
+        print its URL, until Ctrl-C; with --snapshot render one frame in headless Chromium
+        instead: OUT.png (tone-mapped as relight's preview) and OUT.exr (linear); --scene
+        gives the camera (the scene file's [camera]; default the page's own)
 
 ``-v`` logs progress details. Errors of the input (header, scene, mesh) print one located
 message and exit with status 2; options that are parsed but not implemented yet exit with
@@ -226,6 +233,53 @@ def _group_scale(text: str) -> tuple[str, float]:
     return name.strip(), scale
 
 
+def _view(args) -> None:
+    from .runtime.blend import parse_blend
+    from .viewer.server import serve
+
+    only = ("scene", "width", "height", "sun_elevation", "group", "blend", "time")
+    given = [f"--{k.replace('_', '-')}" for k in only if getattr(args, k) not in (None, [])]
+    if args.snapshot is None and (given or args.rotate or args.exposure != 1.0):
+        raise InputError(
+            "these options are for one frame: add --snapshot OUT.png",
+            field=", ".join(given) or "--rotate/--exposure",
+        )
+    if args.snapshot is None:
+        server, url = serve(args.folder, port=args.port)
+        print(f"serving the viewer of {args.folder} at {url} (Ctrl-C stops)", flush=True)
+        try:
+            while True:
+                time.sleep(3600)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            server.shutdown()
+            server.server_close()
+        return
+    from .viewer.snapshot import camera_state, snapshot
+
+    camera = Scene.load(args.scene).camera if args.scene else None
+    width, height = camera.resolution if camera else (640, 400)
+    state: dict = {
+        "rotateDeg": args.rotate,
+        "groups": dict(_group_scale(text) for text in args.group or []),
+        "blend": {name: list(key) for name, key in map(parse_blend, args.blend or [])},
+        "exposure": args.exposure,
+    }
+    if args.sun_elevation is not None:
+        state["sunElevationDeg"] = args.sun_elevation
+    state["time"] = args.time or 0.0  # relight's default: the tracks at 0 s
+    if camera is not None:
+        state["camera"] = camera_state(camera)
+    shot = snapshot(
+        args.folder, args.snapshot, args.width or width, args.height or height, state
+    )
+    print(
+        f"snapshot {shot['width']} × {shot['height']} ({shot['covered_pixels']} covered "
+        f"pixels) -> {shot['png']} and {shot['exr']}"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sushi-prt", description=__doc__.split("\n")[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
@@ -314,6 +368,28 @@ def main(argv: list[str] | None = None) -> int:
     p_demo.add_argument("--out", type=Path, default=Path("build/hall"))
     p_demo.add_argument("--seed", type=int, default=0)
 
+    p_view = sub.add_parser("view", help="serve the WebGL viewer, or render a snapshot")
+    p_view.add_argument("folder", type=Path, metavar="BAKE_OR_EXPORT_DIR")
+    p_view.add_argument("--port", type=int, default=0, help="default: any free port")
+    p_view.add_argument("--scene", type=Path, default=None, help="scene file for the camera")
+    p_view.add_argument(
+        "--snapshot", type=Path, default=None, metavar="OUT.png", help="render one frame headless"
+    )
+    p_view.add_argument("--width", type=int, default=None, help="default: the camera's")
+    p_view.add_argument("--height", type=int, default=None, help="default: the camera's")
+    p_view.add_argument("--rotate", type=float, default=0.0, metavar="DEG", help="as relight's")
+    p_view.add_argument(
+        "--sun-elevation",
+        type=float,
+        default=None,
+        metavar="DEG",
+        help="move the directional lights to this elevation, keeping their azimuth",
+    )
+    p_view.add_argument("--group", action="append", metavar="NAME=SCALE", help="as relight's")
+    p_view.add_argument("--blend", action="append", metavar="OBJECT:A:B@W", help="as relight's")
+    p_view.add_argument("--time", type=float, default=None, help="seconds, as relight's")
+    p_view.add_argument("--exposure", type=float, default=1.0, help="PNG scale before sRGB")
+
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
@@ -329,6 +405,8 @@ def main(argv: list[str] | None = None) -> int:
             _report(args.scene, args.out, args.bake, args.spp, args.rays, args.seed)
         elif args.command == "fit":
             _fit(args)
+        elif args.command == "view":
+            _view(args)
         elif args.command == "relight":
             _relight(
                 args.scene,

@@ -109,6 +109,7 @@ def small_scene(tmp_path) -> sushi_prt.Scene:
     sky = {"type": "hemisphere", "direction": [0, 1, 0], "top": [0.3, 0.4, 0.6], "bottom": 0.1}
     scene.add_light_group("outdoor", [0, 2], [sun, sky], window="hann")
     scene.add_light_group("lamp", [1, 3], [sky])
+    scene.camera = sushi_prt.Camera(origin=(0.0, 3.0, 7.0), fov=50.0, resolution=(64, 40))
     return scene
 
 
@@ -459,3 +460,12 @@ def test_bc3_blocks_are_in_the_glb_and_the_loader_lights_from_them(tmp_path):
     assert np.all(err <= bound(ts.transfer, lighting)), err.max()
     raw = result.sets[("plane", 0)].transfer
     assert not np.array_equal(ts.transfer, raw), "the BC3 targets are lossy"
+
+
+def test_the_scene_camera_is_in_the_extension(small):
+    scene, result, manifest, glb = small
+    runtime = load_scene(glb)
+    assert scene.camera is not None
+    assert runtime.camera == scene.camera, (runtime.camera, scene.camera)
+    validators = schema_validators()
+    validators["glTF.SUSHI_prt.schema.json"].validate(runtime.extension)

@@ -24,6 +24,7 @@ STAGES = (
     "sss",
     "baking",
     "runtime",
+    "viewer",  # the WebGL page of the runtime scene, served and driven headless
     "validate",
     "fitting",
     "api",  # sushi_prt/__init__.py and the command line

@@ -634,3 +634,39 @@ RELIGHT_CONTROLS = {
     # the same terms added in another order, a few u64. 1e-12 relative.
     "sum_float64": 1e-12,
 }
+
+# ---------------------------------------------------------------------------------------------
+# tests/test_viewer.py (the WebGL page in headless Chromium against relight + render_preview)
+# ---------------------------------------------------------------------------------------------
+
+VIEWER = {
+    "u32": U32,
+    # closed form: the agreement threshold for the page's image against Mitsuba's
+    # preview of relight, relative RMSE in linear light over the pixels both cover, each
+    # object's pixels eroded by one pixel (outer and inner silhouettes). What remains is the
+    # preview's random samples in a pixel (a box average) against the page's pixel centre,
+    # across sub-pixel detail (albedo-texture edges, fluted columns), and float32 shading.
+    "image_relative_rmse": 0.02,
+    # the preview's samples per pixel in these comparisons: at relight's default 4 the
+    # preview's own noise is 2.2 % on the default scene at 320 × 200 (measured: 4 spp against
+    # the page 2.37 %, 64 spp 0.84 %); 64 keeps the comparison about the shading
+    "preview_spp": 64,
+    # noise (sub-pixel detail): one CPCA object's pixels alone in the default scene (the slow
+    # test). The pedestal's creases lie inside its silhouette, where the preview's box average
+    # and the page's pixel centre differ: 1.68 % without CPCA, 1.65–2.0 % with it (rotation 0 /
+    # 90); the wall 0.02 %, the column 1.1 %. 3 % leaves a factor 1.5 (relight lights these
+    # sets from their compressed data, as the page must).
+    "cpca_object_relative_rmse": 0.03,
+    # float32: band l of an SH rotation by the Ivanic–Ruedenberg recurrence is built from band
+    # l − 1 and band 1 with a few products and sums per entry, so a float32 implementation's
+    # error grows about linearly in l from ~u per entry (entries ≤ 1); order² · u · 4 bounds
+    # it with a factor ≥ 4 at every order to 10 (2.4e-5 at order 10). The page's is float64
+    # (JavaScript numbers) and the same recurrence: measured max |Δ| = 0 at orders 1–10, 16.
+    "sh_rotation_per_band": 4.0,
+    # float32: each group's L·T is a float32 dot product of ≤ C·n² = 27 terms, written to a
+    # float32 target; "both" is the same two sums added once more: ≲ (27 + 2) u of the
+    # magnitudes per pixel; 64 u leaves a factor 2 (measured 2.0 u, RGBA32F target).
+    # Absolute floor for exact zeros: 1e-7.
+    "group_sum_ulps": 64.0,
+    "group_sum_atol": 1e-7,
+}

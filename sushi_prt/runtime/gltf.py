@@ -58,7 +58,7 @@ from ..base.atomic import atomic_write
 from ..base.errors import InputError
 from ..base.imageio import read_exr
 from ..base.mesh import vertex_normals
-from ..config.scene import Scene, Track
+from ..config.scene import Camera, Scene, Track
 from ..sh.orthogonal import orthogonal_matrix
 from ..sh.transfer import ALBEDO_AT_RUNTIME, ALBEDO_IN_TRANSFER, exit_factor
 from ..surface import textures
@@ -213,6 +213,15 @@ def write_scene_glb(
             "versions": result.meta.get("versions", {}),
         },
     }
+    if scene.camera is not None:  # the scene file's camera (Mitsuba's: fov is horizontal)
+        camera = scene.camera
+        root["camera"] = {
+            "origin": [float(v) for v in camera.origin],
+            "target": [float(v) for v in camera.target],
+            "up": [float(v) for v in camera.up],
+            "fov": float(camera.fov),
+            "resolution": [int(v) for v in camera.resolution],
+        }
     gltf = gl.GLTF2(
         asset=gl.Asset(version="2.0", generator="sushi-prt"),
         scene=0,
@@ -852,6 +861,16 @@ class RuntimeScene:
     nodes: dict[str, RuntimeNode]
     light_groups: list[RuntimeLightGroup]
     extension: dict
+
+    @property
+    def camera(self) -> Camera | None:
+        """The scene's camera as written by export (None when the scene had none)."""
+        c = self.extension.get("camera")
+        if c is None:
+            return None
+        return Camera(
+            tuple(c["origin"]), tuple(c["target"]), tuple(c["up"]), c["fov"], tuple(c["resolution"])
+        )
 
     def set(self, name: str, prt_index: int) -> RuntimeSet:
         for ts in self.nodes[name].sets:

@@ -8,15 +8,18 @@ next to the lights' parameters), so every consumer lights a set with the same nu
 Run-time controls (relight's ``--rotate`` and ``--group``, the viewer's sliders): the lighting
 rotated about the world's vertical axis, L'(ω) = L(R⁻¹ω) with R the rotation by ``degrees``
 about +Y (counter-clockwise seen from above), i.e. L' = M(R) L per channel
-(:func:`rotate_about_vertical`), and each group scaled by a factor (0 turns it off)
-(:func:`controlled_signal`).
+(:func:`rotate_about_vertical`), each group scaled by a factor (0 turns it off)
+(:func:`controlled_signal`), and the viewer's sun elevation: the group's directional lights
+moved to an elevation above the horizontal plane, keeping their azimuth, and projected again
+(:func:`with_sun_elevation`).
 
 Public names: :func:`light_group_signals`, :func:`index_lighting`, :func:`rotate_about_vertical`,
-:func:`controlled_signal`, :func:`check_group_scales`.
+:func:`controlled_signal`, :func:`with_sun_elevation`, :func:`check_group_scales`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 import numpy as np
@@ -34,6 +37,7 @@ __all__ = [
     "index_lighting",
     "light_group_signals",
     "rotate_about_vertical",
+    "with_sun_elevation",
 ]
 
 log = logging.getLogger(__name__)
@@ -63,11 +67,40 @@ def rotate_about_vertical(signal: np.ndarray, degrees: float) -> np.ndarray:
     return signal @ orthogonal_matrix(rotation, order).T  # rows: (M(R) L)^T
 
 
+def with_sun_elevation(group: LightGroup, degrees: float | None) -> LightGroup:
+    """``group`` with each directional light's ``direction`` (towards the light) at
+    ``degrees`` above the horizontal plane (y = 0), its azimuth kept: (cos e · h_x, sin e,
+    cos e · h_z) with h the unit horizontal part (+z for a light straight overhead or below).
+    Other lights are unchanged; None gives ``group`` itself."""
+    if degrees is None:
+        return group
+    if not np.isfinite(degrees) or not -90.0 <= degrees <= 90.0:
+        raise InputError(f"sun elevation {degrees!r} is not in [-90, 90] degrees")
+    e = np.radians(float(degrees))
+    lights = []
+    for light in group.lights:
+        if light.get("type") == "directional":
+            d = np.asarray(light["direction"], dtype=np.float64)
+            h = np.array([d[0], 0.0, d[2]])
+            length = np.linalg.norm(h)
+            h = h / length if length > 1e-12 else np.array([0.0, 0.0, 1.0])
+            direction = [float(np.cos(e) * h[0]), float(np.sin(e)), float(np.cos(e) * h[2])]
+            light = dict(light, direction=direction)
+        lights.append(light)
+    return dataclasses.replace(group, lights=tuple(lights))
+
+
 def controlled_signal(
-    group: LightGroup, order: int, rotate_deg: float = 0.0, scale: float = 1.0
+    group: LightGroup,
+    order: int,
+    rotate_deg: float = 0.0,
+    scale: float = 1.0,
+    sun_elevation_deg: float | None = None,
 ) -> np.ndarray:
-    """The group's signal ``(3, order**2)`` scaled by ``scale`` and rotated by ``rotate_deg``
-    about the vertical."""
+    """The group's signal ``(3, order**2)`` with its directional lights at
+    ``sun_elevation_deg`` (None: as given; :func:`with_sun_elevation`), scaled by ``scale``
+    and rotated by ``rotate_deg`` about the vertical."""
+    group = with_sun_elevation(group, sun_elevation_deg)
     return rotate_about_vertical(light_group_signals(group, order) * float(scale), rotate_deg)
 
 

@@ -318,7 +318,8 @@ def render_preview(
             )
         else:
             bitmap = mi.Bitmap(np.ascontiguousarray(lit.image, dtype=np.float32))
-            radiance = {"type": "bitmap", "bitmap": bitmap, "raw": True}
+            # clamped at the layout's border, as relight samples it (Mitsuba's default repeats)
+            radiance = {"type": "bitmap", "bitmap": bitmap, "raw": True, "wrap_mode": "clamp"}
             emitter = mi.load_dict({"type": "area", "radiance": radiance})
             uvs = lit.layout["layout_uvs"] * [1.0, -1.0] + [0.0, 1.0]  # Mitsuba's v points down
             mesh = mitsuba_mesh(

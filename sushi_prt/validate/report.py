@@ -417,6 +417,10 @@ img{{image-rendering:pixelated;width:320px}} table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:2px 6px;text-align:right}}</style></head><body>
 <h1>sushi-prt report: {html.escape(name)}</h1>
 <p>{html.escape(versions_text)}; seed {summary["seed"]}; reference {summary["spp"]} spp × 2.</p>
+<p>To turn the lighting and see the PRT result move, export the bake
+(<code>sushi-prt export SCENE BAKE</code>) and run <code>sushi-prt view BAKE</code>: it serves the
+WebGL viewer of the runtime scene over local HTTP and prints its URL (a page opened from
+<code>file://</code> cannot load its modules or <code>scene.glb</code>).</p>
 {"".join(sections)}
 </body></html>
 """
