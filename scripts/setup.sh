@@ -71,7 +71,7 @@ rc=0; node tools/gltf/validate.mjs >/dev/null 2>&1 || rc=$?  # no argument: usag
 # The viewer: Debian's chromium (headless, SwiftShader's WebGL2), driven by Playwright's Python
 # package (in the test extra; its own browser download is not used), and three.js from npm
 # (pinned in tools/viewer/package-lock.json), copied into the package by scripts/vendor_viewer.py.
-[ -x /usr/bin/chromium ] || [ -n "${SUSHI_PRT_CHROMIUM:-}" ] || apt_install chromium
+[ -x /usr/bin/chromium ] || [ -n "${SUSHI_PRT_CHROMIUM:-}" ] || apt_install chromium fonts-liberation
 if [ -f tools/viewer/package-lock.json ]; then
   viewer_stamp=tools/viewer/node_modules/.sushi-prt-installed
   if [ ! -f "$viewer_stamp" ] || [ tools/viewer/package-lock.json -nt "$viewer_stamp" ]; then
