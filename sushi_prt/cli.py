@@ -202,6 +202,7 @@ def _relight(
     at_time: float | None = None,
     rotate_deg: float = 0.0,
     groups: list[str] | None = None,
+    rotate_groups: list[str] | None = None,
 ) -> None:
     from .runtime.blend import parse_blend
     from .runtime.relight import relight, write_outputs
@@ -211,7 +212,13 @@ def _relight(
     scene = Scene.load(scene_path)
     result = BakeResult.load(bake_dir)
     relit = relight(
-        scene, result, blend=blend, time=at_time, rotate_deg=rotate_deg, group_scales=scales
+        scene,
+        result,
+        blend=blend,
+        time=at_time,
+        rotate_deg=rotate_deg,
+        group_scales=scales,
+        rotate_groups=rotate_groups or None,
     )
     write_outputs(scene, relit, out)
     print(f"relit {len(relit)} objects -> {out} (preview: {out / 'preview.png'})")
@@ -237,7 +244,7 @@ def _view(args) -> None:
     from .runtime.blend import parse_blend
     from .viewer.server import serve
 
-    only = ("scene", "width", "height", "sun_elevation", "group", "blend", "time")
+    only = ("scene", "width", "height", "sun_elevation", "group", "blend", "time", "rotate_group")
     given = [f"--{k.replace('_', '-')}" for k in only if getattr(args, k) not in (None, [])]
     if args.snapshot is None and (given or args.rotate or args.exposure != 1.0):
         raise InputError(
@@ -262,6 +269,7 @@ def _view(args) -> None:
     width, height = camera.resolution if camera else (640, 400)
     state: dict = {
         "rotateDeg": args.rotate,
+        "rotateGroups": args.rotate_group or None,
         "groups": dict(_group_scale(text) for text in args.group or []),
         "blend": {name: list(key) for name, key in map(parse_blend, args.blend or [])},
         "exposure": args.exposure,
@@ -318,8 +326,14 @@ def main(argv: list[str] | None = None) -> int:
         type=float,
         default=0.0,
         metavar="DEG",
-        help="rotate every light group's lighting by DEG about the vertical (counter-clockwise "
-        "seen from above)",
+        help="rotate the lighting by DEG about the vertical (counter-clockwise seen from above): "
+        "every light group, or those --rotate-group names",
+    )
+    p_relight.add_argument(
+        "--rotate-group",
+        action="append",
+        metavar="NAME",
+        help="a light group --rotate turns (repeatable; default: every group), e.g. outdoor",
     )
     p_relight.add_argument(
         "--group",
@@ -379,6 +393,9 @@ def main(argv: list[str] | None = None) -> int:
     p_view.add_argument("--height", type=int, default=None, help="default: the camera's")
     p_view.add_argument("--rotate", type=float, default=0.0, metavar="DEG", help="as relight's")
     p_view.add_argument(
+        "--rotate-group", action="append", metavar="NAME", help="as relight's (repeatable)"
+    )
+    p_view.add_argument(
         "--sun-elevation",
         type=float,
         default=None,
@@ -416,6 +433,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.time,
                 args.rotate,
                 args.group,
+                args.rotate_group,
             )
         else:
             _bake(DEFAULT_SCENE, args.out, args.seed, progress=sys.stderr.isatty())

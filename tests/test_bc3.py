@@ -309,6 +309,78 @@ def test_relight_lights_the_chosen_targets_as_the_exported_dds_decode(tmp_path):
     assert np.abs(raw - from_dds).max() > 10 * float32, "BC3 is lossy: relight shows the loss"
 
 
+def cpca_scene(policy="alternate"):
+    """A CPCA texel plane (3 weight targets, 12 weights, 2 clusters) shadowed by a ball."""
+    scene = sushi_prt.Scene()
+    header = (
+        'PrtReceiver0 SHOrder(2) Rays(64) Spectral(1) TexTargets("w0", "w1", "w2") Dilation(1) '
+        "PCAWeightVectors(3) PCAClusters(2)"
+    )
+    scene.add_object("plane", mesh=uv_plane(), shader=header, texel_resolution=18, bc3=policy)
+    ball_v, ball_f = icosphere(1, radius=0.4, centre=(0.0, 0.6, 0.0))
+    scene.add_object("ball", mesh=(ball_v, ball_f), shader="PrtBlocker0")
+    sun = {"type": "directional", "direction": [0.3, 1, 0.2], "colour": [1.0, 0.8, 0.6]}
+    scene.add_light_group("sun", [0], [sun])
+    return scene
+
+
+def test_a_cpca_set_writes_and_lights_its_chosen_weight_targets_as_bc3(tmp_path):
+    # the talk's PRT textures are the PCA weight textures: BC3 of every other one
+    from sushi_prt.runtime import cpca
+    from sushi_prt.runtime.relight import relight
+
+    scene = cpca_scene()
+    result = sushi_prt.bake(scene, out=tmp_path / "bake")
+    manifest = export(scene, result, tmp_path / "export")
+    textures = tmp_path / "export" / "textures"
+    assert sorted(p.name for p in textures.glob("*.dds")) == ["w0.dds", "w2.dds"]
+    (entry,) = manifest["texel_targets"]
+    assert entry["bc3"]["policy"] == "alternate"
+    assert [t["name"] for t in entry["bc3"]["targets"]] == ["w0", "w2"]
+    ts = result.sets[("plane", 0)]
+    samples = texel_samples_of(ts)
+    x, y = samples.xy[:, 0], samples.xy[:, 1]
+    material = scene.objects["plane"].shader.material(0)
+    packed = cpca.compress_set(ts.transfer, material, seed=ts.meta.get("seed", 0))
+    weights = packed.weights.copy()  # (T, 12): target j holds weights 4j .. 4j + 3
+    for target in entry["bc3"]["targets"]:  # read back from the DDS files
+        k = int(target["name"][1:])
+        decoded = bc3.read_bc3(tmp_path / "export" / target["file"]).decode()[y, x]
+        error = bc3.texture_error(decoded, weights[:, 4 * k : 4 * k + 4], np.ones(len(x), bool))
+        print(f"CPCA weight target {target['name']}: BC3 error {error}")
+        assert error["max_abs"] == pytest.approx(target["error"]["max_abs"])
+        assert 0 < error["max_abs"] < np.abs(target["scale"]).max()  # lossy, and bounded
+        weights[:, 4 * k : 4 * k + 4] = decoded
+    signal = index_signal(scene)
+    from_dds = bc3.with_weights(packed, weights).relight(signal)
+    stored = bc3.stored_weights(packed, samples, ("w0", "w1", "w2"), ("w0", "w2"), 1)
+    assert stored.weight_bits == 32 and np.array_equal(stored.codes, stored.weights)
+    np.testing.assert_array_equal(stored.cluster, packed.cluster)
+    shown = relight(scene, result)["plane"].image[y, x]
+    float32 = TOL["relight_from_dds"] * np.abs(from_dds).max()
+    assert np.abs(shown - from_dds).max() <= float32, np.abs(shown - from_dds).max()
+    lossless = packed.relight(signal)
+    loss = np.abs(lossless - from_dds).max()
+    peak = np.abs(lossless).max()
+    print(f"CPCA relit: BC3 weights change the radiance by {loss:.3g} (peak {peak:.3g})")
+    assert loss > 10 * float32, "BC3 is lossy: relight shows the loss"
+
+
+def test_stored_channels_of_no_chosen_target_are_the_values():
+    samples = texel.TexelSamples(
+        resolution=(4, 4),
+        xy=np.array([[0, 0], [1, 2]]),
+        face=np.zeros(2, np.int64),
+        barycentric=np.full((2, 3), 1 / 3),
+        inside=np.ones(2, bool),
+        coverage=np.zeros((4, 4), bool),
+    )
+    values = np.arange(10, dtype=np.float32).reshape(2, 5)
+    assert bc3.stored_channels(values, samples, ("a", "b"), (), 0) is values
+    with pytest.raises(InputError):
+        bc3.stored_channels(values, samples, ("a",), ("a",), 0)
+
+
 def index_signal(scene):
     from sushi_prt.runtime.lighting import index_lighting
 

@@ -462,6 +462,51 @@ def test_bc3_blocks_are_in_the_glb_and_the_loader_lights_from_them(tmp_path):
     assert not np.array_equal(ts.transfer, raw), "the BC3 targets are lossy"
 
 
+def test_bc3_weight_targets_of_a_cpca_set_are_in_the_glb_and_light_the_loader(tmp_path):
+    from sushi_prt.runtime import bc3
+
+    scene = sushi_prt.Scene()
+    header = (
+        'PrtReceiver0 SHOrder(2) Rays(64) Spectral(1) Dilation(1) TexTargets("w0", "w1", "w2") '
+        "PCAWeightVectors(3) PCAClusters(2)"
+    )
+    scene.add_object("plane", mesh=uv_plane(4), shader=header, texel_resolution=12, bc3="alternate")
+    ball_v, ball_f = icosphere(1, radius=0.4, centre=(0.0, 0.6, 0.0))
+    scene.add_object("ball", mesh=(ball_v, ball_f), shader="PrtBlocker0")
+    sun = {"type": "directional", "direction": [0.3, 1, 0.2], "colour": [1.0, 0.8, 0.6]}
+    scene.add_light_group("sun", [0], [sun])
+    result = sushi_prt.bake(scene)
+    export(scene, result, tmp_path / "export")
+    glb = tmp_path / "export" / "scene.glb"
+    report = validate(glb)
+    assert_valid(report)
+    assert report["issues"]["numWarnings"] == 0, report["issues"]["messages"][:10]
+    import pygltflib
+
+    gltf = pygltflib.GLTF2.load_binary(str(glb))
+    runtime = load_scene(glb)
+    schema_validators()["glTF.SUSHI_prt.schema.json"].validate(runtime.extension)
+    (ts,) = runtime.nodes["plane"].sets
+    entries = runtime.extension["transferSets"][0]["texels"]["bc3"]
+    chosen = [(e["target"], e["uri"]) for e in entries]
+    assert chosen == [(0, "textures/w0.dds"), (2, "textures/w2.dds")]
+    for entry in entries:  # the glb's blocks are the DDS file's
+        view = gltf.bufferViews[entry["blocks"]]
+        start = view.byteOffset or 0
+        inside = gltf.binary_blob()[start : start + view.byteLength]
+        assert inside == bc3.read_dds(tmp_path / "export" / entry["uri"])[0], entry["uri"]
+    # lit from the compressed data with the BC3-read weights, as relight lights it
+    assert ts.compressed.weight_bits == 32
+    np.testing.assert_array_equal(ts.transfer, ts.compressed.reconstruct())
+    xy = ts.texels["xy"]
+    theirs = relight(scene, result)["plane"].image[xy[:, 1], xy[:, 0]]
+    err = np.abs(ts.exit_radiance() - theirs).max()
+    assert err <= TOL["cpca_float32"] * np.abs(theirs).max(), err
+    raw = cpca.load(tmp_path / "export" / "cpca" / "plane.prt0.npz")
+    assert not np.array_equal(ts.compressed.weights, raw.weights), "the BC3 targets are lossy"
+    np.testing.assert_array_equal(ts.compressed.weights[:, 4:8], raw.weights[:, 4:8])
+
+
 def test_the_scene_camera_is_in_the_extension(small):
     scene, result, manifest, glb = small
     runtime = load_scene(glb)

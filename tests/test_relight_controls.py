@@ -95,6 +95,18 @@ def test_relight_rotates_every_group(baked):
     assert err <= TOL["rotation_float64"] * 10 * np.abs(theirs).max(), err
 
 
+def test_rotating_one_group_leaves_the_others(baked):
+    scene, result = baked
+    ours = relight(scene, result, rotate_deg=90.0, rotate_groups=["outdoor"])["plane"].vertex
+    turned = relight(scene, result, rotate_deg=90.0, group_scales={"indoor": 0.0})["plane"].vertex
+    still = relight(scene, result, group_scales={"outdoor": 0.0})["plane"].vertex
+    err = np.abs(ours - (turned + still)).max()
+    assert err <= TOL["sum_float64"] * np.abs(ours).max(), err
+    with pytest.raises(InputError) as bad:
+        relight(scene, result, rotate_deg=90.0, rotate_groups=["attic"])
+    assert bad.value.field == "--rotate-group", bad.value
+
+
 @pytest.mark.parametrize("scales", [{"attic": 1.0}, {"indoor": -1.0}, {"indoor": float("nan")}])
 def test_bad_group_scales_are_errors(baked, scales):
     scene, result = baked

@@ -135,6 +135,7 @@ def page_image(session, groups=None, blend=None, camera=CAMERA, **state):
         "width": width,
         "height": height,
         "rotateDeg": 0.0,
+        "rotateGroups": None,
         "sunElevationDeg": None,
         "groups": dict({name: 1.0 for name in session.info["lightGroups"]}, **(groups or {})),
         "blend": dict({name: None for name in session.info["blends"]}, **(blend or {})),
@@ -222,6 +223,21 @@ def test_image_equals_relight(session, baked, tmp_path, rotate):
     print(f"rotate {rotate}: relative RMSE {rmse:.4f} over {pixels} pixels")
     assert pixels > 0.3 * covered.size
     assert rmse <= TOL["image_relative_rmse"], f"rotate {rotate}: {rmse:.4f} ({pixels} px)"
+
+
+def test_rotating_one_group_equals_relight(session, baked, tmp_path):
+    scene, result, _ = baked
+    outdoor = scene.light_groups[0].name
+    ours, covered = page_image(session, rotateDeg=90.0, rotateGroups=[outdoor])
+    theirs, ids = python_image(
+        scene, result, tmp_path / "p.png", rotate_deg=90.0, rotate_groups=[outdoor]
+    )
+    rmse, pixels = relative_rmse(ours, theirs, covered, ids)
+    assert rmse <= TOL["image_relative_rmse"], f"{rmse:.4f} ({pixels} px)"
+    # the page rotated one group, not all: far closer to that relight than to rotating all
+    both, _ = python_image(scene, result, tmp_path / "q.png", rotate_deg=90.0)
+    against_all, _ = relative_rmse(ours, both, covered, ids)
+    assert against_all > 5 * rmse, f"one group {rmse:.4f}, against all groups {against_all:.4f}"
 
 
 @pytest.mark.parametrize("weight", [0.25, 0.75])
@@ -396,6 +412,51 @@ def test_the_server_serves_the_layout(baked):
     finally:
         server.shutdown()
         server.server_close()
+
+
+# ---- BC3 weight targets of a CPCA texel set ---------------------------------------------------
+
+
+def cpca_bc3_scene(policy: str) -> sushi_prt.Scene:
+    """A CPCA texel wall (3 weight targets, ``bc3 = policy``) shadowed by a ball, one group."""
+    scene = sushi_prt.Scene()
+    wall = np.array([[1, 0, 0, 0], [0, 0, -1, 1], [0, 1, 0, -2], [0, 0, 0, 1]], dtype=float)
+    scene.add_object(
+        "wall",
+        mesh=uv_plane(4.0, 4),
+        shader='PrtReceiver0 SHOrder(3) Rays(64) Spectral(1) DiffuseCoef(0.7) TexTargets("w0", '
+        '"w1", "w2") Dilation(2) PCAWeightVectors(3) PCAClusters(4)',
+        transform=wall,
+        texel_resolution=32,
+        bc3=policy,
+    )
+    scene.add_object("ball", mesh=icosphere(3, 0.6, (0.3, 0.8, -1.2)), shader="PrtBlocker0")
+    scene.add_light_group("outdoor", [0], [SUN, SKY])
+    scene.camera = CAMERA
+    return scene
+
+
+def test_bc3_weight_targets_of_a_cpca_set_are_read_from_their_blocks(tmp_path):
+    require_browser()
+    scene = cpca_bc3_scene("alternate")
+    result = sushi_prt.bake(scene, out=tmp_path / "bake", seed=0)
+    manifest = export(scene, result, tmp_path / "bake" / "export")
+    (entry,) = manifest["texel_targets"]
+    assert [t["name"] for t in entry["bc3"]["targets"]] == ["w0", "w2"]
+    width, height = CAMERA.resolution
+    with ViewerSession(tmp_path / "bake", width, height, static=STATIC) as session:
+        ours, covered = page_image(session)
+        problems = session.problems
+    theirs, ids = python_image(scene, result, tmp_path / "p.png")
+    rmse, pixels = relative_rmse(ours, theirs, covered, ids)
+    lossless, _ = python_image(cpca_bc3_scene("none"), result, tmp_path / "q.png")
+    loss, _ = relative_rmse(lossless, theirs, covered, ids)
+    print(f"CPCA + BC3 wall: relative RMSE {rmse:.4f} ({pixels} px); BC3 moves relight {loss:.4f}")
+    assert pixels > 0.1 * covered.size
+    assert rmse <= TOL["image_relative_rmse"], f"{rmse:.4f} ({pixels} px)"
+    # the page reads the BC3 blocks, not the float weight layers (the fallback without S3TC)
+    assert loss > 2 * TOL["image_relative_rmse"], "the BC3 loss must be visible for this test"
+    assert problems == [], "\n".join(problems)
 
 
 # ---- the default scene ----------------------------------------------------------------------

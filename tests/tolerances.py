@@ -503,7 +503,10 @@ BC3 = {
     # float32: relight's texel radiance of BC3-chosen targets (stored_transfer: the decode of the
     # same deterministic encoding) vs L·T of the transfer read back from the exported DDS: the
     # same float32 values, lit in float64 and dilated by the image path; ≤ a few u32 of the
-    # peak (measured 0). 1e-6 relative to the peak radiance.
+    # peak (measured 0). 1e-6 relative to the peak radiance. The same bound for a CPCA set's
+    # BC3 weight targets (stored_weights vs the DDS decode): the same float32 weights, lit by
+    # the same Compressed.relight (float32 constants, 1 + r terms), dilated by the image path
+    # (measured 0)
     "relight_from_dds": 1e-6,
 }
 

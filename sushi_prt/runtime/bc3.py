@@ -11,7 +11,17 @@ written as well):
   with the first (positions 0, 2, 4, ...);
 - a list of target names.
 
-Encoding a target image ``(H, W, 4) float32`` (R, G, B, A = four transfer coefficients):
+The targets are a plain texel set's transfer coefficients (target ``j`` = flat coefficients
+``4j .. 4j + 3``) or, for a CPCA texel set (``PCAWeightVectors(v)``,
+:mod:`sushi_prt.runtime.cpca`), its ``v`` weight targets (target ``j`` = weights ``4j .. 4j +
+3``, the decoded snorm8 values ``q / 127``): the talk's PRT textures are those weight textures.
+Either way :func:`stored_channels` gives the channels a run time reads (the chosen targets'
+decoded BC3 texels): relight and the glTF loader light a plain set with
+:func:`stored_transfer` and a CPCA set with :func:`stored_weights` (its cluster tables and ids
+unchanged; the BC3-read weights are float32, no longer snorm codes).
+
+Encoding a target image ``(H, W, 4) float32`` (R, G, B, A = four transfer coefficients or
+CPCA weights):
 
 1. **Scale and bias.** Transfer is signed and not in [0, 1], so each channel is mapped to 8 bits
    with its own range: ``value = code / 255 · scale + bias`` with ``bias = min`` and
@@ -50,12 +60,14 @@ Public names: :data:`BC3_POLICIES` (from the configuration), :class:`Bc3Texture`
 :func:`bc3_targets`, :func:`compress_image`, :func:`quantize`, :func:`dequantize`,
 :func:`encode_blocks`, :func:`decode_bc3`, :func:`decode_blocks`, :func:`texture_error`,
 :func:`write_dds`, :func:`read_dds`, :func:`write_bc3`, :func:`read_bc3`,
-:func:`encode_target`, :func:`export_bc3_targets`, :func:`stored_transfer` (what relight and
-the glTF loader light a BC3 set with).
+:func:`encode_target`, :func:`export_bc3_targets`, :func:`stored_channels`,
+:func:`stored_transfer` and :func:`stored_weights` (what relight lights a BC3 set with),
+:func:`with_weights` (a CPCA set with BC3-read weights, as the glTF loader builds it).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import struct
@@ -70,6 +82,7 @@ from ..base.atomic import atomic_write
 from ..base.errors import InputError
 from ..config.scene import BC3_POLICIES
 from ..surface import texel
+from .cpca import Compressed
 
 __all__ = [
     "BC3_POLICIES",
@@ -86,8 +99,11 @@ __all__ = [
     "read_bc3",
     "quantize",
     "read_dds",
+    "stored_channels",
     "stored_transfer",
+    "stored_weights",
     "texture_error",
+    "with_weights",
     "write_bc3",
     "write_dds",
 ]
@@ -423,6 +439,41 @@ def encode_target(image: ArrayLike, coverage: ArrayLike, dilation: int) -> Bc3Te
     return compress_image(pixels, valid)
 
 
+def stored_channels(
+    values: ArrayLike,
+    samples: texel.TexelSamples,
+    names: Sequence[str],
+    chosen: Sequence[str],
+    dilation: int,
+) -> NDArray[np.float32]:
+    """Per-texel channels ``values (T, K)`` as a run time reads them when the ``chosen`` of the
+    targets ``names`` are BC3: target ``j`` holds channels ``4j .. 4j + 3`` (R, G, B, A; the
+    last zero-padded), scattered onto the texel grid as export scatters them; each chosen
+    target's channels are replaced by its decoded BC3 texels at the samples (encoded as
+    :func:`export_bc3_targets` encodes it, so equal to decoding the DDS export writes), the
+    others unchanged. ``(T, K) float32``; without chosen targets, ``values`` itself.
+
+    The channels are a plain set's transfer coefficients (:func:`stored_transfer`) or a CPCA
+    set's weights (:func:`stored_weights`)."""
+    data = np.asarray(values, dtype=np.float32)
+    if not chosen:
+        return data
+    n_samples, width = data.shape
+    count = len(names)
+    if width > 4 * count:
+        raise InputError(f"{width} channels do not fit {count} targets of 4", field="TexTargets")
+    flat = np.zeros((n_samples, 4 * count), dtype=np.float32)
+    flat[:, :width] = data
+    x, y = samples.xy[:, 0], samples.xy[:, 1]
+    for j, name in enumerate(names):
+        if name in chosen:
+            image = texel.samples_to_image(flat[:, 4 * j : 4 * j + 4], samples)
+            flat[:, 4 * j : 4 * j + 4] = encode_target(image, samples.coverage, dilation).decode()[
+                y, x
+            ]
+    return flat[:, :width]
+
+
 def stored_transfer(
     transfer: ArrayLike,
     samples: texel.TexelSamples,
@@ -431,23 +482,42 @@ def stored_transfer(
     dilation: int,
 ) -> NDArray[np.float32]:
     """The texel transfer ``(T, C, n²)`` a run time reads when the ``chosen`` of its targets
-    ``names`` are BC3: those targets' coefficients replaced by their decoded BC3 texels
-    (encoded as :func:`export_bc3_targets` encodes them, so equal to decoding the DDS export
-    writes), the others unchanged. Without chosen targets, ``transfer`` itself."""
+    ``names`` are BC3 (:func:`stored_channels` of the flat coefficients ``c·n² + i``, packed
+    as :func:`~sushi_prt.surface.texel.pack_channels` packs them). Without chosen targets,
+    ``transfer`` itself."""
     data = np.asarray(transfer, dtype=np.float32)
+    flat = stored_channels(data.reshape(len(data), -1), samples, names, chosen, dilation)
+    return flat.reshape(data.shape)
+
+
+def stored_weights(
+    compressed: Compressed,
+    samples: texel.TexelSamples,
+    names: Sequence[str],
+    chosen: Sequence[str],
+    dilation: int,
+) -> Compressed:
+    """A CPCA texel set (:class:`~sushi_prt.runtime.cpca.Compressed`, weights ``(T, r)`` in
+    the texel order of ``samples``) as a run time reads it when the ``chosen`` of its weight
+    targets ``names`` are BC3: the weights of :func:`stored_channels` (target ``j`` = weights
+    ``4j .. 4j + 3``, as :func:`~sushi_prt.runtime.cpca.weight_images` lays them out), cluster
+    ids and tables unchanged (:func:`with_weights`). Without chosen targets, ``compressed``."""
     if not chosen:
-        return data
-    images = texel.pack_channels(data, samples)
-    count, (n_samples, channels, n2) = len(images), data.shape
-    flat = np.zeros((n_samples, 4 * count), dtype=np.float32)
-    flat[:, : channels * n2] = data.reshape(n_samples, -1)
-    x, y = samples.xy[:, 0], samples.xy[:, 1]
-    for j, (name, image) in enumerate(zip(names, images, strict=True)):
-        if name in chosen:
-            flat[:, 4 * j : 4 * j + 4] = encode_target(image, samples.coverage, dilation).decode()[
-                y, x
-            ]
-    return flat[:, : channels * n2].reshape(data.shape)
+        return compressed
+    weights = stored_channels(compressed.weights, samples, names, chosen, dilation)
+    return with_weights(compressed, weights)
+
+
+def with_weights(compressed: Compressed, weights: ArrayLike) -> Compressed:
+    """``compressed`` with BC3-read ``weights (N, r)``: they are no longer snorm codes, so the
+    result stores float32 weights (``weight_bits`` 32: its ``codes`` are ``weights``; tables,
+    clusters and ``normalized`` unchanged, the BC3 decode stays within each channel's range)."""
+    data = np.ascontiguousarray(weights, dtype=np.float32)
+    if data.shape != compressed.weights.shape:
+        raise InputError(
+            f"weights must be {compressed.weights.shape}, got {data.shape}", field="weights"
+        )
+    return dataclasses.replace(compressed, weights=data, weight_bits=32)
 
 
 # --------------------------------------------------------------------------------------------

@@ -21,7 +21,9 @@ chooses as BC3 (DXT5) ``<out>/textures/<name>.dds`` with a ``<name>.dds.json`` s
 is written as well); each texel-target entry's ``bc3`` gives the ``policy`` and, per compressed
 target, its file, ``format`` ``"BC3"``, per-channel ``scale`` and ``bias`` (value = code / 255 ·
 scale + bias) and ``error`` (RMS and max abs of the decoded texture against the float transfer
-over the covered texels).
+over the covered texels). For a CPCA texel set the targets are its weight targets (below): the
+chosen ones are written as DDS of the undilated weights, dilated as the EXR, and the ``error``
+is that of the weights (the decoded ``q / 127``).
 
 CPCA (a receiver with ``PCAWeightVectors``, :mod:`sushi_prt.runtime.cpca`) replaces the raw
 transfer, at the runtime's stored precision (:func:`sushi_prt.runtime.cpca.compress_set`: D3DX's
@@ -130,7 +132,7 @@ def export(scene: Scene, result: BakeResult, out: str | os.PathLike) -> dict:
         material = obj.shader.material(index)
         if ts.layout is not None and cpca.material_options(material) is not None:
             manifest["texel_targets"].append(
-                {**_export_texel_cpca(ts, material, out), "albedo": albedo}
+                {**_export_texel_cpca(ts, material, obj.bc3, out), "albedo": albedo}
             )
             continue
         if ts.layout is not None:
@@ -268,13 +270,25 @@ def _texel_entry(ts: TransferSet, samples, paths, out: Path) -> dict:
     }
 
 
-def _export_texel_cpca(ts: TransferSet, material, out: Path) -> dict:
+def _export_texel_cpca(
+    ts: TransferSet, material, policy: str | tuple[str, ...], out: Path
+) -> dict:
     """Write a compressed texel set: one RGBA target per weight vector, the cluster map (both
-    dilated together), and the ``.npz`` with the cluster tables; returns its manifest entry."""
+    dilated together), the ``.npz`` with the cluster tables, and the weight targets the
+    object's BC3 ``policy`` chooses as DDS; returns its manifest entry."""
     name, index, settings = ts.object, ts.prt_index, ts.meta["settings"]
     samples = texel_samples_of(ts)
     compressed = cpca.compress_set(ts.transfer, material, seed=ts.meta.get("seed", 0))
     images, ids, coverage = cpca.weight_images(compressed, samples.xy, samples.resolution)
+    targets = bc3.export_bc3_targets(  # the undilated weights, dilated as the EXR
+        out / "textures",
+        settings["tex_targets"],
+        images,
+        bc3.bc3_targets(policy, settings["tex_targets"]),
+        settings["dilation"],
+        coverage,
+        root=out,
+    )
     # dilated as one image, so every gutter texel copies weights and cluster of the same texel
     stacked, _ = texel.dilate(
         np.concatenate([*images, ids], axis=2), coverage, settings["dilation"]
@@ -292,6 +306,7 @@ def _export_texel_cpca(ts: TransferSet, material, out: Path) -> dict:
             "cluster_map": str(cluster_map.relative_to(out)),
             "filtering": cpca.FILTERING,
         },
+        "bc3": {"policy": _policy_json(policy), "targets": targets},
     }
 
 

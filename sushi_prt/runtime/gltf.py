@@ -17,7 +17,8 @@ layout's mesh for objects with texel targets — and, in the ``SUSHI_prt`` exten
   ids at their stored precision — per vertex as application-specific vertex attributes of the
   primitive, ``_PRT_WEIGHTS0 .. _PRT_WEIGHTS{v-1}`` (VEC4, normalized BYTE for snorm8) and
   ``_PRT_CLUSTER`` (SCALAR unsigned byte/short, padded to a 4-byte stride), per texel as
-  accessors in texel order; BC3 copies of texel targets (:mod:`sushi_prt.runtime.bc3`) by URI;
+  accessors in texel order; BC3 copies of texel targets (:mod:`sushi_prt.runtime.bc3`; of a
+  CPCA set, its weight targets) by URI and as blocks in the buffer;
 - the light groups: their lights' parameters (the scene file's tables) and their summed SH
   signals ``(3, n²)`` per order (:func:`sushi_prt.runtime.lighting.light_group_signals`);
 - instances (:mod:`sushi_prt.runtime.instancing`): nodes sharing their source's mesh and sets,
@@ -707,7 +708,8 @@ class RuntimeLightGroup:
 @dataclass(frozen=True, eq=False)
 class RuntimeSet:
     """One transfer set read back: ``transfer (N, C, n²) float32`` (N vertices of the node's
-    primitive, or texels; for a CPCA set its reconstruction, the data in ``compressed``),
+    primitive, or texels; for a CPCA set its reconstruction, the data in ``compressed``, whose
+    weights of BC3 targets are their BC3 decode, :func:`sushi_prt.runtime.bc3.with_weights`),
     ``albedo`` the extension's object with its arrays resolved (``vertexColors (V, 3)``,
     ``image (H, W, 3)`` for a texture), ``texels`` (texel sets: ``resolution``, ``xy (T, 2)``,
     ``face (T,)``, ``barycentric (T, 3)``, ``targets``)."""
@@ -1028,7 +1030,11 @@ def load_scene(path: str | os.PathLike) -> RuntimeScene:
                     "targets": list(t["targets"]),
                     "dilation": t.get("dilation", 0),
                 }
-                if t.get("bc3"):  # these targets' coefficients come from their BC3 texels
+                if t.get("bc3") and packed is not None:  # CPCA: the targets hold the weights
+                    weights = _with_bc3_targets(packed.weights, t["bc3"], texels["xy"], gltf, blob)
+                    packed = bc3.with_weights(packed, weights)
+                    transfer = packed.reconstruct()
+                elif t.get("bc3"):  # these targets' coefficients come from their BC3 texels
                     transfer = _with_bc3_targets(transfer, t["bc3"], texels["xy"], gltf, blob)
             group = groups[s["lightGroup"]] if "lightGroup" in s else None
             runtime.sets.append(
@@ -1090,8 +1096,9 @@ def _read_blend(name: str, blend: dict | None, root: dict, read, primitive=None,
 
 
 def _with_bc3_targets(transfer: np.ndarray, entries: list, xy: np.ndarray, gltf, blob):
-    """``transfer (T, C, n²)`` with the coefficients of each BC3 target (4 per target, flat
-    index c·n² + i) replaced by its decoded texels at ``xy``, as a runtime samples them."""
+    """``transfer (T, C, n²)`` (or a CPCA set's weights ``(T, r)``) with the channels of each
+    BC3 target (4 per target, flat index c·n² + i, or weight index) replaced by its decoded
+    texels at ``xy``, as a runtime samples them."""
     flat = transfer.reshape(len(transfer), -1).copy()
     for entry in entries:
         view = gltf.bufferViews[entry["blocks"]]

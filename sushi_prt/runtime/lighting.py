@@ -14,7 +14,8 @@ moved to an elevation above the horizontal plane, keeping their azimuth, and pro
 (:func:`with_sun_elevation`).
 
 Public names: :func:`light_group_signals`, :func:`index_lighting`, :func:`rotate_about_vertical`,
-:func:`controlled_signal`, :func:`with_sun_elevation`, :func:`check_group_scales`.
+:func:`controlled_signal`, :func:`with_sun_elevation`, :func:`check_group_names`,
+:func:`check_group_scales`.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from ..sh import projection as sh_projection
 from ..sh.orthogonal import orthogonal_matrix
 
 __all__ = [
+    "check_group_names",
     "check_group_scales",
     "controlled_signal",
     "index_lighting",
@@ -104,17 +106,23 @@ def controlled_signal(
     return rotate_about_vertical(light_group_signals(group, order) * float(scale), rotate_deg)
 
 
-def check_group_scales(scene: Scene, scales: dict[str, float] | None) -> None:
-    """Every group a scale names exists, and every scale is a finite number ≥ 0."""
-    names = [g.name for g in scene.light_groups]
-    for name, value in (scales or {}).items():
-        if name not in names:
+def check_group_names(scene: Scene, names, field: str) -> None:
+    """Every name in ``names`` is a light group of ``scene`` (a located InputError otherwise)."""
+    known = [g.name for g in scene.light_groups]
+    for name in names or ():
+        if name not in known:
             raise InputError(
                 f"no light group {name!r}",
-                field="--group",
-                expected=", ".join(names) or "no light groups in the scene",
+                field=field,
+                expected=", ".join(known) or "no light groups in the scene",
                 file=scene.file,
             )
+
+
+def check_group_scales(scene: Scene, scales: dict[str, float] | None) -> None:
+    """Every group a scale names exists, and every scale is a finite number ≥ 0."""
+    check_group_names(scene, scales or {}, "--group")
+    for name, value in (scales or {}).items():
         if not (np.isfinite(value) and value >= 0):
             raise InputError(
                 f"light group {name!r}: scale {value!r} is not a finite number >= 0",

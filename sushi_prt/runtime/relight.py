@@ -7,7 +7,8 @@ outdoor sum), times the RGB albedo of the sets whose ρ is applied at run time
 (:mod:`sushi_prt.runtime.albedo`). A set whose receiver asks for CPCA (``PCAWeightVectors``) is
 lit from its compressed data (:meth:`sushi_prt.runtime.cpca.Compressed.relight`, compressed as
 export compresses it, on the simulation mesh), and the texel targets an object's ``bc3`` policy
-chooses from their decoded BC3 texels (:func:`sushi_prt.runtime.bc3.stored_transfer`), so
+chooses from their decoded BC3 texels (:func:`sushi_prt.runtime.bc3.stored_transfer`; for a
+CPCA texel set the targets hold its weights, :func:`sushi_prt.runtime.bc3.stored_weights`), so
 relighting shows what the runtime shows. The
 results are written as PLY meshes with 8-bit sRGB vertex
 colours (and the linear radiance as float properties) and as a preview PNG rendered by Mitsuba
@@ -40,6 +41,7 @@ from .blend import Blend, blend_coefficients, blended_mesh, check_blend_names, m
 from .export import texel_samples_of
 from .instancing import check_autonomous, instance_lighting
 from .lighting import (  # index_lighting, light_group_signals: re-exported public names
+    check_group_names,
     check_group_scales,
     controlled_signal,
     index_lighting,
@@ -77,6 +79,7 @@ def relight(
     time: float | None = None,
     rotate_deg: float = 0.0,
     group_scales: dict[str, float] | None = None,
+    rotate_groups: list[str] | tuple[str, ...] | None = None,
 ) -> dict[str, Relit]:
     """Light every receiving object with its light groups (pure blockers get no entry), and
     every instance: its source's transfer under the lighting carried into the source's frame
@@ -101,12 +104,14 @@ def relight(
     the object, else its track at ``time`` seconds (0 when None), else key 0; keys of bind
     frames also blend the drawn positions (:attr:`Relit.mesh`).
 
-    The run-time controls (:mod:`sushi_prt.runtime.lighting`): every light group's lighting
-    rotated by ``rotate_deg`` about the vertical, and scaled by ``group_scales[name]`` (0 turns
-    a group off; unnamed groups keep 1).
+    The run-time controls (:mod:`sushi_prt.runtime.lighting`): the lighting of the groups in
+    ``rotate_groups`` (None: every group; e.g. only the outdoor sky and sun, leaving the
+    torches in place) rotated by ``rotate_deg`` about the vertical, and each group scaled by
+    ``group_scales[name]`` (0 turns a group off; unnamed groups keep 1).
     """
     check_blend_names(scene, blend)
     check_group_scales(scene, group_scales)
+    check_group_names(scene, rotate_groups, "--rotate-group")
     scales = group_scales or {}
     group_of: dict[int, LightGroup] = {}
     for group in scene.light_groups:
@@ -140,8 +145,12 @@ def relight(
                 continue
             key = (group.name, material.sh_order)
             if key not in cache:
+                turns = rotate_groups is None or group.name in rotate_groups
                 cache[key] = controlled_signal(
-                    group, material.sh_order, rotate_deg, scales.get(group.name, 1.0)
+                    group,
+                    material.sh_order,
+                    rotate_deg if turns else 0.0,
+                    scales.get(group.name, 1.0),
                 )
             baked = obj.instance_of or obj.name  # an instance shares its source's transfer
             ts = result.sets[(baked, material.index)]
@@ -153,16 +162,15 @@ def relight(
             # a CPCA set is lit from its compressed data, as the runtime lights it
             packed = cpca.compress_set(ts.transfer, material, seed=ts.meta.get("seed", 0))
             transfer = ts.transfer
-            if ts.layout is not None and packed is None and obj.bc3 != "none":
-                # the chosen targets as the run time reads them: their BC3 decode
-                settings = ts.meta["settings"]
-                transfer = bc3.stored_transfer(
-                    transfer,
-                    texel_samples_of(ts),
-                    settings["tex_targets"],
-                    bc3.bc3_targets(obj.bc3, settings["tex_targets"]),
-                    settings["dilation"],
-                )
+            if ts.layout is not None and obj.bc3 != "none":
+                # the chosen targets as the run time reads them: their BC3 decode (a CPCA
+                # set's targets hold its weights)
+                names = ts.meta["settings"]["tex_targets"]
+                targets = (names, bc3.bc3_targets(obj.bc3, names), ts.meta["settings"]["dilation"])
+                if packed is None:
+                    transfer = bc3.stored_transfer(transfer, texel_samples_of(ts), *targets)
+                else:
+                    packed = bc3.stored_weights(packed, texel_samples_of(ts), *targets)
             radiance = (
                 exit_radiance(transfer, signal) if packed is None else packed.relight(signal)
             ) * (exit_factor(subsurface) * material_weight(obj, material.index, coefficients))

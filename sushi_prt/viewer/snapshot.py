@@ -9,11 +9,11 @@ The page's contract (``sushi_prt/viewer/static/``), all on ``window.sushi``:
 
 - ``ready``: a Promise of ``{nodes, triangles, samples, shOrders, lightGroups, blends,
   maxShOrder}``; it rejects with an Error whose message the page also shows;
-- ``setState({rotateDeg, sunElevationDeg, groups: {name: scale}, blend: {node: [a, b, w]},
-  time, exposure, camera, width, height})``: the controls, with the meaning of
-  :func:`sushi_prt.runtime.relight.relight`'s ``rotate_deg``, ``group_scales``, ``blend`` and
-  ``time``; ``camera`` is :func:`camera_state` of a :class:`~sushi_prt.config.scene.Camera`
-  or ``"scene"`` (the page's scene camera);
+- ``setState({rotateDeg, rotateGroups, sunElevationDeg, groups: {name: scale},
+  blend: {node: [a, b, w]}, time, exposure, camera, width, height})``: the controls, with the
+  meaning of :func:`sushi_prt.runtime.relight.relight`'s ``rotate_deg``, ``rotate_groups``,
+  ``group_scales``, ``blend`` and ``time``; ``camera`` is :func:`camera_state` of a
+  :class:`~sushi_prt.config.scene.Camera` or ``"scene"`` (the page's scene camera);
 - ``renderLinear()``: ``{width, height, data, coverage}``, ``data`` the linear RGB radiance
   ``(H, W, 3)`` row-major with row 0 at the top (numbers, or base64 float32 with ``encoding:
   'base64-float32-rgb'``), ``coverage`` ``(H, W)`` (> 0.5: a surface) or absent, empty pixels

@@ -50,6 +50,7 @@ export class SushiViewer {
     this.panel = panel;
     this.state = {
       rotateDeg: 0,
+      rotateGroups: null, // the light groups rotateDeg turns (null: every group)
       sunElevationDeg: null,
       groups: {},
       blend: {},
@@ -467,7 +468,8 @@ export class SushiViewer {
     }
     const scale = this.state.groups[group.name] ?? 1.0;
     for (let k = 0; k < signal.length; ++k) signal[k] *= scale;
-    if (this.state.rotateDeg) signal = prt.rotateSignal(signal, order, rotation(order));
+    const turns = this.state.rotateGroups === null || this.state.rotateGroups.includes(group.name);
+    if (this.state.rotateDeg && turns) signal = prt.rotateSignal(signal, order, rotation(order));
     return signal;
   }
 
@@ -688,7 +690,7 @@ export class SushiViewer {
 
   setState(patch) {
     const s = this.state;
-    const known = ['rotateDeg', 'sunElevationDeg', 'groups', 'blend', 'time', 'exposure', 'camera', 'width', 'height'];
+    const known = ['rotateDeg', 'rotateGroups', 'sunElevationDeg', 'groups', 'blend', 'time', 'exposure', 'camera', 'width', 'height'];
     for (const key of Object.keys(patch)) {
       if (!known.includes(key)) throw new Error(`setState: unknown key ${key} (known: ${known.join(', ')})`);
     }
@@ -697,6 +699,14 @@ export class SushiViewer {
       return value;
     };
     if ('rotateDeg' in patch) s.rotateDeg = number('rotateDeg', patch.rotateDeg);
+    if ('rotateGroups' in patch) {
+      const names = this.prtScene.lightGroups.map((g) => g.name);
+      const chosen = patch.rotateGroups;
+      if (chosen !== null && !(Array.isArray(chosen) && chosen.every((n) => names.includes(n)))) {
+        throw new Error(`setState: rotateGroups must be null or a list of light groups (groups: ${names.join(', ')})`);
+      }
+      s.rotateGroups = chosen === null ? null : [...chosen];
+    }
     if ('sunElevationDeg' in patch) {
       s.sunElevationDeg = patch.sunElevationDeg === null ? null : number('sunElevationDeg', patch.sunElevationDeg);
     }

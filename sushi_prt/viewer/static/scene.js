@@ -17,7 +17,8 @@
  * grows them (edge neighbours before diagonals), the gutter export writes into the EXR targets;
  * a target with a BC3 copy is read from its BC3 blocks instead (uploaded as a compressed
  * texture), as a runtime reads it. CPCA texel sets hold their weights (decoded, q / Q) in the
- * layers and the cluster ids in one more layer, dilated together.
+ * layers and the cluster ids in one more layer, dilated together; their BC3 targets are weight
+ * targets, read from the blocks in place of those weight layers (prt.frag's fetchGroup).
  */
 
 import * as THREE from 'three';
