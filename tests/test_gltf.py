@@ -122,6 +122,19 @@ def small(tmp_path_factory):
     return scene, result, manifest, tmp / "export" / "scene.glb"
 
 
+def shadowed_texel_plane(header: str, resolution: int, bc3: str) -> sushi_prt.Scene:
+    """A per-texel plane (``header``) under a blocker ball, lit by one sun."""
+    scene = sushi_prt.Scene()
+    scene.add_object(
+        "plane", mesh=uv_plane(4), shader=header, texel_resolution=resolution, bc3=bc3
+    )
+    ball_v, ball_f = icosphere(1, radius=0.4, centre=(0.0, 0.6, 0.0))
+    scene.add_object("ball", mesh=(ball_v, ball_f), shader="PrtBlocker0")
+    sun = {"type": "directional", "direction": [0.3, 1, 0.2], "colour": [1.0, 0.8, 0.6]}
+    scene.add_light_group("sun", [0], [sun])
+    return scene
+
+
 def bound(transfer, lighting, scale=1.0):
     """The float32 rounding bound of L·T from the stored lighting: ``TOL * Σ|L_i t_i|``."""
     n2 = transfer.shape[-1]
@@ -428,14 +441,9 @@ def test_default_scene_glb_is_valid_and_relights_like_the_bake(tmp_path):
 def test_bc3_blocks_are_in_the_glb_and_the_loader_lights_from_them(tmp_path):
     from sushi_prt.runtime import bc3
 
-    scene = sushi_prt.Scene()
     names = ", ".join(f'"t{k}"' for k in range(3))
     header = f"PrtReceiver0 SHOrder(2) Rays(64) Spectral(1) Dilation(1) TexTargets({names})"
-    scene.add_object("plane", mesh=uv_plane(4), shader=header, texel_resolution=10, bc3="all")
-    ball_v, ball_f = icosphere(1, radius=0.4, centre=(0.0, 0.6, 0.0))
-    scene.add_object("ball", mesh=(ball_v, ball_f), shader="PrtBlocker0")
-    sun = {"type": "directional", "direction": [0.3, 1, 0.2], "colour": [1.0, 0.8, 0.6]}
-    scene.add_light_group("sun", [0], [sun])
+    scene = shadowed_texel_plane(header, resolution=10, bc3="all")
     result = sushi_prt.bake(scene)
     export(scene, result, tmp_path / "export")
     glb = tmp_path / "export" / "scene.glb"
@@ -465,16 +473,11 @@ def test_bc3_blocks_are_in_the_glb_and_the_loader_lights_from_them(tmp_path):
 def test_bc3_weight_targets_of_a_cpca_set_are_in_the_glb_and_light_the_loader(tmp_path):
     from sushi_prt.runtime import bc3
 
-    scene = sushi_prt.Scene()
     header = (
         'PrtReceiver0 SHOrder(2) Rays(64) Spectral(1) Dilation(1) TexTargets("w0", "w1", "w2") '
         "PCAWeightVectors(3) PCAClusters(2)"
     )
-    scene.add_object("plane", mesh=uv_plane(4), shader=header, texel_resolution=12, bc3="alternate")
-    ball_v, ball_f = icosphere(1, radius=0.4, centre=(0.0, 0.6, 0.0))
-    scene.add_object("ball", mesh=(ball_v, ball_f), shader="PrtBlocker0")
-    sun = {"type": "directional", "direction": [0.3, 1, 0.2], "colour": [1.0, 0.8, 0.6]}
-    scene.add_light_group("sun", [0], [sun])
+    scene = shadowed_texel_plane(header, resolution=12, bc3="alternate")
     result = sushi_prt.bake(scene)
     export(scene, result, tmp_path / "export")
     glb = tmp_path / "export" / "scene.glb"

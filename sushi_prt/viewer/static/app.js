@@ -19,6 +19,17 @@ import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import * as prt from './prt.js';
 import { loadPrtScene } from './scene.js';
 
+/** Material settings that add a pass's output into the render target (radiance sums). */
+const ADDITIVE = {
+  blending: THREE.CustomBlending,
+  blendEquation: THREE.AddEquation,
+  blendSrc: THREE.OneFactor,
+  blendDst: THREE.OneFactor,
+  blendEquationAlpha: THREE.AddEquation,
+  blendSrcAlpha: THREE.OneFactor,
+  blendDstAlpha: THREE.OneFactor,
+};
+
 const SHADER_FILES = ['prt.vert', 'prt.frag', 'depth.frag', 'tonemap.vert', 'tonemap.frag', 'accumulate.frag', 'texel_pass.vert', 'vertex_pass.frag'];
 const DEFAULT_CAMERA = { origin: [0, 2, 8], target: [0, 1, 0], up: [0, 1, 0], fov: 40, resolution: [640, 400] };
 const FRAME_HISTORY = 30; // frames in the median of stats().frameMs
@@ -221,13 +232,7 @@ export class SushiViewer {
       defines: { ...set.defines },
       uniforms,
       side: THREE.DoubleSide,
-      blending: THREE.CustomBlending,
-      blendEquation: THREE.AddEquation,
-      blendSrc: THREE.OneFactor,
-      blendDst: THREE.OneFactor,
-      blendEquationAlpha: THREE.AddEquation,
-      blendSrcAlpha: THREE.OneFactor,
-      blendDstAlpha: THREE.OneFactor,
+      ...ADDITIVE,
       depthWrite: false,
       depthFunc: THREE.LessEqualDepth,
       name: `${node.name} / ${set.name}`,
@@ -411,13 +416,7 @@ export class SushiViewer {
       uniforms: { uRadiance: { value: null }, uWeight: { value: 1.0 } },
       depthTest: false,
       depthWrite: false,
-      blending: THREE.CustomBlending,
-      blendEquation: THREE.AddEquation,
-      blendSrc: THREE.OneFactor,
-      blendDst: THREE.OneFactor,
-      blendEquationAlpha: THREE.AddEquation,
-      blendSrcAlpha: THREE.OneFactor,
-      blendDstAlpha: THREE.OneFactor,
+      ...ADDITIVE,
     });
     const accumulateQuad = new THREE.Mesh(geometry, this.accumulateMaterial);
     accumulateQuad.frustumCulled = false;
