@@ -82,6 +82,12 @@ def _bake(scene_path: Path, out: Path, seed: int, progress: bool, reuse: bool = 
     rays = sum(ts.meta["stats"]["rays_traced"] for ts in result.sets.values())
     if result.reused:
         print(f"reused the unchanged simulations of PRT indices {result.reused} from {out}")
+    if result.units.get("resumed"):
+        print(
+            f"resumed an interrupted bake: {result.units['resumed']} of "
+            f"{result.units['total']} units loaded from {out / 'units'}, "
+            f"{result.units['computed']} computed"
+        )
     print(
         f"baked {len(result.sets)} transfer sets of {scene.name!r} in {seconds:.2f} s "
         f"({rays / 1e6:.1f} M rays) -> {out}"

@@ -28,6 +28,7 @@ from ..sh.transfer import (
     to_channels,
 )
 from ..sss import subsurface as sss
+from .journal import UnitJournal
 from .plan import MemberPlan, SamplePlan, SimulationPlan
 from .runner import run_unit
 from .units import SimulationUnit, UnitResult
@@ -42,13 +43,19 @@ Progress = Callable[[int], None]  # called with the number of points a unit just
 
 
 def simulate(
-    plan: SimulationPlan, run: Runner | None = None, progress: Progress | None = None
+    plan: SimulationPlan,
+    run: Runner | None = None,
+    progress: Progress | None = None,
+    journal: UnitJournal | None = None,
 ) -> tuple[dict[str, list[np.ndarray]], dict[str, int]]:
     """Run every pass of ``plan``.
 
     Returns, per receiver name (and per name of ``plan.extra``), the transfer of each pass at
     its target samples ``[(N, C, n²) float64, ...]``, and per receiver the number of rays its
-    samples traced. ``run`` runs one unit (default: :func:`run_unit`).
+    samples traced. ``run`` runs one unit (default: :func:`run_unit`). With a ``journal``
+    (:class:`~sushi_prt.baking.journal.UnitJournal`) a unit saved there is loaded instead of
+    run, and each unit that runs is saved there as soon as it finishes; the passes are the same
+    bytes either way (a unit's rays depend on its points, seed and stream only).
 
     A receiver's passes have ρ multiplied in (C and n² as :meth:`SimulationPlan.channels_of` /
     :meth:`~SimulationPlan.order_of` say), except where ρ is applied at run time
@@ -63,7 +70,11 @@ def simulate(
     rays: dict[str, int] = {m.obj.name: 0 for m in plan.members}
 
     def execute(member: MemberPlan | None, unit: SimulationUnit) -> np.ndarray:
-        result = run(unit)
+        result = None if journal is None else journal.load(unit)
+        if result is None:
+            result = run(unit)
+            if journal is not None:
+                journal.save(unit, result)
         name = unit.receiver if member is None else member.obj.name
         rays[name] = rays.get(name, 0) + result.rays_traced
         if progress is not None:

@@ -13,8 +13,11 @@ Work a scene doesn't need is skipped before any ray is traced: a sample none of 
 occluders reaches above its tangent plane (and whose own mesh cannot shadow itself, e.g. a
 convex receiver) gets the exact analytic transfer.
 
-Public names: :data:`DEFAULT_CHUNK_POINTS`, :class:`SamplePlan`, :class:`MemberPlan`,
-:class:`SimulationPlan`, :func:`plan_simulation`, :func:`plan_resolved`.
+A unit covers at most ``chunk_points`` samples (:data:`DEFAULT_CHUNK_POINTS`) and
+:data:`UNIT_RAYS` rays; how samples are cut into units changes no number.
+
+Public names: :data:`DEFAULT_CHUNK_POINTS`, :data:`UNIT_RAYS`, :class:`SamplePlan`,
+:class:`MemberPlan`, :class:`SimulationPlan`, :func:`plan_simulation`, :func:`plan_resolved`.
 """
 
 from __future__ import annotations
@@ -39,11 +42,16 @@ __all__ = [
     "MemberPlan",
     "SamplePlan",
     "SimulationPlan",
+    "UNIT_RAYS",
     "plan_resolved",
     "plan_simulation",
 ]
 
 DEFAULT_CHUNK_POINTS = 32768
+# Rays per unit at most (32768 points × 4096 rays): a unit is also what a killed bake loses
+# (:mod:`sushi_prt.baking.journal`), about 10 s of direct pass at 12 Mrays/s and a minute of
+# an SHOrder(6) Spectral(1) bounce; receivers with more rays get fewer points per unit.
+UNIT_RAYS = 2**27
 
 
 @dataclass(eq=False)
@@ -237,8 +245,9 @@ def _sample_plan(
     """A :class:`SamplePlan` of ``samples`` with direct-pass units for the ``traced`` ones."""
     plan = SamplePlan(samples, traced)
     ids = np.flatnonzero(traced)
-    for start in range(0, len(ids), chunk_points):
-        chunk = ids[start : start + chunk_points]
+    step = max(1, min(chunk_points, UNIT_RAYS // max(rays, 1)))
+    for start in range(0, len(ids), step):
+        chunk = ids[start : start + step]
         plan.rows.append(chunk)
         plan.units.append(
             SimulationUnit(

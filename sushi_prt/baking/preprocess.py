@@ -29,8 +29,10 @@ Public names: :class:`BakeResult`, :func:`bake`, :func:`reusable_sets`, :func:`t
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -46,7 +48,7 @@ from ..sh.transfer import (
     albedo_at_runtime,
     to_channels,
 )
-from . import store
+from . import journal, store
 from .passes import simulate
 from .plan import DEFAULT_CHUNK_POINTS, MemberPlan, SimulationPlan, plan_resolved
 from .resolve import ESTIMATOR_VERSION, ResolvedSimulation, resolve_scene, simulation_key
@@ -72,6 +74,7 @@ class BakeResult:
         self.meta = meta
         self.seconds: dict[tuple[str, int], float] = seconds or {}  # wall-clock (not saved)
         self.reused: list[int] = reused or []  # PRT indices taken from an earlier bake
+        self.units: dict[str, int] = {}  # bake(): units "total", "resumed", "computed"
 
     def transfer(self, name: str, index: int = 0) -> np.ndarray:
         """``(V, C, order**2) float32`` transfer of object ``name`` for PRT material ``index``
@@ -110,7 +113,7 @@ def bake(
     out: str | os.PathLike | None = None,
     seed: int = 0,
     progress: Progress | None = None,
-    chunk_points: int = DEFAULT_CHUNK_POINTS,
+    chunk_points: int | None = None,
     reuse: bool = True,
 ) -> BakeResult:
     """Simulate every PRT material index of ``scene``; save into ``out`` when given.
@@ -129,7 +132,23 @@ def bake(
     variable's value (in the scene file or the shader), a texture's pixels, a blocker — changes
     the key of exactly the simulations the object takes part in; whitespace and comments do
     not.
+
+    With ``out``, each simulation unit is saved into ``out/units/`` as soon as it finishes
+    (:mod:`sushi_prt.baking.journal`), so a bake killed at any moment is resumed by the next
+    bake into ``out``: finished units are loaded, the others run, and the sets are the same
+    bytes as an uninterrupted bake's (``result.units`` counts ``total``, ``resumed`` and
+    ``computed`` units; without ``reuse`` no saved unit is taken). The journal is removed
+    once the sets and manifest are written. An output folder that cannot be written
+    (unwritable, disk full) raises :class:`~sushi_prt.base.errors.SushiPrtError` naming it;
+    what it held stays intact.
+
+    ``chunk_points`` bounds a unit's points (default: the environment variable
+    ``SUSHI_PRT_CHUNK_POINTS``, a testing and tuning knob, else :data:`DEFAULT_CHUNK_POINTS`);
+    a unit also traces at most :data:`~sushi_prt.baking.plan.UNIT_RAYS` rays, which bounds
+    what a killed bake loses.
     """
+    if chunk_points is None:
+        chunk_points = int(os.environ.get("SUSHI_PRT_CHUNK_POINTS", DEFAULT_CHUNK_POINTS))
     simulations = resolve_scene(scene, seed)
     previous = store.load_previous(out) if reuse else {}
     taken = reusable_sets(simulations, previous)
@@ -153,11 +172,14 @@ def bake(
         if progress is not None:
             progress(done, total)
 
+    if out is not None and not reuse:
+        journal.remove(out)  # nothing of an earlier bake is taken, saved units neither
+    journals = {} if out is None else _open_journals(out, plans)
     sets = [ts for reused in taken.values() for ts in reused]
     seconds = {}
     for plan in plans:
         start = time.perf_counter()
-        passes, rays = simulate(plan, progress=advance)
+        passes, rays = simulate(plan, progress=advance, journal=journals.get(plan.prt_index))
         elapsed = time.perf_counter() - start
         built = transfer_sets(plan, passes, rays)
         seconds.update({(ts.object, ts.prt_index): elapsed for ts in built})
@@ -166,9 +188,57 @@ def bake(
     sets.sort(key=lambda ts: (ts.prt_index, order.index(ts.object)))
     meta = {"seed": seed, "scene": scene.name, "versions": store.versions()}
     result = BakeResult(sets, meta, seconds, sorted(taken))
+    result.units = {
+        "total": sum(_unit_count(plan) for plan in plans),
+        "resumed": sum(j.resumed for j in journals.values()),
+        "computed": sum(j.computed for j in journals.values()),
+    }
     if out is not None:
-        result.save(out)
+        try:
+            result.save(out)
+        except OSError as exc:
+            raise SushiPrtError(
+                f"cannot write the bake folder {out} ({exc.strerror or exc}); earlier results "
+                "there are intact, and a bake into it resumes from the units already saved"
+            ) from exc
+        journal.remove(out)
     return result
+
+
+def _unit_count(plan: SimulationPlan) -> int:
+    """Units of every pass of ``plan``."""
+    sample_plans = [sp for m in plan.members for sp in m.sets.values()]
+    return plan.bounces * sum(len(sp.units) for sp in sample_plans + list(plan.extra.values()))
+
+
+def _open_journals(out: str | os.PathLike, plans: list[SimulationPlan]) -> dict:
+    """A :class:`~sushi_prt.baking.journal.UnitJournal` per plan, by PRT index; says how many
+    units an interrupted bake left, and removes journals of other simulation keys (another
+    scene, seed or code version: never resumed from)."""
+    journals = {plan.prt_index: journal.UnitJournal(out, plan.resolved.key) for plan in plans}
+    root = Path(out) / journal.UNITS_DIR
+    keys = {j.simulation_key for j in journals.values()}
+    stale = [d for d in root.iterdir() if d.name not in keys] if root.is_dir() else []
+    for folder in stale:
+        log.warning(
+            "%s: unit journal not part of this bake (another scene, seed or version); removed",
+            folder,
+        )
+        shutil.rmtree(folder, ignore_errors=True)
+    saved = 0
+    for plan in plans:
+        units = [
+            dataclasses.replace(unit, bounce=bounce)
+            for m in plan.members
+            for sp in m.sets.values()
+            for unit in sp.units
+            for bounce in range(1, plan.bounces + 1)
+        ]
+        saved += sum(journals[plan.prt_index].path(unit).is_file() for unit in units)
+    if saved:
+        total = sum(_unit_count(plan) for plan in plans)
+        log.warning("%s: resuming an interrupted bake: %d of %d units saved", out, saved, total)
+    return journals
 
 
 def reusable_sets(
