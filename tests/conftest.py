@@ -1,9 +1,18 @@
-"""Shared test helpers: small meshes built in numpy, and Mitsuba set up once."""
+"""Shared test helpers: small meshes built in numpy, Mitsuba set up once, the CLI."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
+
+
+def cli(*args) -> subprocess.CompletedProcess:
+    """``sushi-prt ARGS`` in a subprocess (``python -m sushi_prt.cli``), output captured."""
+    command = [sys.executable, "-m", "sushi_prt.cli", *(str(a) for a in args)]
+    return subprocess.run(command, capture_output=True, text=True, check=False)
 
 
 @pytest.fixture(scope="session")

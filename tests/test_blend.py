@@ -4,12 +4,9 @@ relight and the CLI's ``--blend``."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
-from conftest import grid_plane
+from conftest import cli, grid_plane
 from tolerances import BLEND as TOL
 
 import sushi_prt
@@ -199,31 +196,18 @@ def test_the_cli_takes_blend_weights(baked, tmp_path):
         '[[light_group]]\nprt_indices = [0, 1, 2, 3]\n[[light_group.light]]\ntype = "directional"\n'
         "direction = [0, 1, 0]\ncolour = [1, 1, 1]\n[camera]\nresolution = [16, 12]\n"
     )
-    run = [sys.executable, "-m", "sushi_prt.cli"]
-    bake = subprocess.run(
-        run + ["bake", str(scene_file), "--out", str(tmp_path / "b"), "--no-progress"],
-        capture_output=True,
-        text=True,
-    )
+    bake = cli("bake", scene_file, "--out", tmp_path / "b", "--no-progress")
     assert bake.returncode == 0, bake.stderr
     radiance = {}
     for weight in ("0", "1"):
         out = tmp_path / f"relit{weight}"
-        done = subprocess.run(
-            run
-            + ["relight", str(scene_file), str(tmp_path / "b"), "--out", str(out)]
-            + ["--blend", f"plane:0:1@{weight}"],
-            capture_output=True,
-            text=True,
+        done = cli(
+            "relight", scene_file, tmp_path / "b", "--out", out, "--blend", f"plane:0:1@{weight}"
         )
         assert done.returncode == 0, done.stderr
         radiance[weight] = (out / "plane.ply").read_bytes()
     assert radiance["0"] != radiance["1"], "the two keys are lit differently"
-    bad = subprocess.run(
-        run + ["relight", str(scene_file), str(tmp_path / "b"), "--blend", "plane@0.5"],
-        capture_output=True,
-        text=True,
-    )
+    bad = cli("relight", scene_file, tmp_path / "b", "--blend", "plane@0.5")
     assert bad.returncode == 2 and "OBJECT:KEY_A:KEY_B@WEIGHT" in bad.stderr, bad.stderr
 
 

@@ -3,12 +3,9 @@ rotated about the vertical and light groups scaled or switched off."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
-from conftest import grid_plane, icosphere
+from conftest import cli, grid_plane, icosphere
 from tolerances import RELIGHT_CONTROLS as TOL
 
 import sushi_prt
@@ -136,14 +133,7 @@ def test_the_cli_takes_rotation_and_group_scales(tmp_path, args, code, text):
         'type = "directional"\ndirection = [0, 1, 0]\ncolour = [1, 1, 1]\n'
         "[camera]\nresolution = [16, 12]\n"
     )
-    run = [sys.executable, "-m", "sushi_prt.cli"]
-    done = subprocess.run(
-        run + ["bake", str(scene), "--out", str(tmp_path / "b"), "--no-progress"],
-        capture_output=True,
-        text=True,
-    )
+    done = cli("bake", scene, "--out", tmp_path / "b", "--no-progress")
     assert done.returncode == 0, done.stderr
-    done = subprocess.run(
-        run + ["relight", str(scene), str(tmp_path / "b"), *args], capture_output=True, text=True
-    )
+    done = cli("relight", scene, tmp_path / "b", *args)
     assert done.returncode == code and text in (done.stdout + done.stderr), done.stderr

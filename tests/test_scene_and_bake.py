@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import grid_plane, icosphere
+from conftest import cli, grid_plane, icosphere
 from tolerances import SCENE_AND_BAKE as TOL
 
 import sushi_prt
@@ -210,29 +208,16 @@ def test_cli_demo_style_bake_and_relight(tmp_path):
         '[[light_group.light]]\ntype = "directional"\ndirection = [0, 1, 0]\n'
         "colour = [1, 1, 1]\n[camera]\nresolution = [32, 24]\n",
     )
-    run = [sys.executable, "-m", "sushi_prt.cli"]
-    done = subprocess.run(
-        run + ["bake", str(scene), "--out", str(tmp_path / "b"), "--no-progress"],
-        capture_output=True,
-        text=True,
-    )
+    done = cli("bake", scene, "--out", tmp_path / "b", "--no-progress")
     assert done.returncode == 0, done.stderr
-    done = subprocess.run(
-        run + ["relight", str(scene), str(tmp_path / "b")], capture_output=True, text=True
-    )
+    done = cli("relight", scene, tmp_path / "b")
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "b" / "relit" / "preview.png").exists()
     bad = write_scene(tmp_path, OBJECT, shader="PrtReceiver0 SHOrdr(3)")
-    done = subprocess.run(
-        run + ["bake", str(bad), "--out", str(tmp_path / "c")], capture_output=True, text=True
-    )
+    done = cli("bake", bad, "--out", tmp_path / "c")
     assert done.returncode == 2 and "SHOrder" in done.stderr and "plane.fx:2" in done.stderr
     unposable = write_scene(tmp_path, OBJECT, shader='PrtReceiver0 BindFrame("walk")')
-    done = subprocess.run(
-        run + ["bake", str(unposable), "--out", str(tmp_path / "d")],
-        capture_output=True,
-        text=True,
-    )
+    done = cli("bake", unposable, "--out", tmp_path / "d")
     assert done.returncode == 2 and "BindFrame" in done.stderr, done.stderr
     assert not (tmp_path / "d").exists(), "a refused bake writes nothing"
 
