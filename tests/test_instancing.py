@@ -16,7 +16,7 @@ import sushi_prt
 from sushi_prt.base.errors import SceneError
 from sushi_prt.base.mesh import MeshData
 from sushi_prt.config.scene import transform_matrix
-from sushi_prt.runtime.instancing import instance_lighting, instance_transform
+from sushi_prt.runtime.instancing import check_autonomous, instance_lighting, instance_transform
 from sushi_prt.runtime.relight import light_group_signals, write_outputs
 from sushi_prt.sh.basis import eval_basis, rotation_matrix
 from sushi_prt.sh.orthogonal import mirror_parity, orthogonal_matrix, parity
@@ -483,3 +483,21 @@ def test_default_scene_bakes_one_column_for_three():
         np.testing.assert_array_equal(
             blockers[f"{name}_shadow"].world_from_object, instance.world_from_object
         )
+
+
+def test_a_mirror_symmetric_member_at_the_identity_maps_onto_itself(caplog):
+    """A floor mirror-symmetric about x = 0 (points and triangles: its right half is its left
+    half mirrored), at the identity, in the mirrored half's simulation: the mirror moves it onto
+    its own surface, so no warning; the same floor moved off the mirror plane warns."""
+    half_v, half_f = grid_plane(2.8, 4, -1.0)
+    left = half_v - [1.6, 0.0, 0.0]  # x in [-3, -0.2]
+    floor_v = np.concatenate([left, left * [-1.0, 1.0, 1.0]])
+    floor_f = np.concatenate([half_f, half_f[:, ::-1] + len(left)])  # mirrored: winding reversed
+    for offset, warns in ((0.0, False), (0.25, True)):
+        scene = symmetric_scene(instanced=True)
+        moved = floor_v + [offset, 0.0, 0.0]
+        scene.add_object("floor", mesh=(moved, floor_f), shader="PrtBlocker0")
+        caplog.clear()
+        with caplog.at_level(logging.WARNING):
+            check_autonomous(scene, scene.instances["right"])
+        assert ("carried along" in caplog.text) == warns, (offset, caplog.text)

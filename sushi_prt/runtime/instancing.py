@@ -30,6 +30,7 @@ import logging
 
 import numpy as np
 
+from ..base.mesh import transform_points
 from ..config.scene import Scene, SceneObject, instance_similarity
 from ..sh.orthogonal import orthogonal_matrix
 
@@ -84,7 +85,10 @@ def check_autonomous(scene: Scene, instance: SceneObject) -> None:
 
 
 def _maps_onto_itself(relative: np.ndarray, members: list[SceneObject]) -> bool:
-    """Whether ``relative`` moves every member onto a member with the same mesh."""
+    """Whether ``relative`` moves every member onto a member: the same mesh placed by the
+    moved transform, or a world-space surface that the moved one covers exactly (the same
+    points and triangles, in any order: a mirror-symmetric floor at the identity maps onto
+    itself under the mirror)."""
 
     def same_mesh(a: SceneObject, b: SceneObject) -> bool:
         return a.mesh is b.mesh or (
@@ -95,11 +99,31 @@ def _maps_onto_itself(relative: np.ndarray, members: list[SceneObject]) -> bool:
     for member in members:
         moved = relative @ member.world_from_object
         if not any(
-            same_mesh(member, other) and np.allclose(moved, other.world_from_object, atol=1e-9)
+            (same_mesh(member, other) and np.allclose(moved, other.world_from_object, atol=1e-9))
+            or _same_surface(moved, member, other)
             for other in members
         ):
             return False
     return True
+
+
+def _same_surface(world_from_a: np.ndarray, a: SceneObject, b: SceneObject) -> bool:
+    """Whether mesh ``a`` placed by ``world_from_a`` and ``b`` in its place are one surface:
+    the same world-space points (to 1e-9 of the size) and the same triangles as vertex sets."""
+    if a.mesh.vertices.shape != b.mesh.vertices.shape or len(a.mesh.faces) != len(b.mesh.faces):
+        return False
+    pa = transform_points(world_from_a, a.mesh.vertices)
+    pb = transform_points(b.world_from_object, b.mesh.vertices)
+    size = max(float(np.ptp(pb, axis=0).max()), 1e-300)
+    keys_a, keys_b = (np.round(p / (1e-6 * size)).astype(np.int64) for p in (pa, pb))
+    order_a, order_b = np.lexsort(keys_a.T), np.lexsort(keys_b.T)
+    if not np.allclose(pa[order_a], pb[order_b], rtol=0.0, atol=1e-9 * size):
+        return False
+    b_of_a = np.empty(len(pa), dtype=np.int64)
+    b_of_a[order_a] = order_b
+    tri_a = np.sort(b_of_a[a.mesh.faces], axis=1)
+    tri_b = np.sort(b.mesh.faces, axis=1)
+    return np.array_equal(tri_a[np.lexsort(tri_a.T)], tri_b[np.lexsort(tri_b.T)])
 
 
 def instance_entries(scene: Scene) -> list[dict]:
