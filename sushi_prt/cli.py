@@ -5,12 +5,13 @@ Subcommands and their options::
     sushi-prt [-v] bake SCENE.toml --out DIR [--seed N] [--no-progress] [--no-reuse]
         first pass: simulate transfer and save it (reusing an earlier bake's unchanged
         simulations in DIR unless --no-reuse)
-    sushi-prt [-v] export SCENE.toml BAKE_DIR [--out DIR]
+    sushi-prt [-v] export SCENE.toml BAKE_DIR [--out DIR] [--no-progress]
         second pass: texel targets and runtime meshes (default DIR: BAKE_DIR/export)
     sushi-prt [-v] relight SCENE.toml BAKE_DIR [--out DIR]
         light the bake with the scene's light groups, write PLYs and preview.png
         (default DIR: BAKE_DIR/relit)
     sushi-prt [-v] report SCENE.toml --out DIR [--bake BAKE_DIR] [--spp N] [--rays N] [--seed N]
+              [--no-progress]
         PRT against Mitsuba's path tracer: report.html, EXR images, summary.json (without
         --bake it bakes first; --spp: reference samples per pixel, default 512; --rays: rays
         per pixel of the per-pixel PRT image, default the largest receiver's Rays)
@@ -18,7 +19,7 @@ Subcommands and their options::
               [--target IMAGE | --target-model sushi-prt|volpath]
               [--truth MATERIAL | --truth-scattering R,G,B --truth-absorption R,G,B]
               [--start MATERIAL | --start-scattering R,G,B --start-absorption R,G,B]
-              [--iterations N] [--resolution W H] [--spp N] [--seed N]
+              [--iterations N] [--resolution W H] [--spp N] [--seed N] [--no-progress]
         fit an SSS(1) receiver's σs' and σa to a target image (an EXR/PNG at the camera's
         resolution, or rendered by sushi-prt's dipole, the default, or by volpath at --spp,
         default 256); the truth defaults to the object's own material, the start to 2σs' and
@@ -34,9 +35,11 @@ Subcommands and their options::
         instead: OUT.png (tone-mapped as relight's preview) and OUT.exr (linear); --scene
         gives the camera (the scene file's [camera]; default the page's own)
 
-``-v`` logs progress details. Errors of the input (header, scene, mesh) print one located
-message and exit with status 2; options that are parsed but not implemented yet exit with
-status 3.
+``report``, ``fit`` and ``export`` show their progress on stderr (unless --no-progress): a bar
+per stage with its ETA on a terminal, otherwise lines (a stage's start, each quarter with its
+ETA, its end). ``-v`` logs progress details. Errors of the input (header, scene, mesh) print
+one located message and exit with status 2; options that are parsed but not implemented yet
+exit with status 3.
 """
 
 from __future__ import annotations
@@ -70,6 +73,55 @@ def _progress_bar(enabled: bool):
     return update, bar.close
 
 
+def _stage_progress(enabled: bool):
+    """``(progress, close)`` for the library's ``progress(stage, done, total)`` callbacks
+    (:data:`sushi_prt.validate.report.StageProgress`): on a terminal a bar per stage with its
+    ETA on stderr; otherwise (a pipe, a CI log) lines on stderr — a stage's start, each
+    quarter with its ETA, its end with the seconds it took. Disabled: ``(None, no-op)``."""
+    if not enabled:
+        return None, lambda: None
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=0, leave=False, dynamic_ncols=True)
+        current = [None]
+
+        def update(stage: str, done: int, total: int) -> None:
+            if stage != current[0]:
+                current[0] = stage
+                bar.reset(total=total)
+                bar.set_description(stage, refresh=False)
+            bar.total = total
+            bar.n = done
+            bar.refresh()
+
+        return update, bar.close
+
+    state = {"stage": None, "start": 0.0, "quarter": 0}
+
+    def line(text: str) -> None:
+        print(f"sushi-prt: {text}", file=sys.stderr, flush=True)
+
+    def update(stage: str, done: int, total: int) -> None:
+        now = time.perf_counter()
+        if stage != state["stage"]:  # its first call may come after some work
+            state.update(stage=stage, start=now, quarter=4 * done // total if total > 0 else 0)
+            line(f"{stage}: {done}/{total}")
+        elapsed = now - state["start"]
+        if total > 0 and done >= total:
+            if state["quarter"] < 4:
+                line(f"{stage}: {done}/{total} done in {elapsed:.1f} s")
+            state["quarter"] = 4
+            return
+        quarter = 4 * done // total if total > 0 else 0
+        if 0 < done and quarter > state["quarter"]:
+            state["quarter"] = quarter
+            eta = elapsed * (total - done) / done
+            line(f"{stage}: {done}/{total}, ETA {eta:.0f} s")
+
+    return update, lambda: None
+
+
 def _bake(scene_path: Path, out: Path, seed: int, progress: bool, reuse: bool = True) -> BakeResult:
     scene = Scene.load(scene_path)
     update, close = _progress_bar(progress)
@@ -101,11 +153,15 @@ def _bake(scene_path: Path, out: Path, seed: int, progress: bool, reuse: bool = 
     return result
 
 
-def _export(scene_path: Path, bake_dir: Path, out: Path) -> None:
+def _export(scene_path: Path, bake_dir: Path, out: Path, progress: bool = False) -> None:
     from .runtime.export import export
 
     scene = Scene.load(scene_path)
-    manifest = export(scene, BakeResult.load(bake_dir), out)
+    update, close = _stage_progress(progress)
+    try:
+        manifest = export(scene, BakeResult.load(bake_dir), out, progress=update)
+    finally:
+        close()
     textures = sum(len(t["files"]) for t in manifest["texel_targets"])
     print(f"exported {len(manifest['vertex'])} vertex sets and {textures} texel targets -> {out}")
     for item in manifest["resampled"]:
@@ -118,13 +174,25 @@ def _export(scene_path: Path, bake_dir: Path, out: Path) -> None:
 
 
 def _report(
-    scene_path: Path, out: Path, bake_dir: Path | None, spp: int, rays: int | None, seed: int
+    scene_path: Path,
+    out: Path,
+    bake_dir: Path | None,
+    spp: int,
+    rays: int | None,
+    seed: int,
+    progress: bool = False,
 ) -> None:
     from .validate.report import make_report
 
     scene = Scene.load(scene_path)
     result = BakeResult.load(bake_dir) if bake_dir else None
-    summary = make_report(scene, out, result=result, spp=spp, rays=rays, seed=seed)
+    update, close = _stage_progress(progress)
+    try:
+        summary = make_report(
+            scene, out, result=result, spp=spp, rays=rays, seed=seed, progress=update
+        )
+    finally:
+        close()
     for index, entry in summary["indices"].items():
         m = entry["metrics"]
         per_pixel = (
@@ -147,20 +215,25 @@ def _fit(args) -> None:
     camera = scene.camera or Camera()
     if args.resolution:
         camera = dataclasses.replace(camera, resolution=tuple(args.resolution))
-    summary = fit(
-        scene,
-        args.object,
-        args.out,
-        index=args.index,
-        target=args.target,
-        target_model=args.target_model,
-        truth=_material_arg(args.truth, args.truth_scattering, args.truth_absorption, "truth"),
-        start=_material_arg(args.start, args.start_scattering, args.start_absorption, "start"),
-        camera=camera,
-        seed=args.seed,
-        spp=args.spp,
-        iterations=args.iterations,
-    )
+    update, close = _stage_progress(not args.no_progress)
+    try:
+        summary = fit(
+            scene,
+            args.object,
+            args.out,
+            index=args.index,
+            target=args.target,
+            target_model=args.target_model,
+            truth=_material_arg(args.truth, args.truth_scattering, args.truth_absorption, "truth"),
+            start=_material_arg(args.start, args.start_scattering, args.start_absorption, "start"),
+            camera=camera,
+            seed=args.seed,
+            spp=args.spp,
+            iterations=args.iterations,
+            progress=update,
+        )
+    finally:
+        close()
     print(
         f"fitted ({args.iterations} Adam steps + LM): loss {summary['loss_start']:.3g} -> "
         f"{summary['loss_final']:.3g}"
@@ -312,6 +385,7 @@ def main(argv: list[str] | None = None) -> int:
     p_export.add_argument("scene", type=Path)
     p_export.add_argument("bake_dir", type=Path)
     p_export.add_argument("--out", type=Path, default=None, help="default: BAKE_DIR/export")
+    p_export.add_argument("--no-progress", action="store_true")
 
     p_relight = sub.add_parser("relight", help="light a bake with the scene's light groups")
     p_relight.add_argument("scene", type=Path)
@@ -360,6 +434,7 @@ def main(argv: list[str] | None = None) -> int:
         help="rays per pixel of the per-pixel PRT image (default: the largest receiver's Rays)",
     )
     p_report.add_argument("--seed", type=int, default=0)
+    p_report.add_argument("--no-progress", action="store_true")
 
     p_fit = sub.add_parser("fit", help="fit an SSS receiver's coefficients to a target image")
     p_fit.add_argument("scene", type=Path)
@@ -383,6 +458,7 @@ def main(argv: list[str] | None = None) -> int:
     p_fit.add_argument("--resolution", type=int, nargs=2, default=None, metavar=("W", "H"))
     p_fit.add_argument("--spp", type=int, default=256, help="volpath target samples per pixel")
     p_fit.add_argument("--seed", type=int, default=0)
+    p_fit.add_argument("--no-progress", action="store_true")
 
     p_demo = sub.add_parser("demo", help="bake and relight the bundled default scene")
     p_demo.add_argument("--out", type=Path, default=Path("build/hall"))
@@ -423,9 +499,22 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "bake":
             _bake(args.scene, args.out, args.seed, not args.no_progress, reuse=not args.no_reuse)
         elif args.command == "export":
-            _export(args.scene, args.bake_dir, args.out or args.bake_dir / "export")
+            _export(
+                args.scene,
+                args.bake_dir,
+                args.out or args.bake_dir / "export",
+                progress=not args.no_progress,
+            )
         elif args.command == "report":
-            _report(args.scene, args.out, args.bake, args.spp, args.rays, args.seed)
+            _report(
+                args.scene,
+                args.out,
+                args.bake,
+                args.spp,
+                args.rays,
+                args.seed,
+                progress=not args.no_progress,
+            )
         elif args.command == "fit":
             _fit(args)
         elif args.command == "view":

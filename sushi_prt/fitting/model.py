@@ -82,6 +82,7 @@ from __future__ import annotations
 
 import functools
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import drjit as dr  # the package's __init__ has pointed Dr.Jit at a usable libLLVM
@@ -623,6 +624,7 @@ def fit(
     iterations: int = 100,
     learning_rate: float = 0.05,
     refine_iterations: int = 30,
+    progress: Callable[[int, int, float], None] | None = None,
 ) -> FitResult:
     """Fit σs' and σa per channel (η of ``start``, fixed) so that the image matches the target.
 
@@ -636,6 +638,9 @@ def fit(
                                        is about a 5 % change of ℓd per step)
     ``refine_iterations``   30         at most this many Levenberg–Marquardt steps afterwards
                                        (stops early once every channel has converged)
+    ``progress``            None       ``progress(step, steps, loss)`` after each step, ``steps``
+                                       = ``iterations + refine_iterations`` (LM may stop early:
+                                       the last call then has ``step = steps``)
     ======================  =========  =======================================================
 
     Adam gets near the minimum from a rough start; Levenberg–Marquardt, whose Jacobian is block
@@ -655,13 +660,15 @@ def fit(
     learning_rate = float(learning_rate)
     if not (np.isfinite(learning_rate) and learning_rate > 0):
         raise ValueError(f"fit: learning_rate must be finite and > 0, got {learning_rate}")
-    history = _History()
+    history = _History(progress=progress, steps=iterations + refine_iterations)
     residual = _Residual(problem)
     theta = _clamp(np.stack(to_params(start)))  # (2, 3): rows u, v
     theta = _adam(problem, residual, theta, start.eta, iterations, learning_rate, history)
     theta, image, refined = _levenberg_marquardt(
         problem, residual, theta, start.eta, refine_iterations, history
     )
+    if progress is not None:  # LM stopped early (converged): the steps are done
+        progress(history.steps, history.steps, min(history.losses))
     return _fit_result(problem, residual, start, theta, image, history, iterations, refined)
 
 
@@ -676,10 +683,19 @@ class _History:
     losses: list[float] = field(default_factory=list)
     params: list[np.ndarray] = field(default_factory=list)
     start_image: np.ndarray | None = None
+    progress: Callable[[int, int, float], None] | None = None  # fit()'s, called per step
+    steps: int = 0  # Adam + LM steps at most
+    step: int = 0  # steps taken so far
 
     def record(self, value: float, theta: np.ndarray) -> None:
         self.losses.append(value)
         self.params.append(theta.copy())
+
+    def stepped(self, value: float) -> None:
+        """One Adam or LM step done, with loss ``value``."""
+        self.step += 1
+        if self.progress is not None:
+            self.progress(min(self.step, self.steps), self.steps, value)
 
     def first_image(self, image: np.ndarray) -> None:
         if self.start_image is None:
@@ -711,6 +727,7 @@ def _adam(
         scale = np.sqrt(second / (1.0 - beta2**step)) + _ADAM_EPS
         theta = _clamp(theta - learning_rate * corrected / scale)
         log.debug("fit: Adam step %d, loss %.6g", step, value)
+        history.stepped(value)
     return theta
 
 
@@ -770,6 +787,7 @@ def _levenberg_marquardt(
                 res, jac_u, jac_v, image = _residuals_and_jacobian(problem, residual, theta, eta)
         history.record(float(np.sum(channel)), theta)
         log.debug("fit: LM step %d, loss %.6g, damping %s", refined, history.losses[-1], damping)
+        history.stepped(history.losses[-1])
     return theta, image, refined
 
 

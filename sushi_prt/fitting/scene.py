@@ -37,7 +37,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -94,6 +94,7 @@ def fit(
     spp: int = 256,
     iterations: int = 100,
     refine_iterations: int = 30,
+    progress: Callable[[str, int, int], None] | None = None,
 ) -> dict:
     """Fit the scattering coefficients of SSS receiver ``name`` to a target image and write the
     results into ``out`` (module docstring); returns the summary that ``fit.json`` holds.
@@ -125,6 +126,12 @@ def fit(
     ``spp``                256             samples per pixel of a ``volpath`` target
     ``iterations``         100             Adam steps (:func:`sushi_prt.fitting.model.fit`)
     ``refine_iterations``  30              at most this many Levenberg–Marquardt steps
+    ``progress``           None            ``progress(stage, done, total)`` as
+                                           :data:`sushi_prt.validate.report.StageProgress`:
+                                           the problem's direct pass, a ``volpath`` target
+                                           (in samples per pixel, after each batch) and the
+                                           fit (one step: the optimiser has no hook yet);
+                                           it changes no result
     =====================  ==============  =================================================
 
     Materials (``truth``, ``start``) are a :class:`~sushi_prt.base.materials.DipoleMaterial`,
@@ -147,7 +154,14 @@ def fit(
         )
     else:
         start = _material(start, own.eta, "start")
+
+    def stage(text: str, done: int, total: int) -> None:
+        if progress is not None:
+            progress(text, done, total)
+
+    stage("fit problem (direct pass)", 0, 1)
     problem, mirror = fit_problem(scene, name, index, camera, start, seed)
+    stage("fit problem (direct pass)", 1, 1)
     if target is not None:
         image = target if isinstance(target, np.ndarray) else read_target(target)
         problem = with_target(problem, image, mirror)
@@ -166,9 +180,12 @@ def fit(
             environment=traceable_sky(index_lighting(scene, index, material.sh_order))[0],
             spp=spp,
             seed=seed,
+            progress=None if progress is None else lambda d, t: stage("target (volpath)", d, t),
         )
         problem = with_target(problem, image, mirror)
-    return run_fit(
+    optimise = f"fit ({iterations} Adam + up to {refine_iterations} LM steps)"
+    stage(optimise, 0, iterations + refine_iterations)
+    summary = run_fit(
         problem,
         start,
         out,
@@ -176,7 +193,9 @@ def fit(
         truth=reference if target is None else known,
         iterations=iterations,
         refine_iterations=refine_iterations,
+        progress=None if progress is None else lambda k, n, loss: stage(optimise, k, n),
     )
+    return summary
 
 
 def sss_receiver(scene: Scene, name: str, index: int) -> SceneObject:
@@ -335,13 +354,20 @@ def run_fit(
     truth: materials.DipoleMaterial | None = None,
     iterations: int = 100,
     refine_iterations: int = 30,
+    progress: Callable[[int, int, float], None] | None = None,
 ) -> dict:
     """Fit, then write ``fit.json``, ``loss.png`` and the images into ``out`` (module
     docstring); ``header`` is the receiver's header line, whose coefficients the pasteable
     line replaces; ``truth`` (known coefficients of a synthetic target) adds the errors."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    result = model.fit(problem, start, iterations=iterations, refine_iterations=refine_iterations)
+    result = model.fit(
+        problem,
+        start,
+        iterations=iterations,
+        refine_iterations=refine_iterations,
+        progress=progress,
+    )
     kept = [
         word
         for word in header.split()

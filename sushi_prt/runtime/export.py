@@ -70,6 +70,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -116,8 +117,18 @@ def texel_samples_of(ts: TransferSet) -> texel.TexelSamples:
     )
 
 
-def export(scene: Scene, result: BakeResult, out: str | os.PathLike) -> dict:
-    """Write the runtime data of ``result`` into folder ``out``; returns the export manifest."""
+def export(
+    scene: Scene,
+    result: BakeResult,
+    out: str | os.PathLike,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> dict:
+    """Write the runtime data of ``result`` into folder ``out``; returns the export manifest.
+
+    ``progress(stage, done, total)`` (as :data:`sushi_prt.validate.report.StageProgress`) is
+    called before each transfer set (``stage`` names it) and before and after the scene GLB
+    and manifest, with ``done`` the steps finished of ``total`` (the sets + 1); it changes
+    nothing written."""
     out = Path(out)
     manifest: dict = {
         "texel_targets": [],
@@ -125,7 +136,11 @@ def export(scene: Scene, result: BakeResult, out: str | os.PathLike) -> dict:
         "resampled": [],
         "albedo_convention": ALBEDO_CONVENTION,
     }
-    for (name, index), ts in sorted(result.sets.items()):
+    items = sorted(result.sets.items())
+    steps = len(items) + 1  # the sets, then the scene GLB and the manifest
+    for done, ((name, index), ts) in enumerate(items):
+        if progress is not None:
+            progress(f"export {name} PRT {index}", done, steps)
         obj = scene.objects[name]
         settings = ts.meta["settings"]
         albedo = _export_albedo(scene, ts, out)
@@ -205,9 +220,13 @@ def export(scene: Scene, result: BakeResult, out: str | os.PathLike) -> dict:
         key = next((k for k, members in enumerate(keys) if entry["prt_index"] in members), None)
         if key is not None:
             entry["blend_key"] = key
+    if progress is not None:
+        progress("export scene.glb", steps - 1, steps)
     manifest["scene"] = str(write_scene_glb(scene, result, out, manifest).relative_to(out))
     text = json.dumps(manifest, indent=2, sort_keys=True)
     atomic_write(out / "export.json", lambda tmp: Path(tmp).write_text(text))
+    if progress is not None:
+        progress("export scene.glb", steps, steps)
     return manifest
 
 

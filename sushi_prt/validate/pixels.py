@@ -19,6 +19,7 @@ Public names: :class:`PixelImage`, :class:`PrimaryHits`, :func:`camera_rays`,
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -127,19 +128,40 @@ def render_pixels(
     camera: Camera | None = None,
     rays: int | None = None,
     seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
 ) -> PixelImage:
     """The per-pixel PRT image of ``prt_index`` under ``lighting (3, m²)`` SH radiance:
     ρ_rgb (L·T) with T the transfer of the light arriving at the pixel's hit (module docstring).
 
     Uses the simulation's settings (largest SH order and bounces of its receivers; RGB when one
     is Spectral(1)); ``rays`` per pixel (default: the largest receiver's).
+    ``progress(done, total)`` is called after each simulation unit, in traced points (the
+    pixels' and the members' own, × bounces), ending at ``(total, total)``.
     """
     camera = camera or scene.camera or Camera()
     samples, maps = pixel_samples(scene, prt_index, camera)
     plan = plan_simulation(scene, prt_index, seed=seed, extra={"pixels": samples}, extra_rays=rays)
-    passes, _ = simulate(plan)
+    passes, _ = simulate(plan, progress=_counter(plan, progress))
     transfer = sum(passes["pixels"])
     width, height = camera.resolution
     image = np.zeros((height * width, 3))
     image[samples.ids] = exit_radiance(transfer, lighting) * samples.albedo  # ρ left out so far
     return PixelImage(image.reshape(height, width, 3), maps["valid"], maps["object_index"])
+
+
+def _counter(plan, progress: Callable[[int, int], None] | None):
+    """``simulate``'s per-unit callback (points just finished) as ``progress(done, total)``
+    over every unit of ``plan`` × its bounces; None without ``progress``."""
+    if progress is None:
+        return None
+    sample_plans = [sp for m in plan.members for sp in m.sets.values()]
+    sample_plans += list(plan.extra.values())
+    total = plan.bounces * sum(len(u.point_ids) for sp in sample_plans for u in sp.units)
+    done = 0
+
+    def advance(points: int) -> None:
+        nonlocal done
+        done = min(done + points, total)
+        progress(done, total)
+
+    return advance

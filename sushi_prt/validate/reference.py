@@ -22,6 +22,7 @@ Public names: :func:`path_traced_radiance`, :func:`path_traced_image`,
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -126,8 +127,13 @@ def trace_radiance(
     seed: int,
     batch: int = 1 << 20,
     jitter: float = 0.0,
+    progress: Callable[[int, int], None] | None = None,
 ):
     """Mean and standard error ``(N, 3)`` of the scene integrator's radiance along rays.
+
+    The ``spp`` samples are traced in batches of at most ``batch`` rays, each with its own
+    sampler seed (``seed`` + the samples done before it); ``progress(done, spp)`` is called
+    after each batch (it does not change the batches, so results are the same with or without).
 
     ``jitter`` > 0 moves each sample's origin by up to that much across its ray and tilts it by
     up to 1e-3 rad, so a query aimed exactly at a mesh vertex or edge, or exactly along an axis
@@ -169,6 +175,8 @@ def trace_radiance(
         total += rgb.sum(axis=0)
         square += (rgb.astype(np.float64) ** 2).sum(axis=0)
         done += n
+        if progress is not None:
+            progress(done, spp)
     mean = total / spp
     variance = np.maximum(square / spp - mean**2, 0.0)
     return mean, np.sqrt(variance / spp)
@@ -239,12 +247,13 @@ def path_traced_image(
     spp: int = 256,
     seed: int = 0,
     smooth: bool = False,
+    progress: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Path-traced radiance through the centre of every pixel of ``camera``: ``(H, W, 3)`` mean
     and standard error. The rays are those of :func:`sushi_prt.validate.pixels.render_pixels`
     (the same Mitsuba sensor at pixel centres, no pixel filter), so the images line up pixel for
     pixel. ``smooth`` shades with PRT's interpolated vertex normals (as per-pixel PRT does)
-    instead of the flat faces."""
+    instead of the flat faces. ``progress(done_spp, spp)`` as in :func:`trace_radiance`."""
     from ..base.backend import mitsuba
 
     mi = mitsuba()
@@ -252,7 +261,7 @@ def path_traced_image(
 
     mscene, _ = _reference_scene(mi, scene, prt_index, environment, max_depth, smooth)
     origins, directions = camera_rays(mi, camera)
-    mean, stderr = trace_radiance(mi, dr, mscene, origins, directions, spp, seed)
+    mean, stderr = trace_radiance(mi, dr, mscene, origins, directions, spp, seed, progress=progress)
     width, height = camera.resolution
     return mean.reshape(height, width, 3), stderr.reshape(height, width, 3)
 

@@ -35,6 +35,7 @@ import html
 import json
 import logging
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,7 +52,12 @@ from .pixels import PixelImage, primary_hits, render_pixels
 from .reference import path_traced_image, traceable_sky
 from .volpath import volpath_image
 
-__all__ = ["image_metrics", "make_report"]
+__all__ = ["StageProgress", "image_metrics", "make_report"]
+
+StageProgress = Callable[[str, int, int], None]
+"""``progress(stage, done, total)``: ``stage`` names the work (``"PRT 3 reference (volpath)
+1/2"``); within a stage ``done`` rises to ``total`` (its units: samples per pixel, traced
+points, steps), and stages follow one another."""
 
 log = logging.getLogger(__name__)
 
@@ -122,15 +128,20 @@ def make_report(
     spp: int = 512,
     rays: int | None = None,
     seed: int = 0,
+    progress: StageProgress | None = None,
 ) -> dict:
     """Render and compare (module docstring); returns the summary written to ``summary.json``.
 
     Per PRT index: render (:func:`_render`), measure (:func:`_metrics`), write the images and
-    the histogram (:func:`_write_images`, :func:`_histogram`), then the summary and the page."""
+    the histogram (:func:`_write_images`, :func:`_histogram`), then the summary and the page.
+    ``progress`` (:data:`StageProgress`) hears each stage: the bake (when ``result`` is None,
+    in points), per index the two references (in samples per pixel, after each batch), the
+    per-pixel PRT image (in points), the metrics and images (one step); it changes no result."""
+    report = _stage_reporter(progress)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     camera = camera or scene.camera or Camera()
-    result = result or bake(scene, seed=seed)
+    result = result or bake(scene, seed=seed, progress=report("bake"))
     groups = {i: g for g in scene.light_groups for i in g.prt_indices}
     indices = indices if indices is not None else [i for i in scene.prt_indices() if i in groups]
     summary: dict = {
@@ -155,7 +166,10 @@ def make_report(
         # both sides must see the same lighting: a reconstruction that goes negative cannot be
         # path traced, so it is deringed (the weakest sinc window that keeps it >= 0)
         sky, negative, cutoff = traceable_sky(light_group_signals(groups[index], order))
-        renders = _render(scene, result, index, sky, bounces, camera, spp, rays, seed)
+        renders = _render(scene, result, index, sky, bounces, camera, spp, rays, seed, report)
+        images = report(f"PRT {index} metrics and images")
+        if images is not None:
+            images(0, 1)
         metrics = _metrics(scene, renders)
         metrics.update(sky_min_radiance=negative, dering_cutoff=cutoff)
         files, limit = _write_images(out, index, renders)
@@ -179,6 +193,8 @@ def make_report(
             "files": files,
         }
         sections.append(_section(index, summary["indices"][str(index)], limit))
+        if images is not None:
+            images(1, 1)
     text = json.dumps(summary, indent=2, sort_keys=True)
     atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(text))
     page = _page(scene.name, summary, sections)
@@ -186,9 +202,22 @@ def make_report(
     return summary
 
 
-def _render(scene, result, index, sky, bounces, camera, spp, rays, seed) -> _Renders:
+def _stage_reporter(progress: StageProgress | None):
+    """``report(stage)`` -> a ``(done, total)`` callback that tells ``progress`` about
+    ``stage`` (None without ``progress``)."""
+
+    def report(stage: str):
+        if progress is None:
+            return None
+        return lambda done, total: progress(stage, done, total)
+
+    return report
+
+
+def _render(scene, result, index, sky, bounces, camera, spp, rays, seed, report) -> _Renders:
     """The reference (twice, independent seeds), per-pixel PRT and the baked result of
-    ``index`` under ``sky`` (module docstring: ``volpath`` and the baked image for SSS)."""
+    ``index`` under ``sky`` (module docstring: ``volpath`` and the baked image for SSS);
+    ``report`` as :func:`_stage_reporter`'s."""
     signal = sky.coeffs
     translucent = media(scene, index)
     hits = primary_hits(scene, index, camera)  # traced once, shared below
@@ -196,15 +225,33 @@ def _render(scene, result, index, sky, bounces, camera, spp, rays, seed) -> _Ren
     if translucent:
         common = {"environment": sky, "spp": spp, "subsurface": translucent}
         common["mm_per_unit"] = scene.mm_per_unit
-        ref_a, _ = volpath_image(scene, index, camera, seed=seed, **common)
-        ref_b, _ = volpath_image(scene, index, camera, seed=seed + 7919, **common)
+        stage = f"PRT {index} reference (volpath)"
+        ref_a, _ = volpath_image(
+            scene, index, camera, seed=seed, progress=report(f"{stage} 1/2"), **common
+        )
+        ref_b, _ = volpath_image(
+            scene, index, camera, seed=seed + 7919, progress=report(f"{stage} 2/2"), **common
+        )
         prt = _baked_as_pixels(scene, index, camera, hits, baked)
     else:
         # smooth: the reference shades with the vertex normals per-pixel PRT interpolates
         common = {"environment": sky, "max_depth": bounces + 1, "spp": spp, "smooth": True}
-        ref_a, _ = path_traced_image(scene, index, camera, seed=seed, **common)
-        ref_b, _ = path_traced_image(scene, index, camera, seed=seed + 7919, **common)
-        prt = render_pixels(scene, index, signal, camera, rays=rays, seed=seed)
+        stage = f"PRT {index} reference (path)"
+        ref_a, _ = path_traced_image(
+            scene, index, camera, seed=seed, progress=report(f"{stage} 1/2"), **common
+        )
+        ref_b, _ = path_traced_image(
+            scene, index, camera, seed=seed + 7919, progress=report(f"{stage} 2/2"), **common
+        )
+        prt = render_pixels(
+            scene,
+            index,
+            signal,
+            camera,
+            rays=rays,
+            seed=seed,
+            progress=report(f"PRT {index} per-pixel PRT"),
+        )
     return _Renders(ref_a, ref_b, prt, baked, translucent)
 
 

@@ -74,7 +74,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -210,6 +210,7 @@ def volpath_image(
     rr_depth: int | None = None,
     split_channels: bool = True,
     batch: int = _BATCH,
+    progress: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Volumetric path-traced radiance through the centre of every pixel of ``camera``:
     ``(H, W, 3)`` mean and standard error. The rays are those of
@@ -217,7 +218,9 @@ def volpath_image(
     filter), so the image lines up with per-pixel PRT and
     :func:`sushi_prt.validate.reference.path_traced_image`.
     The camera must be outside every translucent object. Arguments as in
-    :func:`volpath_radiance`; members are flat-shaded."""
+    :func:`volpath_radiance`; members are flat-shaded. ``progress(done, total)`` is called after
+    each batch of samples, in samples of all passes (``total`` = passes × ``spp``: three with
+    ``split_channels``); it does not change the batches or seeds."""
     from ..base.backend import mitsuba
 
     mi = mitsuba()
@@ -237,7 +240,9 @@ def volpath_image(
     )
     origins, directions = camera_rays(mi, camera)
     origins = build.to_work(origins)
-    mean, stderr = _trace_passes(mi, dr, build.passes, origins, directions, spp, seed, batch)
+    mean, stderr = _trace_passes(
+        mi, dr, build.passes, origins, directions, spp, seed, batch, progress
+    )
     width, height = camera.resolution
     return mean.reshape(height, width, 3), stderr.reshape(height, width, 3)
 
@@ -349,14 +354,21 @@ def _volpath_scenes(
     return _Build(passes, centre, factor, extent)
 
 
-def _trace_passes(mi, dr, passes, origins, directions, spp, seed, batch):
-    """Mean and standard error ``(N, 3)`` along the rays, each channel from its pass."""
+def _trace_passes(mi, dr, passes, origins, directions, spp, seed, batch, progress=None):
+    """Mean and standard error ``(N, 3)`` along the rays, each channel from its pass;
+    ``progress(done, len(passes) * spp)`` after each batch of each pass."""
     mean = np.zeros((len(origins), 3))
     stderr = np.zeros((len(origins), 3))
-    for mscene, channels in passes:
+    total = len(passes) * int(spp)
+    for k, (mscene, channels) in enumerate(passes):
+        advance = None
+        if progress is not None:
+            advance = lambda done, _, k=k: progress(k * int(spp) + done, total)  # noqa: E731
         # the same seed in every pass: paths that never enter a medium are identical across
         # the passes, so the diffuse parts of an image have no chroma noise
-        m, e = trace_radiance(mi, dr, mscene, origins, directions, int(spp), int(seed), int(batch))
+        m, e = trace_radiance(
+            mi, dr, mscene, origins, directions, int(spp), int(seed), int(batch), progress=advance
+        )
         mean[:, channels] = m[:, channels]
         stderr[:, channels] = e[:, channels]
     return mean, stderr
