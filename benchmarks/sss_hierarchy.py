@@ -25,12 +25,11 @@ import argparse
 import json
 import os
 import platform
-import statistics
-import time
 from pathlib import Path
 
 import numpy as np
 import scipy
+from sss import median_time, sphere_samples  # benchmarks/sss.py, beside this script
 
 from sushi_prt.base import materials
 from sushi_prt.sss import dipole, hierarchy
@@ -39,25 +38,6 @@ SH_COEFFS = 9
 EXACT_MAX = 20_000
 CUTOFF_REPEAT_MAX = 50_000  # above this the cut-off sum runs once
 RESULTS = Path(__file__).parent / "results" / "sss_hierarchy.json"
-
-
-def sphere_samples(n: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Fibonacci points (n, 3) on a sphere and equal areas (n,) = 4πR²/n."""
-    i = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * i / n
-    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
-    s = np.sqrt(1.0 - z * z)
-    points = radius * np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=1)
-    return points, np.full(n, 4.0 * np.pi * radius**2 / n)
-
-
-def median_time(fn, repeats: int) -> tuple[float, np.ndarray]:
-    times, out = [], None
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), out
 
 
 def relative_rms(got: np.ndarray, want: np.ndarray) -> float:

@@ -23,6 +23,16 @@ def mi():
     return mitsuba()
 
 
+def sphere_samples(n: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Fibonacci points (n, 3) on a sphere and equal areas (n,) = 4πR²/n."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
+    s = np.sqrt(1.0 - z * z)
+    points = radius * np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=1)
+    return points, np.full(n, 4.0 * np.pi * radius**2 / n)
+
+
 def grid_plane(size: float = 2.0, n: int = 8, y: float = 0.0):
     """A subdivided square in the plane y = const, front face +y: (vertices, faces)."""
     xs = np.linspace(-size / 2, size / 2, n + 1)

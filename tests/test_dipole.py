@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import sphere_samples
 from tolerances import DIPOLE as TOL
 
 from sushi_prt.base import materials
@@ -29,16 +30,6 @@ PUBLISHED_RD = {
     "wholemilk": (0.91, 0.88, 0.76),
 }
 KNOWN_OFF = {("chicken1", 2)}  # REFERENCE.md: the table does not reproduce Chicken1 blue
-
-
-def sphere_samples(n: int, radius: float):
-    """Fibonacci points on a sphere: positions (n, 3) and equal areas (n,) = 4πR²/n."""
-    i = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * i / n
-    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
-    s = np.sqrt(1.0 - z * z)
-    points = radius * np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=1)
-    return points, np.full(n, 4.0 * np.pi * radius**2 / n)
 
 
 def relative_error(a: np.ndarray, b: np.ndarray) -> float:

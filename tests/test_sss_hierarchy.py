@@ -8,22 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import sphere_samples
 from tolerances import SSS_HIERARCHY as TOL
 
 from sushi_prt.base import materials
 from sushi_prt.sss import dipole, hierarchy
 
 SH_COEFFS = 9  # SHOrder(3)
-
-
-def sphere_samples(n: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Fibonacci points (n, 3) on a sphere (mm) and equal areas (n,) = 4πR²/n."""
-    i = np.arange(n) + 0.5
-    z = 1.0 - 2.0 * i / n
-    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
-    s = np.sqrt(1.0 - z * z)
-    points = radius * np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=1)
-    return points, np.full(n, 4.0 * np.pi * radius**2 / n)
 
 
 def all_pairs(points, areas, irradiance, material, receivers=None) -> np.ndarray:
