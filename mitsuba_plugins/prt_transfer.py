@@ -275,7 +275,7 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
 
     @dr.syntax
     def _launch_gather(self, scene, position, normal, point_id, lift, n_rays, key, eta, surface):
-        width = surface.width
+        width, packet, row_packets = surface.width, surface.packet, surface.row_packets
         fresnel = self.eta > 0
         lanes = _Lanes(position, normal, point_id, lift, n_rays, key)
         n_iter = (n_rays + (LANES_PER_POINT - 1)) // LANES_PER_POINT
@@ -290,28 +290,28 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
             pi = scene.ray_intersect_preliminary(ray, active=active)
             active_hit = active & pi.is_valid()
             # ---- the hit triangle's global vertices and its winding ----------------------
-            shape = dr.gather(mi.UInt32, surface.shape_table, pi.shape_index, active_hit)
-            face = dr.gather(mi.UInt32, surface.face_offset, shape, active_hit) + pi.prim_index
-            v0 = dr.gather(mi.UInt32, surface.faces, face * 3, active_hit)
-            v1 = dr.gather(mi.UInt32, surface.faces, face * 3 + 1, active_hit)
-            v2 = dr.gather(mi.UInt32, surface.faces, face * 3 + 2, active_hit)
-            p0 = dr.gather(mi.Point3f, surface.positions, v0, active_hit)
-            p1 = dr.gather(mi.Point3f, surface.positions, v1, active_hit)
-            p2 = dr.gather(mi.Point3f, surface.positions, v2, active_hit)
-            active_hit &= dr.dot(dr.cross(p1 - p0, p2 - p0), ray.d) < 0.0  # front faces only
+            face = dr.gather(mi.UInt32, surface.face_offset, pi.shape_index, active_hit)
+            face += pi.prim_index
+            v = _gather_packet(mi.ArrayXu, surface.faces, face, active_hit, 4)
+            cross = _gather_packet(mi.ArrayXf, surface.face_cross, face, active_hit, 4)
+            active_hit &= dr.dot(mi.Vector3f(cross[0], cross[1], cross[2]), ray.d) < 0.0
             # ---- previous pass interpolated with the hit's barycentrics -------------------
             b1, b2 = pi.prim_uv.x, pi.prim_uv.y
             b0 = 1.0 - b1 - b2
             if dr.hint(fresnel, mode="scalar"):  # the gatherer is behind a smooth boundary
                 entry = 1.0 - mi.fresnel(dr.dot(ray.d, lanes.frame.n), eta)[0]
                 b0, b1, b2 = b0 * entry, b1 * entry, b2 * entry
-            base0, base1, base2 = v0 * width, v1 * width, v2 * width
-            for j in range(width):
-                t0 = dr.gather(mi.Float, surface.previous, base0 + j, active_hit)
-                t1 = dr.gather(mi.Float, surface.previous, base1 + j, active_hit)
-                t2 = dr.gather(mi.Float, surface.previous, base2 + j, active_hit)
-                value = dr.select(active_hit, dr.fma(b0, t0, dr.fma(b1, t1, b2 * t2)), 0.0)
-                acc[j], comp[j] = _kahan_add(acc[j], comp[j], value)
+            rows = (v[0] * row_packets, v[1] * row_packets, v[2] * row_packets)
+            for q in range(row_packets):  # a packet of contiguous columns per vertex at once
+                t0, t1, t2 = (
+                    _gather_packet(mi.ArrayXf, surface.previous, r + q, active_hit, packet)
+                    for r in rows
+                )
+                for c in range(min(packet, width - q * packet)):
+                    j = q * packet + c
+                    value = dr.fma(b0, t0[c], dr.fma(b1, t1[c], b2 * t2[c]))
+                    value = dr.select(active_hit, value, 0.0)
+                    acc[j], comp[j] = _kahan_add(acc[j], comp[j], value)
             i += 1
 
         dr.eval(acc)
@@ -349,20 +349,34 @@ class BounceSurface:
     """Everything a bounce gathers from, on the device: every shape of the simulation as one
     vertex/face buffer, and the previous pass's transfer per vertex.
 
-    ``positions (V, 3)`` world, ``faces (F, 3)`` global vertex indices, ``face_offset (S,)``
-    first face of each shape, ``previous (V, width)`` float32 (width = channels × n²);
-    ``shape_ids`` the Mitsuba ids of the shapes in that order (to map ``shape_index``).
+    Arguments: ``positions (V, 3)`` world, ``faces (F, 3)`` global vertex indices,
+    ``face_offset (S,)`` first face of each shape, ``previous (V, width)`` float32 (width =
+    channels × n²); ``shape_ids`` the Mitsuba ids of the shapes in that order (to map
+    ``shape_index``).
+
+    Device layout, for packet gathers (one contiguous load per lane instead of one gather per
+    scalar): ``faces (F, 4)`` uint32 (the 4th is padding), ``face_cross (F, 4)`` float32 the
+    unnormalised normal (p1 − p0) × (p2 − p0) of each face (padded), ``face_offset`` indexed by
+    Mitsuba's ``shape_index``, and ``previous (V, row_packets · packet)`` float32, each row
+    zero-padded to whole packets of ``packet`` (a power of two, at most 8: an AVX2 register)
+    columns.
     """
 
     def __init__(self, scene, shape_ids, positions, faces, face_offset, previous):
         order = {sid: k for k, sid in enumerate(shape_ids)}
-        table = [order[s.id()] for s in scene.shapes()]
+        table = np.asarray([order[s.id()] for s in scene.shapes()], dtype=np.int64)
         self.width = int(previous.shape[1])
-        self.shape_table = _device_array(mi.UInt32, np.asarray(table, dtype=np.uint32))
-        self.face_offset = _device_array(mi.UInt32, np.asarray(face_offset, dtype=np.uint32))
-        self.faces = _device_array(mi.UInt32, np.ascontiguousarray(faces, np.uint32).ravel())
-        self.positions = _device_vector(mi.Point3f, positions)
-        self.previous = _device_array(mi.Float, np.ascontiguousarray(previous, np.float32).ravel())
+        self.packet = min(8, 1 << max(0, self.width - 1).bit_length())
+        self.row_packets = -(-self.width // self.packet)
+        self.face_offset = _device_array(mi.UInt32, np.asarray(face_offset, np.uint32)[table])
+        faces = np.ascontiguousarray(faces, np.uint32)
+        padded = np.zeros((len(faces), 4), np.uint32)
+        padded[:, :3] = faces
+        self.faces = _device_array(mi.UInt32, padded.ravel())
+        self.face_cross = _face_cross(_device_vector(mi.Point3f, positions), faces)
+        rows = np.zeros((len(previous), self.row_packets * self.packet), np.float32)
+        rows[:, : self.width] = previous
+        self.previous = _device_array(mi.Float, rows.ravel())
 
 
 class _Lanes:
@@ -414,6 +428,28 @@ def _kahan_add(total, compensation, value):
     y = value - compensation
     t = total + y
     return t, (t - total) - y
+
+
+def _gather_packet(cls, source, index, active, packet: int):
+    """Row ``index`` of ``source`` viewed as rows of ``packet`` values: a list of ``packet``
+    per-lane arrays (one packet gather, ``packet`` a power of two)."""
+    if packet == 1:
+        return [dr.gather(dr.value_t(cls), source, index, active)]
+    return dr.gather(cls, source, index, active, shape=(packet, dr.width(index)))
+
+
+def _face_cross(positions, faces: np.ndarray):
+    """``(F, 4)`` float32 flattened on the device: (p1 − p0) × (p2 − p0) of each face and a
+    zero, computed with the same Dr.Jit arithmetic a gather kernel would use in its loop."""
+    index = [_device_array(mi.UInt32, faces[:, k]) for k in range(3)]
+    p0, p1, p2 = (dr.gather(mi.Point3f, positions, k) for k in index)
+    cross = dr.cross(p1 - p0, p2 - p0)
+    out = dr.zeros(mi.Float, 4 * len(faces))
+    slot = dr.arange(mi.UInt32, len(faces)) * 4
+    for k in range(3):
+        dr.scatter(out, cross[k], slot + k)
+    dr.eval(out)
+    return out
 
 
 def _sh_basis(d, order: int) -> list:
