@@ -3,19 +3,28 @@
 Run::
 
     .venv/bin/python benchmarks/bake_throughput.py [--rays 1024] [--repeats 5] [--orders 3 6 10]
+        [--scenes statue light] [--light-rays 4096]
 
-Scene: the default scene's statue (a torus knot, 5 760 vertices, 11 520 triangles) over a refined
-floor (~100 k triangles in all); the points are the statue's vertices, all of which need rays.
-For each SH order (3, 6, 10) and Spectral(0/1) it measures, alternating in one run and reporting
-medians:
+Scenes:
+
+- ``statue`` (heavy): the default scene's statue (a torus knot, 5 760 vertices, 11 520
+  triangles) over a refined floor (~100 k triangles in all); the points are the statue's
+  vertices, all of which need rays; each SH order of ``--orders`` with Spectral(0/1).
+- ``light``: a 96 × 96-vertex floor (9 216 points) under an 81 920-triangle ball, SHOrder(6)
+  mono, ``--light-rays`` rays per point: tracing is cheap (most rays escape), so the SH
+  accumulation and the planning show.
+
+For each it measures, alternating in one run and reporting medians:
 
 - ``raw``: Mrays/s of ``scene.ray_test`` alone on the very rays the bake traces (materialised
   beforehand, 16 rays of one point per packet, as in the kernel);
 - ``kernel``: Mrays/s of ``occluded_projection`` (ray generation, tracing, SH accumulation and
   reduction), and its ratio to ``raw`` (target >= 0.8);
-- ``bake``: Mrays/s of the whole ``sushi_prt.bake`` call (planning, kernel, albedo, checks).
+- ``bake``: Mrays/s of the whole ``sushi_prt.bake`` call (planning, kernel, albedo, checks), and
+  its ratio to ``raw`` (target >= 0.9, issue 12 §4).
 
-Machines are shared and noisy: compare the ratios, not the absolute rates. Writes
+Machines are shared and noisy: compare the ratios, not the absolute rates (the JSON has the
+process CPU seconds too, less sensitive to other processes). Writes
 ``benchmarks/results/bake_throughput.json`` and prints a table.
 """
 
@@ -23,11 +32,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from pathlib import Path
 
 import trimesh
+from bounces import grid  # benchmarks/bounces.py, beside this script
 
 import sushi_prt
 from sushi_prt.baking.plan import plan_simulation
@@ -40,14 +51,27 @@ RESULTS = ROOT / "benchmarks" / "results"
 STATUE = ROOT / "scenes" / "default" / "meshes" / "statue.ply"
 
 
-def build_scene(order: int, rays: int, spectral: bool) -> sushi_prt.Scene:
-    """The default scene's statue (all of whose vertices need rays) over a refined floor."""
+def build_scene(order: int, rays: int, spectral: bool, kind: str = "statue") -> sushi_prt.Scene:
+    """The default scene's statue (all of whose vertices need rays) over a refined floor, or
+    the light scene (a floor under a ball)."""
+    if kind == "light":
+        return light_scene(order, rays, spectral)
     scene = sushi_prt.Scene("throughput")
     header = f"PrtReceiver0 SHOrder({order}) Rays({rays}) Spectral({int(spectral)})"
     scene.add_object("statue", mesh=STATUE, shader=header)
     floor = trimesh.creation.box((8, 0.1, 8))
     vertices, faces = trimesh.remesh.subdivide_to_size(floor.vertices, floor.faces, 0.06)
     scene.add_object("floor", mesh=(vertices + [0, 1.0, 0], faces), shader="PrtBlocker0")
+    return scene
+
+
+def light_scene(order: int, rays: int, spectral: bool) -> sushi_prt.Scene:
+    """A 96 × 96-vertex receiver floor under an icosphere(6) blocker (81 920 triangles)."""
+    scene = sushi_prt.Scene("throughput-light")
+    header = f"PrtReceiver0 SHOrder({order}) Rays({rays}) Spectral({int(spectral)})"
+    scene.add_object("floor", mesh=grid(4.0, 95, 0.0, up=True), shader=header)
+    ball = trimesh.creation.icosphere(subdivisions=6, radius=0.6)
+    scene.add_object("ball", mesh=(ball.vertices + [0, 1.0, 0], ball.faces), shader="PrtBlocker0")
     return scene
 
 
@@ -60,11 +84,11 @@ def median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def measure(order: int, rays: int, spectral: bool, repeats: int) -> dict:
+def measure(order: int, rays: int, spectral: bool, repeats: int, kind: str = "statue") -> dict:
     mi = mitsuba()
     import drjit as dr
 
-    scene = build_scene(order, rays, spectral)
+    scene = build_scene(order, rays, spectral, kind)
     plan = plan_simulation(scene, 0)
     (receiver,) = plan.receivers
     unit = receiver.sets["vertex"].units[0]
@@ -90,20 +114,25 @@ def measure(order: int, rays: int, spectral: bool, repeats: int) -> dict:
     kernel()  # compile once (cached afterwards)
     whole_bake()
     raw()
-    samples = {"raw": [], "kernel": [], "bake": []}
+    tasks = {"raw": raw, "kernel": kernel, "bake": whole_bake}
+    samples = {k: [] for k in tasks}
+    cpu = {k: [] for k in tasks}
     for _ in range(repeats):  # alternate, so that machine noise hits all three alike
-        samples["raw"].append(median_time(raw, 1))
-        samples["kernel"].append(median_time(kernel, 1))
-        samples["bake"].append(median_time(whole_bake, 1))
+        for name, fn in tasks.items():
+            start_cpu = time.process_time()
+            samples[name].append(median_time(fn, 1))
+            cpu[name].append(time.process_time() - start_cpu)
     seconds = {k: statistics.median(v) for k, v in samples.items()}
     rate = {k: total_rays / s / 1e6 for k, s in seconds.items()}
     return {
+        "scene": kind,
         "sh_order": order,
         "spectral": spectral,
         "points": len(unit.positions),
         "rays_per_point": rays,
         "triangles": triangles,
         "median_seconds": seconds,
+        "median_cpu_seconds": {k: statistics.median(v) for k, v in cpu.items()},
         "mrays_per_s": rate,
         "kernel_over_raw": rate["kernel"] / rate["raw"],
         "bake_over_raw": rate["bake"] / rate["raw"],
@@ -115,27 +144,38 @@ def main() -> None:
     parser.add_argument("--rays", type=int, default=1024)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--orders", type=int, nargs="+", default=[3, 6, 10])
+    scenes = ["statue", "light"]
+    parser.add_argument("--scenes", nargs="+", choices=scenes, default=scenes)
+    parser.add_argument("--light-rays", type=int, default=4096)
     args = parser.parse_args()
-    rows = [
-        measure(order, args.rays, spectral, args.repeats)
-        for order in args.orders
-        for spectral in (False, True)
-    ]
+    rows = []
+    if "statue" in args.scenes:
+        rows += [
+            measure(order, args.rays, spectral, args.repeats)
+            for order in args.orders
+            for spectral in (False, True)
+        ]
+    if "light" in args.scenes:
+        rows.append(measure(6, args.light_rays, False, args.repeats, "light"))
     RESULTS.mkdir(exist_ok=True)
     out = RESULTS / "bake_throughput.json"
-    out.write_text(json.dumps({"benchmark": "bake_throughput", "rows": rows}, indent=2))
+    load = os.getloadavg()
+    out.write_text(
+        json.dumps({"benchmark": "bake_throughput", "load_average": load, "rows": rows}, indent=2)
+    )
     print(
-        f"{'order':>5} {'spectral':>8} {'points':>7} {'rays':>5} {'raw Mr/s':>9} "
-        f"{'kernel Mr/s':>11} {'bake Mr/s':>9} {'kernel/raw':>10} {'bake/raw':>8}"
+        f"{'scene':>6} {'order':>5} {'spectral':>8} {'points':>7} {'rays':>5} {'tris':>7} "
+        f"{'raw Mr/s':>9} {'kernel Mr/s':>11} {'bake Mr/s':>9} {'kernel/raw':>10} {'bake/raw':>8}"
     )
     for r in rows:
         m = r["mrays_per_s"]
         print(
-            f"{r['sh_order']:>5} {int(r['spectral']):>8} {r['points']:>7} {r['rays_per_point']:>5} "
+            f"{r['scene']:>6} {r['sh_order']:>5} {int(r['spectral']):>8} {r['points']:>7} "
+            f"{r['rays_per_point']:>5} {r['triangles']:>7} "
             f"{m['raw']:>9.2f} {m['kernel']:>11.2f} {m['bake']:>9.2f} "
             f"{r['kernel_over_raw']:>10.2f} {r['bake_over_raw']:>8.2f}"
         )
-    print(f"({rows[0]['triangles']} triangles; medians of {args.repeats}; JSON: {out})")
+    print(f"(medians of {args.repeats}; load average {load[0]:.2f}; JSON: {out})")
 
 
 if __name__ == "__main__":

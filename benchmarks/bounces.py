@@ -39,7 +39,7 @@ import trimesh
 
 import sushi_prt
 from sushi_prt.baking.plan import plan_simulation
-from sushi_prt.baking.runner import _bounce_surface, make_integrator
+from sushi_prt.baking.runner import bounce_surface, make_integrator
 from sushi_prt.base.backend import mitsuba
 from sushi_prt.base.mitsuba_scene import mitsuba_scene
 
@@ -54,7 +54,8 @@ def grid(size: float, n: int, y: float, up: bool) -> tuple[np.ndarray, np.ndarra
     x, z = np.meshgrid(xs, xs, indexing="ij")
     vertices = np.stack([x.ravel(), np.full(x.size, y), z.ravel()], axis=1)
     idx = np.arange(len(vertices)).reshape(n + 1, n + 1)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
     faces = np.concatenate([np.stack([a, d, c], 1), np.stack([a, c, b], 1)])
     return vertices, faces if up else faces[:, ::-1]
 
@@ -86,7 +87,7 @@ def measure(order: int, rays: int, spectral: bool, repeats: int) -> dict:
     previous = np.random.default_rng(1).uniform(0, 0.3, (vertices, channels * order**2))
     previous = previous.astype(np.float32)
     bounce_units = [u.with_pass(2, previous) for u in units]
-    surface = _bounce_surface(mscene, bounce_units[0])
+    surface = bounce_surface(mscene, bounce_units[0])
     total_rays = sum(len(u.positions) for u in units) * rays
 
     def packets(unit, stream):

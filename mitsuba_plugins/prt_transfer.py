@@ -27,6 +27,9 @@ LANES_PER_POINT = 16  # one Embree packet per point
 # which covers the rounding of ray-triangle tests at any scale.
 ORIGIN_OFFSET = 2.0**-15
 _GOLDEN_U32 = 2654435769  # 2^32 / golden ratio
+# Loop iterations (16 rays each) a lane sums in plain float32 before a Kahan step adds the block
+# to its total: error <= (SUM_BLOCK + 2) u Σ|x| (u = 2^-24), 1.1e-6 of Σ|x| (_kahan_add).
+SUM_BLOCK = 16
 
 
 class PrtTransferIntegrator(mi.SamplingIntegrator):
@@ -221,19 +224,24 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         comp = [mi.Float(0.0) for _ in range(n2)]  # its running compensation
 
         while dr.hint(i < n_iter, label="prt_transfer"):
-            ray, active = lanes.ray(i)
-            occluded = scene.ray_test(ray, active)
-            if dr.hint(uniform, mode="scalar"):  # baseline: visible rays, weight 2 cos θ
-                cos_theta = dr.dot(ray.d, lanes.frame.n)
-                weight = dr.select(active & ~occluded, 2.0 * cos_theta, 0.0)
-            else:
-                weight = dr.select(occluded, 1.0, 0.0)
-            if dr.hint(fresnel, mode="scalar"):  # light enters through a smooth boundary
-                weight *= 1.0 - mi.fresnel(dr.dot(ray.d, lanes.frame.n), eta)[0]
-            basis = _sh_basis(ray.d, self.sh_order)
+            block_end = dr.minimum(i + SUM_BLOCK, n_iter)
+            part = [mi.Float(0.0) for _ in range(n2)]  # this block's plain float32 sum
+            while dr.hint(i < block_end, label="prt_transfer_block"):
+                ray, active = lanes.ray(i)
+                occluded = scene.ray_test(ray, active)
+                if dr.hint(uniform, mode="scalar"):  # baseline: visible rays, weight 2 cos θ
+                    cos_theta = dr.dot(ray.d, lanes.frame.n)
+                    weight = dr.select(active & ~occluded, 2.0 * cos_theta, 0.0)
+                else:
+                    weight = dr.select(occluded, 1.0, 0.0)
+                if dr.hint(fresnel, mode="scalar"):  # light enters through a smooth boundary
+                    weight *= 1.0 - mi.fresnel(dr.dot(ray.d, lanes.frame.n), eta)[0]
+                basis = _sh_basis(ray.d, self.sh_order)
+                for j in range(n2):
+                    part[j] = dr.fma(basis[j], weight, part[j])
+                i += 1
             for j in range(n2):
-                acc[j], comp[j] = _kahan_add(acc[j], comp[j], basis[j] * weight)
-            i += 1
+                acc[j], comp[j] = _kahan_add(acc[j], comp[j], part[j])
 
         dr.eval(acc)  # evaluate every output of the loop at once (reading one re-runs the loop)
         sums = [dr.block_sum(a, LANES_PER_POINT) for a in acc]
@@ -286,33 +294,38 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         comp = [mi.Float(0.0) for _ in range(width)]  # its running compensation
 
         while dr.hint(i < n_iter, label="prt_bounce"):
-            ray, active = lanes.ray(i)
-            pi = scene.ray_intersect_preliminary(ray, active=active)
-            active_hit = active & pi.is_valid()
-            # ---- the hit triangle's global vertices and its winding ----------------------
-            face = dr.gather(mi.UInt32, surface.face_offset, pi.shape_index, active_hit)
-            face += pi.prim_index
-            v = _gather_packet(mi.ArrayXu, surface.faces, face, active_hit, 4)
-            cross = _gather_packet(mi.ArrayXf, surface.face_cross, face, active_hit, 4)
-            active_hit &= dr.dot(mi.Vector3f(cross[0], cross[1], cross[2]), ray.d) < 0.0
-            # ---- previous pass interpolated with the hit's barycentrics -------------------
-            b1, b2 = pi.prim_uv.x, pi.prim_uv.y
-            b0 = 1.0 - b1 - b2
-            if dr.hint(fresnel, mode="scalar"):  # the gatherer is behind a smooth boundary
-                entry = 1.0 - mi.fresnel(dr.dot(ray.d, lanes.frame.n), eta)[0]
-                b0, b1, b2 = b0 * entry, b1 * entry, b2 * entry
-            rows = (v[0] * row_packets, v[1] * row_packets, v[2] * row_packets)
-            for q in range(row_packets):  # a packet of contiguous columns per vertex at once
-                t0, t1, t2 = (
-                    _gather_packet(mi.ArrayXf, surface.previous, r + q, active_hit, packet)
-                    for r in rows
-                )
-                for c in range(min(packet, width - q * packet)):
-                    j = q * packet + c
-                    value = dr.fma(b0, t0[c], dr.fma(b1, t1[c], b2 * t2[c]))
-                    value = dr.select(active_hit, value, 0.0)
-                    acc[j], comp[j] = _kahan_add(acc[j], comp[j], value)
-            i += 1
+            block_end = dr.minimum(i + SUM_BLOCK, n_iter)
+            part = [mi.Float(0.0) for _ in range(width)]  # this block's plain float32 sum
+            while dr.hint(i < block_end, label="prt_bounce_block"):
+                ray, active = lanes.ray(i)
+                pi = scene.ray_intersect_preliminary(ray, active=active)
+                active_hit = active & pi.is_valid()
+                # ---- the hit triangle's global vertices and its winding ----------------------
+                face = dr.gather(mi.UInt32, surface.face_offset, pi.shape_index, active_hit)
+                face += pi.prim_index
+                v = _gather_packet(mi.ArrayXu, surface.faces, face, active_hit, 4)
+                cross = _gather_packet(mi.ArrayXf, surface.face_cross, face, active_hit, 4)
+                active_hit &= dr.dot(mi.Vector3f(cross[0], cross[1], cross[2]), ray.d) < 0.0
+                # ---- previous pass interpolated with the hit's barycentrics -------------------
+                b1, b2 = pi.prim_uv.x, pi.prim_uv.y
+                b0 = 1.0 - b1 - b2
+                if dr.hint(fresnel, mode="scalar"):  # the gatherer is behind a smooth boundary
+                    entry = 1.0 - mi.fresnel(dr.dot(ray.d, lanes.frame.n), eta)[0]
+                    b0, b1, b2 = b0 * entry, b1 * entry, b2 * entry
+                rows = (v[0] * row_packets, v[1] * row_packets, v[2] * row_packets)
+                for q in range(row_packets):  # a packet of contiguous columns per vertex at once
+                    t0, t1, t2 = (
+                        _gather_packet(mi.ArrayXf, surface.previous, r + q, active_hit, packet)
+                        for r in rows
+                    )
+                    for c in range(min(packet, width - q * packet)):
+                        j = q * packet + c
+                        value = dr.fma(b0, t0[c], dr.fma(b1, t1[c], b2 * t2[c]))
+                        value = dr.select(active_hit, value, 0.0)
+                        part[j] += value
+                i += 1
+            for j in range(width):
+                acc[j], comp[j] = _kahan_add(acc[j], comp[j], part[j])
 
         dr.eval(acc)
         sums = [dr.block_sum(a, LANES_PER_POINT) for a in acc]

@@ -7,7 +7,7 @@ integrator (:mod:`mitsuba_plugins.prt_transfer`) and traces it on the variant ch
 (:func:`sushi_prt.base.mitsuba_scene.mitsuba_scene` caches it) and, for bounces, one set of
 device buffers of the previous pass (cached here, matched by identity).
 
-Public names: :func:`make_integrator`, :func:`run_unit`.
+Public names: :func:`bounce_surface`, :func:`make_integrator`, :func:`run_unit`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from ..base.backend import mitsuba
 from ..base.mitsuba_scene import mitsuba_scene
 from .units import SimulationUnit, UnitResult
 
-__all__ = ["make_integrator", "run_unit"]
+__all__ = ["bounce_surface", "make_integrator", "run_unit"]
 
 
 def make_integrator(
@@ -48,15 +48,16 @@ def run_unit(unit: SimulationUnit) -> UnitResult:
     if unit.bounce == 1:
         values = integrator.occluded_projection(*args)
     else:
-        values = integrator.gather_bounce(*args, _bounce_surface(scene, unit))
+        values = integrator.gather_bounce(*args, bounce_surface(scene, unit))
     return UnitResult(values, integrator.rays_traced)
 
 
 _SURFACE_CACHE: list = []  # [(scene, previous, surface)]: the last pass's device buffers
 
 
-def _bounce_surface(scene, unit: SimulationUnit):
-    """The device buffers a bounce gathers from, shared by the chunks of one pass. The cache
+def bounce_surface(scene, unit: SimulationUnit):
+    """The device buffers (:class:`~mitsuba_plugins.prt_transfer.BounceSurface`) a bounce unit
+    gathers from in Mitsuba ``scene``, shared by the chunks of one pass. The cache
     holds the scene and the previous-pass array themselves and matches them by identity (an
     ``id()`` key could be reused by a later pass's array once the earlier one is freed)."""
     from mitsuba_plugins.prt_transfer import BounceSurface

@@ -52,6 +52,9 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 _CONVEXITY_WORK_LIMIT = 2e8
+# Margin (a fraction of the mesh extent) by which the flat-patch bound must beat the convexity
+# tolerance: far above float64 rounding of the heights (~1e-15), far below the tolerance (1e-6).
+_BOUND_SLOP = 1e-9
 # A triangle with |2 area| <= this fraction of its longest edge squared is degenerate (the
 # criterion sushi_prt.surface.texel uses in texture space): a sliver of aspect ratio 1e-12.
 _DEGENERATE_RATIO = 1e-12
@@ -276,10 +279,13 @@ def is_self_occlusion_free(vertices: np.ndarray, faces: np.ndarray) -> bool:
     fn, origin = fn[keep] / length[keep, None], vertices[faces[keep, 0]]
     extent = float(np.ptp(vertices, axis=0).max()) or 1.0
     tolerance = 1e-6 * extent
+    offsets = np.einsum("ij,ij->i", fn, origin)
+    bound = _flat_height_bound(vertices, fn, offsets, tolerance)
+    if bound is not None and bound.max() <= tolerance - _BOUND_SLOP * extent:
+        return True  # a flat patch: its few 2-D hull vertices bound every height
     candidates = _hull_vertices(vertices)
     if len(fn) * len(candidates) > _CONVEXITY_WORK_LIMIT:
         return False
-    offsets = np.einsum("ij,ij->i", fn, origin)
     probe = np.linspace(0, len(fn) - 1, min(len(fn), 64)).astype(np.int64)  # most fail fast
     if (candidates @ fn[probe].T - offsets[probe]).max() > tolerance:
         return False
@@ -289,6 +295,33 @@ def is_self_occlusion_free(vertices: np.ndarray, faces: np.ndarray) -> bool:
         if heights.max() > tolerance:
             return False
     return True
+
+
+def _flat_height_bound(vertices, unit_normals, offsets, tolerance) -> np.ndarray | None:
+    """Upper bounds ``(F,)`` of max_x (n_f·x − offset_f) over all ``vertices`` when they are
+    flat (within ``tolerance`` of their best-fit plane), else None.
+
+    With c the centroid, m the plane's unit normal and δ = max |m·(x − c)|, each x is
+    x' + s m with x' in the plane and |s| <= δ, so n·x <= n·x' + δ |n·m|; n·x' is linear on the
+    plane, so its maximum is at a vertex of the 2-D convex hull of the x' (a handful of points
+    instead of all V). The caller accepts a bound only with a margin above float64 rounding.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    centred = vertices - vertices.mean(axis=0)
+    frame = np.linalg.svd(centred, full_matrices=False)[2]  # rows: in-plane e1, e2, normal m
+    height = centred @ frame[2]
+    thickness = float(np.abs(height).max())
+    if thickness > tolerance:
+        return None
+    in_plane = centred @ frame[:2].T  # (V, 2)
+    try:
+        corners = ConvexHull(in_plane).vertices
+    except QhullError:  # collinear or fewer than 3 distinct points: no 2-D hull
+        return None
+    projected = vertices[corners] - np.outer(height[corners], frame[2])  # (H, 3) on the plane
+    tilt = np.abs(unit_normals @ frame[2]) * thickness
+    return (projected @ unit_normals.T).max(axis=0) + tilt - offsets
 
 
 def _hull_vertices(vertices: np.ndarray) -> np.ndarray:
