@@ -39,9 +39,14 @@ import trimesh
 
 import sushi_prt
 from sushi_prt.baking.plan import plan_simulation
-from sushi_prt.baking.runner import bounce_surface, make_integrator
+from sushi_prt.baking.runner import make_integrator
 from sushi_prt.base.backend import mitsuba
 from sushi_prt.base.mitsuba_scene import mitsuba_scene
+
+try:
+    from sushi_prt.baking.runner import bounce_surface
+except ImportError:  # --baseline: a checkout from before it was public
+    from sushi_prt.baking.runner import _bounce_surface as bounce_surface
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"

@@ -312,6 +312,8 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
                 if dr.hint(fresnel, mode="scalar"):  # the gatherer is behind a smooth boundary
                     entry = 1.0 - mi.fresnel(dr.dot(ray.d, lanes.frame.n), eta)[0]
                     b0, b1, b2 = b0 * entry, b1 * entry, b2 * entry
+                # zero weights off the front faces (masked gathers read 0 there): values are 0
+                b0, b1, b2 = (dr.select(active_hit, b, 0.0) for b in (b0, b1, b2))
                 rows = (v[0] * row_packets, v[1] * row_packets, v[2] * row_packets)
                 for q in range(row_packets):  # a packet of contiguous columns per vertex at once
                     t0, t1, t2 = (
@@ -320,9 +322,7 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
                     )
                     for c in range(min(packet, width - q * packet)):
                         j = q * packet + c
-                        value = dr.fma(b0, t0[c], dr.fma(b1, t1[c], b2 * t2[c]))
-                        value = dr.select(active_hit, value, 0.0)
-                        part[j] += value
+                        part[j] += dr.fma(b0, t0[c], dr.fma(b1, t1[c], b2 * t2[c]))
                 i += 1
             for j in range(width):
                 acc[j], comp[j] = _kahan_add(acc[j], comp[j], part[j])

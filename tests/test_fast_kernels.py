@@ -1,0 +1,186 @@
+"""The fast paths of issue 12 §4 against independent references.
+
+- The bounce kernel (packet gathers of the previous pass, of face vertex ids and of face normals;
+  blocked float32 + Kahan sums) against a float64 numpy gather of the very same hits, taken from
+  Mitsuba's own ``ray_intersect_preliminary`` on ``packet_rays``.
+- The flat-patch bound of :func:`sushi_prt.base.mesh.is_self_occlusion_free` against the
+  brute-force test over every vertex and every face.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import grid_plane, icosphere
+from tolerances import U32
+
+import sushi_prt
+from sushi_prt.baking.plan import plan_simulation
+from sushi_prt.baking.runner import bounce_surface, make_integrator
+from sushi_prt.base.mesh import is_self_occlusion_free
+from sushi_prt.base.mitsuba_scene import mitsuba_scene
+
+# float32: each gathered value b0 t0 + b1 t1 + b2 t2 (two fma and a product: 3u of Σ|b t|), the
+# lane's blocked sum (SUM_BLOCK = 16 plain float32 additions, then a Kahan step: 18u), the
+# 16-lane block sum (15u), the division by N (u): 37u of the mean Σ_c |b_c t_c| over rays.
+GATHER_FLOAT32 = 37 * U32
+# A ray whose front/back classification is within rounding (|cos| between its direction and the
+# face normal below this) may count either way: its |value| joins the bound.
+GRAZING_COS = 1e-5
+
+
+def floor_and_ball(order: int, spectral: bool, rays: int) -> sushi_prt.Scene:
+    scene = sushi_prt.Scene()
+    header = f"PrtReceiver0 SHOrder({order}) Rays({rays}) Spectral({int(spectral)}) Bounces(2)"
+    scene.add_object("floor", mesh=grid_plane(3.0, 10), shader=header)
+    scene.add_object("ball", mesh=icosphere(2, 0.5, (0.3, 0.6, -0.2)), shader=header)
+    return scene
+
+
+def gather_case(order: int, spectral: bool, rays: int, eta: float = 0.0):
+    """(kernel, float64 reference, bound) of one bounce gather at every point, ``(P, width)``."""
+    from sushi_prt.base.backend import mitsuba
+
+    mi = mitsuba()
+    import drjit as dr
+
+    plan = plan_simulation(floor_and_ball(order, spectral, rays), 0)
+    units = [u for m in plan.members for u in m.sets["vertex"].units]
+    mscene = mitsuba_scene(plan.shapes)
+    vertices = np.concatenate([s.vertices for s in plan.shapes])
+    starts = np.cumsum([0] + [len(s.vertices) for s in plan.shapes])
+    faces = [s.faces + v0 for s, v0 in zip(plan.shapes, starts, strict=False)]
+    width = (3 if spectral else 1) * order**2
+    previous = np.random.default_rng(3).uniform(-0.2, 0.5, (len(vertices), width))
+    previous = previous.astype(np.float32)
+    integrator = make_integrator(order, rays, 0, eta=eta)
+    shape_of = [int(s.id().removeprefix("shape")) for s in mscene.shapes()]
+    kernel, reference, bound = [], [], []
+    for unit in units:
+        unit = unit.with_pass(2, previous)
+        args = (unit.positions, unit.normals, unit.point_ids, unit.offsets)
+        surface = bounce_surface(mscene, unit)
+        kernel.append(integrator.gather_bounce(mscene, *args, unit.stream, surface))
+        total = np.zeros((len(unit.positions), width))
+        spread = np.zeros(len(unit.positions))
+        for ray, active in integrator.packet_rays(*args, stream=unit.stream):
+            pi = mscene.ray_intersect_preliminary(ray, active=active)
+            entry = mi.Float(1.0) + 0.0 * ray.d.x
+            if eta > 0:  # Fresnel transmittance into the gatherer, as in the kernel
+                normal = np.repeat(unit.normals, 16, axis=0).astype(np.float32)
+                entry = 1.0 - mi.fresnel(dr.dot(ray.d, mi.Vector3f(*normal.T)), eta)[0]
+            dr.eval(pi.t, pi.prim_uv, pi.prim_index, pi.shape_index, entry)
+            hit = np.asarray(active) & np.isfinite(np.asarray(pi.t))
+            lane = np.flatnonzero(hit)
+            shape = np.asarray(shape_of)[np.asarray(pi.shape_index)[lane]]
+            tri = np.stack(
+                [faces[s][p] for s, p in zip(shape, np.asarray(pi.prim_index)[lane], strict=True)]
+            ).reshape(-1, 3)
+            p0, p1, p2 = (vertices[tri[:, k]] for k in range(3))
+            d = np.asarray(ray.d, dtype=np.float64).T[lane]
+            normal = np.cross(p1 - p0, p2 - p0)
+            cos = np.einsum("ij,ij->i", normal, d) / np.linalg.norm(normal, axis=1)
+            # the weights in float32 as the kernel rounds them, then exact in float64
+            uv = np.asarray(pi.prim_uv, dtype=np.float32).T[lane]
+            b = np.stack([np.float32(1.0) - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
+            b = (b * np.asarray(entry, np.float32)[lane, None]).astype(np.float64)
+            terms = np.abs(b[:, :, None] * previous[tri].astype(np.float64))  # (H, 3, width)
+            value = np.einsum("hc,hcw->hw", b, previous[tri].astype(np.float64))
+            point = lane // 16
+            front = cos < 0
+            np.add.at(total, point[front], value[front])
+            np.add.at(spread, point, GATHER_FLOAT32 * terms.sum(axis=1).max(axis=1))
+            grazing = np.abs(cos) < GRAZING_COS
+            np.add.at(spread, point[grazing], np.abs(value[grazing]).max(axis=1))
+        reference.append(total / rays)
+        bound.append(spread / rays + 1e-30)
+    return np.concatenate(kernel), np.concatenate(reference), np.concatenate(bound)
+
+
+@pytest.mark.parametrize(
+    ("order", "spectral", "rays", "eta"),
+    [(1, False, 256, 0.0), (3, False, 300, 0.0), (2, True, 512, 0.0), (3, True, 64, 1.4)],
+)
+def test_bounce_gather_is_a_float64_gather_of_the_same_hits(order, spectral, rays, eta):
+    """Widths 1 (no packet), 9 (a padded packet), 12 and 27; ray counts that are not a multiple
+    of 16 or of a block; Fresnel-weighted entry."""
+    kernel, reference, bound = gather_case(order, spectral, rays, eta)
+    assert np.abs(reference).max() > 0.05, "the points must gather something"
+    err = np.abs(kernel - reference)
+    worst = np.unravel_index(np.argmax(err - bound[:, None]), err.shape)
+    assert np.all(err <= bound[:, None]), (
+        f"point {worst[0]} column {worst[1]}: kernel {kernel[worst]:.9g} vs float64 "
+        f"{reference[worst]:.9g} (bound {bound[worst[0]]:.3g})"
+    )
+
+
+def test_bounce_gather_is_deterministic_and_independent_of_chunking():
+    plan = plan_simulation(floor_and_ball(3, True, 512), 0)
+    (unit,) = plan.members[0].sets["vertex"].units
+    mscene = mitsuba_scene(plan.shapes)
+    vertices = sum(len(s.vertices) for s in plan.shapes)
+    previous = np.random.default_rng(5).uniform(0, 0.4, (vertices, 27)).astype(np.float32)
+    unit = unit.with_pass(2, previous)
+    surface = bounce_surface(mscene, unit)
+    points = (unit.positions, unit.normals, unit.point_ids, unit.offsets)
+
+    def gather(rows):
+        args = [a[rows] for a in points]
+        return make_integrator(3, 512, 0).gather_bounce(mscene, *args, unit.stream, surface)
+
+    whole = gather(slice(None))
+    cut = 37
+    halves = np.concatenate([gather(slice(None, cut)), gather(slice(cut, None))])
+    np.testing.assert_array_equal(halves, whole)
+    np.testing.assert_array_equal(gather(slice(None)), whole)
+
+
+# ---- the flat-patch bound of the self-occlusion test ----------------------------------------
+
+
+def brute_force_free(vertices, faces) -> bool:
+    """Every vertex on or behind every proper face's plane (float64, all pairs)."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    n = np.cross(b - a, c - a)
+    length = np.linalg.norm(n, axis=1)
+    keep = length > 1e-12 * np.maximum(np.linalg.norm(b - a, axis=1), 1e-300) ** 2
+    n, a = n[keep] / length[keep, None], a[keep]
+    heights = vertices @ n.T - np.einsum("ij,ij->i", n, a)
+    return heights.max() <= 1e-6 * float(np.ptp(vertices, axis=0).max())
+
+
+def flat_meshes():
+    rng = np.random.default_rng(11)
+    v, f = grid_plane(2.0, 30)
+    rotation = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    tilted = v @ rotation.T + [3.0, -1.0, 2.0]
+    jitter = rng.normal(size=v.shape[0]) * 1e-9  # far below the 1e-6 × extent tolerance
+    noisy = tilted + np.outer(jitter, rotation[:, 1])
+    bowl, dome, ripple = v.copy(), v.copy(), v.copy()
+    bowl[:, 1] = 0.05 * v[:, 0] ** 2  # faces up, curving up: sees itself
+    dome[:, 1] = -0.05 * v[:, 0] ** 2  # curving down: free
+    ripple[:, 1] = 1e-4 * np.sin(9 * v[:, 0])  # thicker than the tolerance: the exact path
+    return {
+        "plane": (v, f),
+        "plane facing down": (v, f[:, ::-1]),
+        "tilted": (tilted, f),
+        "tilted with 1e-9 jitter": (noisy, f),
+        "bowl": (bowl, f),
+        "dome": (dome, f),
+        "ripple": (ripple, f),
+    }
+
+
+@pytest.mark.parametrize("name", list(flat_meshes()))
+def test_self_occlusion_test_agrees_with_brute_force(name):
+    vertices, faces = flat_meshes()[name]
+    expected = brute_force_free(vertices, faces)
+    assert is_self_occlusion_free(vertices, faces) == expected, f"{name}: expected {expected}"
+
+
+def test_a_large_flat_patch_is_free_without_the_pairwise_work():
+    """300² quads: 90 k vertices × 180 k faces is past the pairwise work limit (2e8), where the
+    test used to give up (False); the 2-D hull bound proves it free."""
+    vertices, faces = grid_plane(10.0, 300)
+    assert len(vertices) * len(faces) > 2e8
+    assert is_self_occlusion_free(vertices, faces)
