@@ -6,8 +6,9 @@ Run::
 
 Scene: a floor (64² quads), a ball (icosphere, 2 562 vertices) resting on it and a canopy above
 (a downward-facing 48² plane), all receivers with ``Bounces(2)``, so every vertex gathers a
-bounce: 10 914 points × 1 024 rays ≈ 11.2 M rays. For SHOrder(4) mono and SHOrder(6)
-Spectral(1) it measures, alternating in one run and reporting medians:
+bounce: 9 187 traced points × 1 024 rays = 9.4 M rays, 17 920 triangles (the issue's floor +
+ball + canopy had 10.9 M). For SHOrder(4) mono and SHOrder(6) Spectral(1) it measures,
+alternating in one run and reporting medians of wall-clock and of process CPU seconds:
 
 - ``direct``: seconds of ``occluded_projection`` (the direct pass) over every unit;
 - ``bounce``: seconds of ``gather_bounce`` (one bounce pass) from the previous pass's transfer;
@@ -17,10 +18,11 @@ Spectral(1) it measures, alternating in one run and reporting medians:
 - the ratios ``bounce/direct`` (goal <= 2 at SHOrder(6) Spectral(1)) and
   ``bounce/raw_intersect`` (goal <= 1.3).
 
-With ``--baseline DIR`` the same measurement also runs in a subprocess with ``PYTHONPATH=DIR``
-(e.g. the main branch's checkout), interleaved repeat by repeat, so the table compares the
-old kernels with these on the same machine state. Machines are shared and noisy: compare the
-ratios. Writes ``benchmarks/results/bounces.json`` and prints a table.
+With ``--baseline DIR`` the same measurement first runs in a subprocess with
+``PYTHONPATH=DIR`` (e.g. the main branch's checkout), row by row just before this code's, so
+the table compares the old kernels with these on nearly the same machine state. Machines are
+shared and noisy: compare the ratios (the CPU-second ratios suffer least from other
+processes). Writes ``benchmarks/results/bounces.json`` and prints a table.
 """
 
 from __future__ import annotations
@@ -194,17 +196,18 @@ def main() -> None:
     )
     print(
         f"{'order':>5} {'spec':>4} {'code':>8} {'direct s':>8} {'bounce s':>8} {'isect s':>8} "
-        f"{'test s':>7} {'b/direct':>8} {'b/isect':>7}"
+        f"{'test s':>7} {'b/direct':>8} {'b/isect':>7} {'cpu b/direct':>12} {'cpu b/isect':>11}"
     )
     for r in rows:
         for name, x in (("this", r), ("baseline", r["baseline"])):
             if x is None:
                 continue
-            s = x["median_seconds"]
+            s, c = x["median_seconds"], x["median_cpu_seconds"]
             print(
                 f"{r['sh_order']:>5} {int(r['spectral']):>4} {name:>8} {s['direct']:>8.2f} "
                 f"{s['bounce']:>8.2f} {s['raw_intersect']:>8.2f} {s['raw_test']:>7.2f} "
-                f"{x['bounce_over_direct']:>8.2f} {x['bounce_over_raw_intersect']:>7.2f}"
+                f"{x['bounce_over_direct']:>8.2f} {x['bounce_over_raw_intersect']:>7.2f} "
+                f"{c['bounce'] / c['direct']:>12.2f} {c['bounce'] / c['raw_intersect']:>11.2f}"
             )
     print(
         f"({rows[0]['total_rays'] / 1e6:.1f} M rays, {rows[0]['triangles']} triangles; medians "

@@ -77,4 +77,3 @@ def bounce_surface(scene, unit: SimulationUnit):
     )
     _SURFACE_CACHE[:] = [(scene, unit.previous, surface)]
     return surface
-
