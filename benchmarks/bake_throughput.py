@@ -7,9 +7,9 @@ Run::
 
 Scenes:
 
-- ``statue`` (heavy): the default scene's statue (a torus knot, 5 760 vertices, 11 520
-  triangles) over a refined floor (~100 k triangles in all); the points are the statue's
-  vertices, all of which need rays; each SH order of ``--orders`` with Spectral(0/1).
+- ``statue`` (heavy): the default scene's statue over a refined floor (the table prints the
+  point and triangle counts); the points are the statue's vertices, all of which need rays;
+  each SH order of ``--orders`` with Spectral(0/1).
 - ``light``: a 96 × 96-vertex floor (9 216 points) under an 81 920-triangle ball, SHOrder(6)
   mono, ``--light-rays`` rays per point: tracing is cheap (most rays escape), so the SH
   accumulation and the planning show.
@@ -21,7 +21,8 @@ For each it measures, alternating in one run and reporting medians:
 - ``kernel``: Mrays/s of ``occluded_projection`` (ray generation, tracing, SH accumulation and
   reduction), and its ratio to ``raw`` (target >= 0.8);
 - ``bake``: Mrays/s of the whole ``sushi_prt.bake`` call (planning, kernel, albedo, checks), and
-  its ratio to ``raw`` (target >= 0.9, issue 12 §4).
+  its ratio to ``raw`` (target >= 0.9, issue 12 §4), also as a ratio of process CPU seconds
+  (``cpu bake/raw``).
 
 Machines are shared and noisy: compare the ratios, not the absolute rates (the JSON has the
 process CPU seconds too, less sensitive to other processes). Writes
@@ -136,6 +137,7 @@ def measure(order: int, rays: int, spectral: bool, repeats: int, kind: str = "st
         "mrays_per_s": rate,
         "kernel_over_raw": rate["kernel"] / rate["raw"],
         "bake_over_raw": rate["bake"] / rate["raw"],
+        "bake_over_raw_cpu": statistics.median(cpu["raw"]) / statistics.median(cpu["bake"]),
     }
 
 
@@ -165,7 +167,8 @@ def main() -> None:
     )
     print(
         f"{'scene':>6} {'order':>5} {'spectral':>8} {'points':>7} {'rays':>5} {'tris':>7} "
-        f"{'raw Mr/s':>9} {'kernel Mr/s':>11} {'bake Mr/s':>9} {'kernel/raw':>10} {'bake/raw':>8}"
+        f"{'raw Mr/s':>9} {'kernel Mr/s':>11} {'bake Mr/s':>9} {'kernel/raw':>10} {'bake/raw':>8} "
+        f"{'cpu bake/raw':>12}"
     )
     for r in rows:
         m = r["mrays_per_s"]
@@ -173,7 +176,8 @@ def main() -> None:
             f"{r['scene']:>6} {r['sh_order']:>5} {int(r['spectral']):>8} {r['points']:>7} "
             f"{r['rays_per_point']:>5} {r['triangles']:>7} "
             f"{m['raw']:>9.2f} {m['kernel']:>11.2f} {m['bake']:>9.2f} "
-            f"{r['kernel_over_raw']:>10.2f} {r['bake_over_raw']:>8.2f}"
+            f"{r['kernel_over_raw']:>10.2f} {r['bake_over_raw']:>8.2f} "
+            f"{r['bake_over_raw_cpu']:>12.2f}"
         )
     print(f"(medians of {args.repeats}; load average {load[0]:.2f}; JSON: {out})")
 
