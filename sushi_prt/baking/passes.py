@@ -7,16 +7,17 @@ boundary's Fresnel transmittance and follow every pass with the dipole's SS pass
 (:mod:`sushi_prt.sss.subsurface`). Each pass multiplies the receiving point's ρ in — the light
 it sends on to the next bounce — and the output of a receiver whose ρ is applied at run time
 (:func:`sushi_prt.sh.transfer.albedo_at_runtime`) keeps the light arriving instead. Units run
-through a *runner* (default: this machine, :func:`sushi_prt.baking.runner.run_unit`), so a farm
-changes only the scheduling.
+through an *executor* (default: this machine, :func:`run_here`; a Ray cluster:
+:mod:`sushi_prt.baking.farm`), a pass's units as one batch, so a farm changes only the
+scheduling.
 
-Public names: :func:`simulate`, :func:`direct_transfer`.
+Public names: :data:`Executor`, :func:`run_here`, :func:`simulate`, :func:`direct_transfer`.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -33,18 +34,27 @@ from .plan import MemberPlan, SamplePlan, SimulationPlan
 from .runner import run_unit
 from .units import SimulationUnit, UnitResult
 
-__all__ = ["direct_transfer", "simulate"]
+__all__ = ["Executor", "direct_transfer", "run_here", "simulate"]
 
 log = logging.getLogger(__name__)
 
 
-Runner = Callable[[SimulationUnit], UnitResult]
+Executor = Callable[[Sequence[SimulationUnit]], Iterable[tuple[int, UnitResult]]]
+"""Runs a batch of independent units: yields ``(position in the batch, result)`` for each, in
+any order (a farm yields them as they finish). :func:`run_here` runs them on this machine;
+:class:`sushi_prt.baking.farm.RayExecutor` on a Ray cluster."""
 Progress = Callable[[int], None]  # called with the number of points a unit just finished
+
+
+def run_here(units: Sequence[SimulationUnit]) -> Iterator[tuple[int, UnitResult]]:
+    """The default :data:`Executor`: each unit on this machine, in order."""
+    for k, unit in enumerate(units):
+        yield k, run_unit(unit)
 
 
 def simulate(
     plan: SimulationPlan,
-    run: Runner | None = None,
+    executor: Executor | None = None,
     progress: Progress | None = None,
     journal: UnitJournal | None = None,
 ) -> tuple[dict[str, list[np.ndarray]], dict[str, int]]:
@@ -52,10 +62,12 @@ def simulate(
 
     Returns, per receiver name (and per name of ``plan.extra``), the transfer of each pass at
     its target samples ``[(N, C, n²) float64, ...]``, and per receiver the number of rays its
-    samples traced. ``run`` runs one unit (default: :func:`run_unit`). With a ``journal``
-    (:class:`~sushi_prt.baking.journal.UnitJournal`) a unit saved there is loaded instead of
-    run, and each unit that runs is saved there as soon as it finishes; the passes are the same
-    bytes either way (a unit's rays depend on its points, seed and stream only).
+    samples traced. Each pass's units — every member's and every sample set's, independent of
+    each other — go to ``executor`` as one batch (default: :func:`run_here`, this machine).
+    With a ``journal`` (:class:`~sushi_prt.baking.journal.UnitJournal`) a unit saved there is
+    loaded instead of run, and each unit that runs is saved there as soon as it comes back (by
+    this process alone: a farm's workers never write); the passes are the same bytes either
+    way, whatever ran them (a unit's rays depend on its points, seed and stream only).
 
     A receiver's passes have ρ multiplied in (C and n² as :meth:`SimulationPlan.channels_of` /
     :meth:`~SimulationPlan.order_of` say), except where ρ is applied at run time
@@ -66,23 +78,47 @@ def simulate(
     samples' RGB ρ in. (What the bounces gather from always has ρ inside: the light a point
     sends on.)
     """
-    run = run or run_unit
+    executor = executor or run_here
     rays: dict[str, int] = {m.obj.name: 0 for m in plan.members}
 
-    def execute(member: MemberPlan | None, unit: SimulationUnit) -> np.ndarray:
-        result = None if journal is None else journal.load(unit)
-        if result is None:
-            result = run(unit)
+    def run_pass(units: list[SimulationUnit], owners: list[str]) -> list[np.ndarray]:
+        """The values of each of ``units`` (owner: whose ray count it adds to), from the
+        journal where saved, else from the executor (then saved at once)."""
+        values: list[np.ndarray | None] = [None] * len(units)
+
+        def record(k: int, result: UnitResult) -> None:
+            values[k] = result.values
+            rays[owners[k]] = rays.get(owners[k], 0) + result.rays_traced
+            if progress is not None:
+                progress(len(units[k].point_ids))
+
+        todo = []
+        for k, unit in enumerate(units):
+            result = None if journal is None else journal.load(unit)
+            if result is None:
+                todo.append(k)
+            else:
+                record(k, result)
+        for j, result in executor([units[k] for k in todo]):
+            k = todo[j]
             if journal is not None:
-                journal.save(unit, result)
-        name = unit.receiver if member is None else member.obj.name
-        rays[name] = rays.get(name, 0) + result.rays_traced
-        if progress is not None:
-            progress(len(unit.point_ids))
-        return result.values
+                journal.save(units[k], result)
+            record(k, result)
+        return values
 
     extra = [(None, name, sp) for name, sp in plan.extra.items()]
     work = [(m, kind, sp) for m in plan.members for kind, sp in m.sets.items()] + extra
+
+    def batch(bounce: int, previous: np.ndarray | None):
+        """Every unit of pass ``bounce``, with where its values go: ``(units, owners,
+        places)``, ``places[k] = (work item, sample rows)``."""
+        units, owners, places = [], [], []
+        for w, (member, _, sample_plan) in enumerate(work):
+            for unit, rows in sample_plan.chunks():
+                units.append(unit if bounce == 1 else unit.with_pass(bounce, previous))
+                owners.append(unit.receiver if member is None else member.obj.name)
+                places.append((w, rows))
+        return units, owners, places
 
     def finish(member: MemberPlan | None, sample_plan: SamplePlan, arriving, channels: int):
         """A pass's output from the light ``arriving`` at its samples (N, C or 1, n²): ρ times
@@ -104,16 +140,23 @@ def simulate(
             return to_channels(arriving, 1)
         return sent
 
+    def key_of(member: MemberPlan | None, kind: str) -> tuple[str, str]:
+        return ("", kind) if member is None else (member.obj.name, kind)
+
     passes: dict[tuple[str, str], list[np.ndarray]] = {}  # ρ inside: what bounces gather
     outputs: dict[tuple[str, str], list[np.ndarray]] = {}  # what the output keeps
-    for member, kind, sample_plan in work:
+    units, owners, places = batch(1, None)
+    occluded = [
+        np.zeros((len(sp.samples), (plan.sh_order if m is None else plan.order_of(m)) ** 2))
+        for m, _, sp in work
+    ]
+    for values, (w, rows) in zip(run_pass(units, owners), places, strict=True):
+        occluded[w][rows] = values
+    for (member, kind, sample_plan), occ in zip(work, occluded, strict=True):
         order = plan.sh_order if member is None else plan.order_of(member)
         channels = plan.channels if member is None else plan.channels_of(member)
-        key = ("", kind) if member is None else (member.obj.name, kind)
-        visibility = direct_transfer(
-            member, sample_plan, order, lambda unit, m=member: execute(m, unit)
-        )
-        arriving = visibility[:, None, :]
+        arriving = _shadowed(member, sample_plan, order, occ)[:, None, :]
+        key = key_of(member, kind)
         passes[key] = [finish(member, sample_plan, arriving, channels)]
         outputs[key] = [kept(member, arriving, passes[key][-1])]
 
@@ -126,14 +169,14 @@ def simulate(
                 for m in plan.members
             ]
         ).astype(np.float32)
-        for member, kind, sample_plan in work:
-            key = ("", kind) if member is None else (member.obj.name, kind)
-            gathered = np.zeros(passes[key][-1].shape)
-            for unit, rows in sample_plan.chunks():
-                values = execute(member, unit.with_pass(bounce, previous))
-                gathered[rows] = values.reshape(len(unit.point_ids), plan.channels, -1)
-            passes[key].append(finish(member, sample_plan, gathered, plan.channels))
-            outputs[key].append(kept(member, gathered, passes[key][-1]))
+        units, owners, places = batch(bounce, previous)
+        gathered = [np.zeros(passes[key_of(m, kind)][-1].shape) for m, kind, _ in work]
+        for values, (w, rows) in zip(run_pass(units, owners), places, strict=True):
+            gathered[w][rows] = values.reshape(len(rows), plan.channels, -1)
+        for (member, kind, sample_plan), arriving in zip(work, gathered, strict=True):
+            key = key_of(member, kind)
+            passes[key].append(finish(member, sample_plan, arriving, plan.channels))
+            outputs[key].append(kept(member, arriving, passes[key][-1]))
 
     result = {m.obj.name: outputs[(m.obj.name, m.target)] for m in plan.receivers}
     result.update({name: outputs[("", name)] for name in plan.extra})
@@ -144,18 +187,21 @@ def direct_transfer(
     member: MemberPlan | None,
     sample_plan: SamplePlan,
     order: int,
-    run: Callable[[SimulationUnit], np.ndarray] | None = None,
+    executor: Executor | None = None,
 ) -> np.ndarray:
     """The direct pass at ``sample_plan``'s samples before ρ, ``(N, order**2)``: the visibility
-    transfer, or for an SSS receiver the Fresnel-weighted irradiance transfer t_E. ``run``
-    gives a unit's occluded estimate (default: :func:`run_unit` on this machine)."""
-    run = run or (lambda unit: run_unit(unit).values)
-    samples = sample_plan.samples
-    occluded = np.zeros((len(samples), order * order))
-    for unit, rows in sample_plan.chunks():
-        occluded[rows] = run(unit)
+    transfer, or for an SSS receiver the Fresnel-weighted irradiance transfer t_E. ``executor``
+    runs the units (default: :func:`run_here`, this machine)."""
+    occluded = np.zeros((len(sample_plan.samples), order * order))
+    for k, result in (executor or run_here)(sample_plan.units):
+        occluded[sample_plan.rows[k]] = result.values
+    return _shadowed(member, sample_plan, order, occluded)
+
+
+def _shadowed(member: MemberPlan | None, sample_plan: SamplePlan, order: int, occluded):
+    """The analytic unoccluded transfer minus the traced ``occluded`` part ``(N, order**2)``."""
     eta = None if member is None or member.subsurface is None else member.subsurface.eta
-    return shadowed_transfer(samples.normals, occluded, order, eta)
+    return shadowed_transfer(sample_plan.samples.normals, occluded, order, eta)
 
 
 def _leaving(member: MemberPlan, transfer: np.ndarray) -> np.ndarray:

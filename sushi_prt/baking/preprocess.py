@@ -49,7 +49,7 @@ from ..sh.transfer import (
     to_channels,
 )
 from . import journal, store
-from .passes import simulate
+from .passes import Executor, simulate
 from .plan import DEFAULT_CHUNK_POINTS, MemberPlan, SimulationPlan, plan_resolved
 from .resolve import ESTIMATOR_VERSION, ResolvedSimulation, resolve_scene, simulation_key
 
@@ -115,6 +115,7 @@ def bake(
     progress: Progress | None = None,
     chunk_points: int | None = None,
     reuse: bool = True,
+    executor: Executor | None = None,
 ) -> BakeResult:
     """Simulate every PRT material index of ``scene``; save into ``out`` when given.
 
@@ -141,6 +142,10 @@ def bake(
     once the sets and manifest are written. An output folder that cannot be written
     (unwritable, disk full) raises :class:`~sushi_prt.base.errors.SushiPrtError` naming it;
     what it held stays intact.
+
+    ``executor`` runs each pass's units (:data:`~sushi_prt.baking.passes.Executor`; default
+    this machine, a Ray cluster with :class:`sushi_prt.baking.farm.RayExecutor`); whatever runs
+    them, this process alone loads and writes the journal and the results.
 
     ``chunk_points`` bounds a unit's points (default: the environment variable
     ``SUSHI_PRT_CHUNK_POINTS``, a testing and tuning knob, else :data:`DEFAULT_CHUNK_POINTS`);
@@ -179,7 +184,9 @@ def bake(
     seconds = {}
     for plan in plans:
         start = time.perf_counter()
-        passes, rays = simulate(plan, progress=advance, journal=journals.get(plan.prt_index))
+        passes, rays = simulate(
+            plan, executor, progress=advance, journal=journals.get(plan.prt_index)
+        )
         elapsed = time.perf_counter() - start
         built = transfer_sets(plan, passes, rays)
         seconds.update({(ts.object, ts.prt_index): elapsed for ts in built})
