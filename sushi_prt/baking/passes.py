@@ -11,12 +11,19 @@ through an *executor* (default: this machine, :func:`run_here`; a Ray cluster:
 :mod:`sushi_prt.baking.farm`), a pass's units as one batch, so a farm changes only the
 scheduling.
 
-Public names: :data:`Executor`, :func:`run_here`, :func:`simulate`, :func:`direct_transfer`.
+The per-sample steps after the units (shadowed = unoccluded − occluded, ρ, the sum of the
+passes) run block by block of :data:`BLOCK_ROWS` sample rows (:func:`stream_passes`), so their
+float64 intermediates never span a million samples; :func:`simulate` gathers the blocks into
+whole arrays for callers that want them.
+
+Public names: :data:`Executor`, :data:`Sink`, :data:`BLOCK_ROWS`, :func:`run_here`,
+:func:`simulate`, :func:`stream_passes`, :func:`direct_transfer`.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
@@ -34,7 +41,15 @@ from .plan import MemberPlan, SamplePlan, SimulationPlan
 from .runner import run_unit
 from .units import SimulationUnit, UnitResult
 
-__all__ = ["Executor", "direct_transfer", "run_here", "simulate"]
+__all__ = [
+    "BLOCK_ROWS",
+    "Executor",
+    "Sink",
+    "direct_transfer",
+    "run_here",
+    "simulate",
+    "stream_passes",
+]
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +59,14 @@ Executor = Callable[[Sequence[SimulationUnit]], Iterable[tuple[int, UnitResult]]
 any order (a farm yields them as they finish). :func:`run_here` runs them on this machine;
 :class:`sushi_prt.baking.farm.RayExecutor` on a Ray cluster."""
 Progress = Callable[[int], None]  # called with the number of points a unit just finished
+Sink = Callable[[str, int, slice, int, np.ndarray], None]
+"""Takes an output's pass block by block: ``(name, bounce, rows, total, block)``
+(:func:`stream_passes`)."""
+
+BLOCK_ROWS = int(os.environ.get("SUSHI_PRT_BLOCK_ROWS", 16384))
+"""Sample rows finished at once (shadowed, ρ, what the output keeps: float64, (rows, C, n²)
+each): 16384 rows of SHOrder(6) Spectral(1) are 14 MB per array. A tuning and testing knob
+(environment variable ``SUSHI_PRT_BLOCK_ROWS``); the numbers do not depend on it."""
 
 
 def run_here(units: Sequence[SimulationUnit]) -> Iterator[tuple[int, UnitResult]]:
@@ -77,7 +100,42 @@ def simulate(
     light arriving too, C = 1 or ``plan.channels``: whoever asked for them multiplies their
     samples' RGB ρ in. (What the bounces gather from always has ρ inside: the light a point
     sends on.)
+
+    Every pass of every output is kept in memory; :func:`stream_passes` hands them over block
+    by block instead (what :func:`sushi_prt.bake` does, to bound its memory).
     """
+    outputs: dict[str, list[np.ndarray]] = {}
+
+    def keep(name: str, bounce: int, rows: slice, total: int, block: np.ndarray) -> None:
+        passes = outputs.setdefault(name, [])
+        if len(passes) < bounce:
+            passes.append(np.empty((total, *block.shape[1:])))
+        passes[bounce - 1][rows] = block
+
+    rays = stream_passes(plan, keep, executor, progress, journal)
+    names = [m.obj.name for m in plan.receivers] + list(plan.extra)
+    return {name: outputs[name] for name in names}, rays
+
+
+def stream_passes(
+    plan: SimulationPlan,
+    sink: Sink,
+    executor: Executor | None = None,
+    progress: Progress | None = None,
+    journal: UnitJournal | None = None,
+) -> dict[str, int]:
+    """Run every pass of ``plan`` (as :func:`simulate`), handing each output's passes to
+    ``sink(name, bounce, rows, total, block)`` block by block: ``block`` is rows ``rows`` (a
+    slice) of pass ``bounce`` of output ``name`` (a receiver, or a name of ``plan.extra``)
+    whose target has ``total`` samples, ``(rows, C, n²) float64`` as :func:`simulate`
+    returns. Blocks come in pass order and, within a pass of one output, in row order, at most
+    :data:`BLOCK_ROWS` rows each (an SSS receiver's whole set at once: the dipole sums over
+    it). Returns the rays each receiver's samples traced.
+
+    Memory: the units' values of one pass ``(N, K) float32`` per sample set, and with bounces
+    the previous pass that the next one gathers ``(ΣV, C·n²) float32``; every float64
+    intermediate (shadowed, ρ times it, what the output keeps) lives for one block only. The
+    numbers are those of whole-array arithmetic: every step is elementwise per sample row."""
     executor = executor or run_here
     rays: dict[str, int] = {m.obj.name: 0 for m in plan.members}
 
@@ -120,12 +178,23 @@ def simulate(
                 places.append((w, rows))
         return units, owners, places
 
-    def finish(member: MemberPlan | None, sample_plan: SamplePlan, arriving, channels: int):
-        """A pass's output from the light ``arriving`` at its samples (N, C or 1, n²): ρ times
-        it, or for an SSS receiver the dipole's exit transfer tinted by ρ (the SS pass)."""
-        samples = sample_plan.samples
+    def values_of(bounce: int, previous: np.ndarray | None, width) -> list[np.ndarray]:
+        """Pass ``bounce``'s unit values per work item, ``(N, width) float32`` (the units'
+        own dtype: zero where no ray was traced)."""
+        units, owners, places = batch(bounce, previous)
+        values = [np.zeros((len(sp.samples), width(m)), np.float32) for m, _, sp in work]
+        for unit_values, (w, rows) in zip(run_pass(units, owners), places, strict=True):
+            values[w][rows] = unit_values
+        return values
+
+    def finish(member: MemberPlan | None, sample_plan: SamplePlan, arriving, rho, rows):
+        """A pass's output at sample ``rows`` from the light ``arriving`` there (rows, C or 1,
+        n²): ρ (``rho``, the set's :func:`albedo_channels`) times it, or for an SSS receiver
+        (rows: the whole set) the dipole's exit transfer tinted by ρ (the SS pass)."""
         if member is None or member.subsurface is None:
-            return albedo_channels(samples.albedo, channels)[:, :, None] * arriving
+            return rho[rows][:, :, None] * arriving
+        samples = sample_plan.samples
+        channels = rho.shape[1]
         exit_transfer = sss.scatter(
             member.obj, samples, arriving, member.subsurface, plan.mm_per_unit
         )
@@ -140,47 +209,55 @@ def simulate(
             return to_channels(arriving, 1)
         return sent
 
-    def key_of(member: MemberPlan | None, kind: str) -> tuple[str, str]:
-        return ("", kind) if member is None else (member.obj.name, kind)
+    outputs = {(m.obj.name, m.target): m.obj.name for m in plan.receivers}
+    outputs.update({("", name): name for name in plan.extra})
+    gathered_from = {}  # members' vertex sets: their first row in the previous pass
+    start = 0
+    for m in plan.members if plan.bounces > 1 else ():
+        gathered_from[m.obj.name] = start
+        start += len(m.sets["vertex"].samples)
 
-    passes: dict[tuple[str, str], list[np.ndarray]] = {}  # ρ inside: what bounces gather
-    outputs: dict[tuple[str, str], list[np.ndarray]] = {}  # what the output keeps
-    units, owners, places = batch(1, None)
-    occluded = [
-        np.zeros((len(sp.samples), (plan.sh_order if m is None else plan.order_of(m)) ** 2))
-        for m, _, sp in work
-    ]
-    for values, (w, rows) in zip(run_pass(units, owners), places, strict=True):
-        occluded[w][rows] = values
-    for (member, kind, sample_plan), occ in zip(work, occluded, strict=True):
-        order = plan.sh_order if member is None else plan.order_of(member)
-        channels = plan.channels if member is None else plan.channels_of(member)
-        arriving = _shadowed(member, sample_plan, order, occ)[:, None, :]
-        key = key_of(member, kind)
-        passes[key] = [finish(member, sample_plan, arriving, channels)]
-        outputs[key] = [kept(member, arriving, passes[key][-1])]
+    def order(member: MemberPlan | None) -> int:
+        return plan.sh_order if member is None else plan.order_of(member)
 
-    for bounce in range(2, plan.bounces + 1):
-        previous = np.concatenate(
-            [
-                _leaving(m, passes[(m.obj.name, "vertex")][-1]).reshape(
-                    len(m.sets["vertex"].samples), -1
-                )
-                for m in plan.members
-            ]
-        ).astype(np.float32)
-        units, owners, places = batch(bounce, previous)
-        gathered = [np.zeros(passes[key_of(m, kind)][-1].shape) for m, kind, _ in work]
-        for values, (w, rows) in zip(run_pass(units, owners), places, strict=True):
-            gathered[w][rows] = values.reshape(len(rows), plan.channels, -1)
-        for (member, kind, sample_plan), arriving in zip(work, gathered, strict=True):
-            key = key_of(member, kind)
-            passes[key].append(finish(member, sample_plan, arriving, plan.channels))
-            outputs[key].append(kept(member, arriving, passes[key][-1]))
+    def channels(member: MemberPlan | None) -> int:
+        return plan.channels if member is None else plan.channels_of(member)
 
-    result = {m.obj.name: outputs[(m.obj.name, m.target)] for m in plan.receivers}
-    result.update({name: outputs[("", name)] for name in plan.extra})
-    return result, {m.obj.name: rays[m.obj.name] for m in plan.receivers}
+    previous = None
+    for bounce in range(1, plan.bounces + 1):
+        if bounce == 1:
+            values = values_of(1, None, lambda m: order(m) ** 2)
+        else:
+            values = values_of(bounce, previous, lambda m: plan.channels * order(m) ** 2)
+        # what the next pass gathers: every member's vertex pass, ρ inside, in member order
+        following = None
+        if bounce < plan.bounces:
+            width = plan.channels * plan.sh_order**2
+            following = np.empty((start, width), np.float32)
+        for w, (member, kind, sample_plan) in enumerate(work):
+            total = len(sample_plan.samples)
+            rho = albedo_channels(
+                sample_plan.samples.albedo, channels(member) if bounce == 1 else plan.channels
+            )
+            name = outputs.get(("" if member is None else member.obj.name, kind))
+            for rows in _blocks(member, total):
+                if bounce == 1:
+                    occluded = values[w][rows]
+                    arriving = _shadowed(member, sample_plan, order(member), occluded, rows)
+                    arriving = arriving[:, None, :]
+                else:
+                    block = values[w][rows]
+                    arriving = block.reshape(len(block), plan.channels, -1).astype(np.float64)
+                sent = finish(member, sample_plan, arriving, rho, rows)
+                if following is not None and member is not None and kind == "vertex":
+                    first = gathered_from[member.obj.name]
+                    leaving = _leaving(member, sent).reshape(len(sent), -1)
+                    following[first + rows.start : first + rows.stop] = leaving
+                if name is not None:
+                    sink(name, bounce, rows, total, kept(member, arriving, sent))
+            values[w] = None  # this pass's values of the set are used up
+        previous = following
+    return {m.obj.name: rays[m.obj.name] for m in plan.receivers}
 
 
 def direct_transfer(
@@ -198,10 +275,26 @@ def direct_transfer(
     return _shadowed(member, sample_plan, order, occluded)
 
 
-def _shadowed(member: MemberPlan | None, sample_plan: SamplePlan, order: int, occluded):
-    """The analytic unoccluded transfer minus the traced ``occluded`` part ``(N, order**2)``."""
+def _blocks(member: MemberPlan | None, total: int) -> list[slice]:
+    """The row blocks a sample set of ``total`` rows is finished in: :data:`BLOCK_ROWS` rows
+    each, or the whole set for an SSS receiver (the dipole sums over all of it)."""
+    if member is not None and member.subsurface is not None:
+        return [slice(0, total)]
+    step = max(1, BLOCK_ROWS)
+    return [slice(a, min(a + step, total)) for a in range(0, total, step)]
+
+
+def _shadowed(
+    member: MemberPlan | None,
+    sample_plan: SamplePlan,
+    order: int,
+    occluded,
+    rows: slice = slice(None),
+):
+    """The analytic unoccluded transfer minus the traced ``occluded`` part at sample ``rows``
+    (``occluded`` holds those rows), ``(rows, order**2)``."""
     eta = None if member is None or member.subsurface is None else member.subsurface.eta
-    return shadowed_transfer(sample_plan.samples.normals, occluded, order, eta)
+    return shadowed_transfer(sample_plan.samples.normals[rows], occluded, order, eta)
 
 
 def _leaving(member: MemberPlan, transfer: np.ndarray) -> np.ndarray:

@@ -40,8 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..base.errors import SushiPrtError
-from ..config.header import PrtMaterial
-from ..config.scene import Scene, SceneObject
+from ..config.scene import Scene
 from ..sh.transfer import (
     ALBEDO_AT_RUNTIME,
     ALBEDO_IN_TRANSFER,
@@ -49,7 +48,7 @@ from ..sh.transfer import (
     to_channels,
 )
 from . import journal, store
-from .passes import Executor, simulate
+from .passes import Executor, stream_passes
 from .plan import DEFAULT_CHUNK_POINTS, MemberPlan, SimulationPlan, plan_resolved
 from .resolve import ESTIMATOR_VERSION, ResolvedSimulation, resolve_scene, simulation_key
 
@@ -179,18 +178,21 @@ def bake(
 
     if out is not None and not reuse:
         journal.remove(out)  # nothing of an earlier bake is taken, saved units neither
+    if out is not None:
+        store.remove_partial(out)  # temporary files of a killed bake: never complete
     journals = {} if out is None else _open_journals(out, plans)
     sets = [ts for reused in taken.values() for ts in reused]
     seconds = {}
-    for plan in plans:
-        start = time.perf_counter()
-        passes, rays = simulate(
-            plan, executor, progress=advance, journal=journals.get(plan.prt_index)
-        )
-        elapsed = time.perf_counter() - start
-        built = transfer_sets(plan, passes, rays)
-        seconds.update({(ts.object, ts.prt_index): elapsed for ts in built})
-        sets += built
+    try:
+        for plan in plans:
+            start = time.perf_counter()
+            built = _simulated_sets(plan, executor, advance, journals.get(plan.prt_index), out)
+            elapsed = time.perf_counter() - start
+            seconds.update({(ts.object, ts.prt_index): elapsed for ts in built})
+            sets += built
+    except BaseException:
+        _discard_staged(sets)
+        raise
     order = list(scene.objects)
     sets.sort(key=lambda ts: (ts.prt_index, order.index(ts.object)))
     meta = {"seed": seed, "scene": scene.name, "versions": store.versions()}
@@ -204,12 +206,60 @@ def bake(
         try:
             result.save(out)
         except OSError as exc:
-            raise SushiPrtError(
-                f"cannot write the bake folder {out} ({exc.strerror or exc}); earlier results "
-                "there are intact, and a bake into it resumes from the units already saved"
-            ) from exc
+            _discard_staged(sets)
+            raise _unwritable(out, exc) from exc
+        except BaseException:
+            _discard_staged(sets)
+            raise
         journal.remove(out)
     return result
+
+
+def _unwritable(out, exc: OSError) -> SushiPrtError:
+    return SushiPrtError(
+        f"cannot write the bake folder {out} ({exc.strerror or exc}); earlier results "
+        "there are intact, and a bake into it resumes from the units already saved"
+    )
+
+
+def _discard_staged(sets: list[store.TransferSet]) -> None:
+    """Remove the temporary files of streamed sets not saved (a failed or interrupted bake)."""
+    for ts in sets:
+        if ts.staged is not None:
+            ts.staged.unlink(missing_ok=True)
+
+
+def _simulated_sets(
+    plan: SimulationPlan,
+    executor: Executor | None,
+    progress: Callable[[int], None],
+    unit_journal: journal.UnitJournal | None,
+    out: str | os.PathLike | None,
+) -> list[store.TransferSet]:
+    """Simulate ``plan`` and build its receivers' sets as :func:`transfer_sets` does, summing
+    the passes block by block as they come (:func:`~sushi_prt.baking.passes.stream_passes`);
+    with ``out``, a set of :data:`~sushi_prt.baking.store.STREAM_BYTES` or more is streamed
+    into its file (:class:`~sushi_prt.baking.store.SetWriter`) instead of held in memory."""
+    builders = {}
+    try:
+        for member in plan.receivers:
+            n = len(member.sets[member.target].samples)
+            builders[member.obj.name] = _TransferBuilder(plan, member, n, out)
+        rays = stream_passes(
+            plan,
+            lambda name, bounce, rows, total, block: builders[name].add(bounce, rows, block),
+            executor,
+            progress=progress,
+            journal=unit_journal,
+        )
+        return _built_sets(plan, builders, rays)
+    except OSError as exc:
+        if out is None:
+            raise
+        raise _unwritable(out, exc) from exc
+    finally:
+        for builder in builders.values():
+            builder.close()
 
 
 def _unit_count(plan: SimulationPlan) -> int:
@@ -272,18 +322,142 @@ def transfer_sets(
     ``Bounces`` passes (``passes`` and ``rays`` from :func:`~sushi_prt.baking.passes.simulate`)
     at its own SH order and channels, ``(N, C, n²) float32``, with its metadata (origin,
     settings, the simulation key as ``input_hash``, statistics) and texel layout. Raises
-    :class:`~sushi_prt.base.errors.SushiPrtError` on non-finite transfer."""
+    :class:`~sushi_prt.base.errors.SushiPrtError` on non-finite transfer. (:func:`bake` builds
+    the same sets block by block, as the passes come.)"""
+    builders = {}
+    for member in plan.receivers:
+        own = passes[member.obj.name]
+        builder = builders[member.obj.name] = _TransferBuilder(plan, member, len(own[0]), None)
+        for bounce, transfer in enumerate(own, start=1):
+            builder.add(bounce, slice(0, len(transfer)), transfer)
+    return _built_sets(plan, builders, rays)
+
+
+class _TransferBuilder:
+    """One receiver's stored transfer, built from its passes block by block: the sum of its
+    first ``Bounces`` passes (float64, in pass order, as ``sum(passes)``) at its own SH order
+    and channels, ``(N, C, n²) float32``, non-finite rows counted.
+
+    In memory, or (``out`` given and the transfer at least
+    :data:`~sushi_prt.baking.store.STREAM_BYTES`) written into the set's file as the last
+    pass's rows come (:class:`~sushi_prt.baking.store.SetWriter`); the partial sums of a
+    receiver with several bounces then wait in a scratch file beside it
+    (:class:`_RowFile`)."""
+
+    def __init__(self, plan: SimulationPlan, member: MemberPlan, n: int, out):
+        material = member.material
+        self.member, self.bounces = member, material.bounces
+        self.n2, self.channels = material.sh_order**2, (3 if material.spectral else 1)
+        self.shape = (n, self.channels, self.n2)
+        self.bad, self.first_bad = 0, None
+        self.writer = self.partial = None
+        self.transfer = None
+        streamed = out is not None and 4 * int(np.prod(self.shape)) >= store.STREAM_BYTES
+        if streamed:
+            self.writer = store.SetWriter(out, member.obj.name, plan.prt_index, self.shape)
+        else:
+            self.transfer = np.empty(self.shape, np.float32)
+
+    def add(self, bounce: int, rows: slice, block: np.ndarray) -> None:
+        """Rows ``rows`` of pass ``bounce`` of the receiver's output ``(rows, C, n²) float64``."""
+        if bounce > self.bounces:
+            return
+        part = block[:, :, : self.n2]  # sums and slices commute element by element
+        total = 0 + part if bounce == 1 else self.partial.read(rows) + part  # as sum(passes)
+        if bounce < self.bounces:
+            if self.partial is None:
+                where = None if self.writer is None else self.writer.path.with_suffix(".sum.tmp")
+                self.partial = _RowFile(self.shape[0], total.shape[1:], where)
+            self.partial.write(rows, total)
+            return
+        transfer = to_channels(total, self.channels).astype(np.float32)
+        bad = ~np.isfinite(transfer).all(axis=(1, 2))
+        if bad.any():
+            if not self.bad:
+                self.first_bad = rows.start + int(np.flatnonzero(bad)[0])
+            self.bad += int(bad.sum())
+        if self.writer is None:
+            self.transfer[rows] = transfer
+        else:
+            self.writer.write(transfer)
+
+    def build(self, meta: dict, layout) -> store.TransferSet:
+        obj, material = self.member.obj, self.member.material
+        if self.bad:
+            raise SushiPrtError(
+                f"non-finite transfer at {self.bad} vertices of {obj.name!r} "
+                f"(PRT {material.index}), first vertex {self.first_bad}"
+            )
+        if self.writer is None:
+            return store.TransferSet(obj.name, meta["prt_index"], self.transfer, meta, layout)
+        built = self.writer.commit(meta, layout)
+        self.writer = None
+        return built
+
+    def close(self) -> None:
+        """Remove what was not committed: an unfinished set file, the partial sums."""
+        if self.writer is not None:
+            self.writer.abort()
+            self.writer = None
+        if self.partial is not None:
+            self.partial.close()
+            self.partial = None
+
+
+class _RowFile:
+    """An ``(N, *row_shape) float64`` array read and written by row blocks: in memory, or in
+    the file ``path`` (positioned reads and writes: the file's pages stay in the page cache,
+    not in the process's resident memory as a memory map's would)."""
+
+    def __init__(self, n: int, row_shape: tuple, path: Path | None):
+        self.row_shape = tuple(row_shape)
+        self.row_bytes = 8 * int(np.prod(self.row_shape))
+        self.path = path
+        if path is None:
+            self.array = np.empty((n, *self.row_shape))
+        else:
+            self.fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600)
+
+    def write(self, rows: slice, block: np.ndarray) -> None:
+        if self.path is None:
+            self.array[rows] = block
+            return
+        data = np.ascontiguousarray(block, dtype=np.float64)
+        view, offset = memoryview(data).cast("B"), rows.start * self.row_bytes
+        while len(view):
+            written = os.pwrite(self.fd, view, offset)
+            view, offset = view[written:], offset + written
+
+    def read(self, rows: slice) -> np.ndarray:
+        if self.path is None:
+            return self.array[rows]
+        out = np.empty((rows.stop - rows.start, *self.row_shape))
+        view, offset = memoryview(out).cast("B"), rows.start * self.row_bytes
+        while len(view):
+            got = os.preadv(self.fd, [view], offset)
+            if got <= 0:
+                raise OSError(f"{self.path}: short read")
+            view, offset = view[got:], offset + got
+        return out
+
+    def close(self) -> None:
+        if self.path is not None:
+            os.close(self.fd)
+            self.path.unlink(missing_ok=True)
+            self.path = None
+        self.array = None
+
+
+def _built_sets(
+    plan: SimulationPlan, builders: dict[str, _TransferBuilder], rays: dict[str, int]
+) -> list[store.TransferSet]:
+    """The receivers' sets from their builders, with metadata (see :func:`transfer_sets`)."""
     if plan.resolved is None:
         raise ValueError(f"PRT {plan.prt_index}: the plan does not say what it was resolved from")
     versions = store.versions()
     sets = []
     for member in plan.receivers:
         obj, material = member.obj, member.material
-        n2 = material.sh_order**2
-        total_transfer = sum(passes[obj.name][: material.bounces])[:, :, :n2]
-        channels = 3 if material.spectral else 1
-        transfer = to_channels(total_transfer, channels).astype(np.float32)
-        _check_finite(transfer, obj, material)
         target = member.sets[member.target]
         stats = {
             "target": member.target,
@@ -312,9 +486,7 @@ def transfer_sets(
         if layout is not None:
             meta["uv_source"] = layout.uv_source
             meta["texel_resolution"] = list(layout.texels.resolution)
-        sets.append(
-            store.TransferSet(obj.name, plan.prt_index, transfer, meta, _layout_arrays(layout))
-        )
+        sets.append(builders[obj.name].build(meta, _layout_arrays(layout)))
     return sets
 
 
@@ -382,13 +554,3 @@ def _settings(member: MemberPlan, mm_per_unit: float) -> dict:
         "subsurface": subsurface,
         "albedo": albedo,
     }
-
-
-def _check_finite(transfer: np.ndarray, obj: SceneObject, material: PrtMaterial) -> None:
-    bad = ~np.isfinite(transfer).all(axis=(1, 2))
-    if bad.any():
-        first = int(np.flatnonzero(bad)[0])
-        raise SushiPrtError(
-            f"non-finite transfer at {int(bad.sum())} vertices of {obj.name!r} "
-            f"(PRT {material.index}), first vertex {first}"
-        )
