@@ -22,6 +22,7 @@ Public names: :data:`Executor`, :data:`Sink`, :data:`BLOCK_ROWS`, :func:`run_her
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -132,21 +133,42 @@ def stream_passes(
     :data:`BLOCK_ROWS` rows each (an SSS receiver's whole set at once: the dipole sums over
     it). Returns the rays each receiver's samples traced.
 
-    Memory: the units' values of one pass ``(N, K) float32`` per sample set, and with bounces
-    the previous pass that the next one gathers ``(ΣV, C·n²) float32``; every float64
-    intermediate (shadowed, ρ times it, what the output keeps) lives for one block only. The
+    A sample set's rows are finished as soon as the units covering them are in (units come
+    back in plan order from :func:`run_here`; a farm's out of order wait until the earlier
+    ones are in), so memory holds a few units' values, the float64 intermediates of one block
+    (shadowed, ρ times it, what the output keeps), and with bounces the previous pass that the
+    next one gathers ``(ΣV, C·n²) float32``; an SSS receiver's set holds its pass whole. The
     numbers are those of whole-array arithmetic: every step is elementwise per sample row."""
     executor = executor or run_here
     rays: dict[str, int] = {m.obj.name: 0 for m in plan.members}
+    extra = [(None, name, sp) for name, sp in plan.extra.items()]
+    work = [(m, kind, sp) for m in plan.members for kind, sp in m.sets.items()] + extra
+    outputs = {(m.obj.name, m.target): m.obj.name for m in plan.receivers}
+    outputs.update({("", name): name for name in plan.extra})
+    gathered_from = {}  # members' vertex sets: their first row in the previous pass
+    start = 0
+    for m in plan.members if plan.bounces > 1 else ():
+        gathered_from[m.obj.name] = start
+        start += len(m.sets["vertex"].samples)
 
-    def run_pass(units: list[SimulationUnit], owners: list[str]) -> list[np.ndarray]:
-        """The values of each of ``units`` (owner: whose ray count it adds to), from the
-        journal where saved, else from the executor (then saved at once)."""
-        values: list[np.ndarray | None] = [None] * len(units)
+    def order(member: MemberPlan | None) -> int:
+        return plan.sh_order if member is None else plan.order_of(member)
+
+    def run_pass(bounce: int, previous: np.ndarray | None, feeds: list[_SetFeed]) -> None:
+        """Every unit of pass ``bounce`` (over ``previous``), from the journal where saved,
+        else from the executor (then saved at once), its values fed to its set's feed."""
+        units, places = [], []  # places[k] = (work item, unit of its sample plan)
+        for w, (_, _, sample_plan) in enumerate(work):
+            for j, unit in enumerate(sample_plan.units):
+                units.append(unit if bounce == 1 else unit.with_pass(bounce, previous))
+                places.append((w, j))
 
         def record(k: int, result: UnitResult) -> None:
-            values[k] = result.values
-            rays[owners[k]] = rays.get(owners[k], 0) + result.rays_traced
+            w, j = places[k]
+            member = work[w][0]
+            owner = units[k].receiver if member is None else member.obj.name
+            rays[owner] = rays.get(owner, 0) + result.rays_traced
+            feeds[w].put(j, result.values)
             if progress is not None:
                 progress(len(units[k].point_ids))
 
@@ -162,30 +184,6 @@ def stream_passes(
             if journal is not None:
                 journal.save(units[k], result)
             record(k, result)
-        return values
-
-    extra = [(None, name, sp) for name, sp in plan.extra.items()]
-    work = [(m, kind, sp) for m in plan.members for kind, sp in m.sets.items()] + extra
-
-    def batch(bounce: int, previous: np.ndarray | None):
-        """Every unit of pass ``bounce``, with where its values go: ``(units, owners,
-        places)``, ``places[k] = (work item, sample rows)``."""
-        units, owners, places = [], [], []
-        for w, (member, _, sample_plan) in enumerate(work):
-            for unit, rows in sample_plan.chunks():
-                units.append(unit if bounce == 1 else unit.with_pass(bounce, previous))
-                owners.append(unit.receiver if member is None else member.obj.name)
-                places.append((w, rows))
-        return units, owners, places
-
-    def values_of(bounce: int, previous: np.ndarray | None, width) -> list[np.ndarray]:
-        """Pass ``bounce``'s unit values per work item, ``(N, width) float32`` (the units'
-        own dtype: zero where no ray was traced)."""
-        units, owners, places = batch(bounce, previous)
-        values = [np.zeros((len(sp.samples), width(m)), np.float32) for m, _, sp in work]
-        for unit_values, (w, rows) in zip(run_pass(units, owners), places, strict=True):
-            values[w][rows] = unit_values
-        return values
 
     def finish(member: MemberPlan | None, sample_plan: SamplePlan, arriving, rho, rows):
         """A pass's output at sample ``rows`` from the light ``arriving`` there (rows, C or 1,
@@ -194,10 +192,10 @@ def stream_passes(
         if member is None or member.subsurface is None:
             return rho[rows][:, :, None] * arriving
         samples = sample_plan.samples
-        channels = rho.shape[1]
         exit_transfer = sss.scatter(
             member.obj, samples, arriving, member.subsurface, plan.mm_per_unit
         )
+        channels = rho.shape[1]
         return to_channels(albedo_channels(samples.albedo, 3)[:, :, None] * exit_transfer, channels)
 
     def kept(member: MemberPlan | None, arriving, sent):
@@ -209,53 +207,43 @@ def stream_passes(
             return to_channels(arriving, 1)
         return sent
 
-    outputs = {(m.obj.name, m.target): m.obj.name for m in plan.receivers}
-    outputs.update({("", name): name for name in plan.extra})
-    gathered_from = {}  # members' vertex sets: their first row in the previous pass
-    start = 0
-    for m in plan.members if plan.bounces > 1 else ():
-        gathered_from[m.obj.name] = start
-        start += len(m.sets["vertex"].samples)
-
-    def order(member: MemberPlan | None) -> int:
-        return plan.sh_order if member is None else plan.order_of(member)
-
-    def channels(member: MemberPlan | None) -> int:
-        return plan.channels if member is None else plan.channels_of(member)
+    def finished(w: int, bounce: int, rho, following, rows: slice, values: np.ndarray) -> None:
+        """Rows ``rows`` of work item ``w``'s pass ``bounce`` from their unit values (zero
+        where not traced), ``rho`` the set's :func:`albedo_channels`: into ``following`` (the
+        previous pass of the next bounce, if any) and the sink."""
+        member, kind, sample_plan = work[w]
+        if bounce == 1:
+            arriving = _shadowed(member, sample_plan, order(member), values, rows)[:, None, :]
+        else:
+            arriving = values.reshape(len(values), plan.channels, -1).astype(np.float64)
+        sent = finish(member, sample_plan, arriving, rho, rows)
+        if following is not None and member is not None and kind == "vertex":
+            first = gathered_from[member.obj.name]
+            leaving = _leaving(member, sent).reshape(len(sent), -1)
+            following[first + rows.start : first + rows.stop] = leaving
+        name = outputs.get(("" if member is None else member.obj.name, kind))
+        if name is not None:
+            sink(name, bounce, rows, len(sample_plan.samples), kept(member, arriving, sent))
 
     previous = None
     for bounce in range(1, plan.bounces + 1):
-        if bounce == 1:
-            values = values_of(1, None, lambda m: order(m) ** 2)
-        else:
-            values = values_of(bounce, previous, lambda m: plan.channels * order(m) ** 2)
         # what the next pass gathers: every member's vertex pass, ρ inside, in member order
         following = None
         if bounce < plan.bounces:
-            width = plan.channels * plan.sh_order**2
-            following = np.empty((start, width), np.float32)
-        for w, (member, kind, sample_plan) in enumerate(work):
-            total = len(sample_plan.samples)
-            rho = albedo_channels(
-                sample_plan.samples.albedo, channels(member) if bounce == 1 else plan.channels
-            )
-            name = outputs.get(("" if member is None else member.obj.name, kind))
-            for rows in _blocks(member, total):
-                if bounce == 1:
-                    occluded = values[w][rows]
-                    arriving = _shadowed(member, sample_plan, order(member), occluded, rows)
-                    arriving = arriving[:, None, :]
-                else:
-                    block = values[w][rows]
-                    arriving = block.reshape(len(block), plan.channels, -1).astype(np.float64)
-                sent = finish(member, sample_plan, arriving, rho, rows)
-                if following is not None and member is not None and kind == "vertex":
-                    first = gathered_from[member.obj.name]
-                    leaving = _leaving(member, sent).reshape(len(sent), -1)
-                    following[first + rows.start : first + rows.stop] = leaving
-                if name is not None:
-                    sink(name, bounce, rows, total, kept(member, arriving, sent))
-            values[w] = None  # this pass's values of the set are used up
+            following = np.empty((start, plan.channels * plan.sh_order**2), np.float32)
+        feeds = []
+        for w, (member, _, sample_plan) in enumerate(work):
+            channels = plan.channels
+            if bounce == 1 and member is not None:
+                channels = plan.channels_of(member)
+            rho = albedo_channels(sample_plan.samples.albedo, channels)
+            width = order(member) ** 2 * (1 if bounce == 1 else plan.channels)
+            whole = member is not None and member.subsurface is not None
+            done = functools.partial(finished, w, bounce, rho, following)
+            feeds.append(_SetFeed(sample_plan, width, whole, done))
+        run_pass(bounce, previous, feeds)
+        for feed in feeds:
+            feed.close()
         previous = following
     return {m.obj.name: rays[m.obj.name] for m in plan.receivers}
 
@@ -275,13 +263,51 @@ def direct_transfer(
     return _shadowed(member, sample_plan, order, occluded)
 
 
-def _blocks(member: MemberPlan | None, total: int) -> list[slice]:
-    """The row blocks a sample set of ``total`` rows is finished in: :data:`BLOCK_ROWS` rows
-    each, or the whole set for an SSS receiver (the dipole sums over all of it)."""
-    if member is not None and member.subsurface is not None:
-        return [slice(0, total)]
-    step = max(1, BLOCK_ROWS)
-    return [slice(a, min(a + step, total)) for a in range(0, total, step)]
+class _SetFeed:
+    """Finishes one sample set's pass in row order as its units' values come in (any order):
+    ``put(j, values)`` takes unit ``j``'s values ``(P, width) float32``; every row up to the
+    end of the units in so far without a gap goes to ``finished(rows, values)`` in blocks of
+    at most :data:`BLOCK_ROWS` rows (untraced rows with zero values); :meth:`close` finishes
+    the rest. With ``whole`` the set is finished in one block at :meth:`close` (an SSS
+    receiver: the dipole sums over all of it)."""
+
+    def __init__(self, sample_plan: SamplePlan, width: int, whole: bool, finished):
+        self.rows = [np.asarray(r) for r in sample_plan.rows]  # each unit's rows, ascending
+        self.total, self.width, self.finished = len(sample_plan.samples), width, finished
+        self.whole = np.zeros((self.total, width), np.float32) if whole else None
+        self.pending: dict[int, np.ndarray] = {}
+        self.next_unit = 0  # the first unit not finished yet
+        self.frontier = 0  # the first row not finished yet
+
+    def put(self, j: int, values: np.ndarray) -> None:
+        if self.whole is not None:
+            self.whole[self.rows[j]] = values
+            return
+        self.pending[j] = values
+        while self.next_unit in self.pending:
+            rows = self.rows[self.next_unit]
+            self._finish_to(int(rows[-1]) + 1, rows, self.pending.pop(self.next_unit))
+            self.next_unit += 1
+
+    def close(self) -> None:
+        if self.whole is not None:
+            self.finished(slice(0, self.total), self.whole)
+            self.whole = None
+            return
+        if self.pending or self.next_unit != len(self.rows):
+            raise RuntimeError(f"{len(self.rows) - self.next_unit} units of a pass not done")
+        self._finish_to(self.total, np.zeros(0, np.int64), np.zeros((0, self.width), np.float32))
+
+    def _finish_to(self, stop: int, rows: np.ndarray, values: np.ndarray) -> None:
+        """Finish rows ``frontier .. stop``, of which ``rows`` (ascending) have ``values``."""
+        step = max(1, BLOCK_ROWS)
+        for a in range(self.frontier, stop, step):
+            b = min(a + step, stop)
+            block = np.zeros((b - a, self.width), np.float32)
+            lo, hi = np.searchsorted(rows, [a, b])
+            block[rows[lo:hi] - a] = values[lo:hi]
+            self.finished(slice(a, b), block)
+        self.frontier = max(self.frontier, stop)
 
 
 def _shadowed(

@@ -242,13 +242,18 @@ def plan_resolved(
 def _sample_plan(
     samples, traced, prt_index, name, shapes, sh_order, rays, seed, chunk_points, eta=0.0
 ):
-    """A :class:`SamplePlan` of ``samples`` with direct-pass units for the ``traced`` ones."""
+    """A :class:`SamplePlan` of ``samples`` with direct-pass units for the ``traced`` ones.
+
+    A chunk of consecutive samples (every one traced) gives its unit views of the sample
+    arrays, not copies: a million samples are not held twice."""
     plan = SamplePlan(samples, traced)
     ids = np.flatnonzero(traced)
     step = max(1, min(chunk_points, UNIT_RAYS // max(rays, 1)))
     for start in range(0, len(ids), step):
         chunk = ids[start : start + step]
         plan.rows.append(chunk)
+        if chunk[-1] - chunk[0] + 1 == len(chunk):
+            chunk = slice(int(chunk[0]), int(chunk[-1]) + 1)
         plan.units.append(
             SimulationUnit(
                 prt_index=prt_index,
