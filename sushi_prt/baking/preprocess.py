@@ -18,7 +18,10 @@ As in the talk::
 3. planning (:func:`sushi_prt.baking.plan.plan_resolved`) and simulation
    (:func:`sushi_prt.baking.passes.simulate`) of the others;
 4. result building (:func:`transfer_sets`): each receiver's passes summed into its stored
-   :class:`~sushi_prt.baking.store.TransferSet` with its metadata;
+   :class:`~sushi_prt.baking.store.TransferSet` with its metadata — in :func:`bake`, block by
+   block as the passes come, a large set (:data:`~sushi_prt.baking.store.STREAM_BYTES`)
+   written straight into its file in ``out`` (:class:`~sushi_prt.baking.store.SetWriter`), so
+   a million-sample result is never in memory whole;
 
 and returns a :class:`BakeResult`, saved with :mod:`sushi_prt.baking.store` when ``out`` is
 given.
@@ -84,7 +87,11 @@ class BakeResult:
         ρ*, for shading to multiply the RGB albedo in at run time: exit radiance ρ_rgb (L·T)
         (:mod:`sushi_prt.sh.transfer`; where ρ comes from: :mod:`sushi_prt.runtime.albedo`).
         ``sets[(name, index)].meta["settings"]["albedo"]["applied"]`` says which:
-        ``"transfer"`` or ``"runtime"``."""
+        ``"transfer"`` or ``"runtime"``.
+
+        A set of :data:`~sushi_prt.baking.store.STREAM_BYTES` or more that a bake streamed to
+        its output folder, or that :meth:`load` read, is a read-only ``numpy.memmap`` of its
+        file (pages read as they are used; ``np.array(...)`` copies it into memory)."""
         try:
             return self.sets[(name, index)].transfer
         except KeyError:
@@ -145,6 +152,11 @@ def bake(
     ``executor`` runs each pass's units (:data:`~sushi_prt.baking.passes.Executor`; default
     this machine, a Ray cluster with :class:`sushi_prt.baking.farm.RayExecutor`); whatever runs
     them, this process alone loads and writes the journal and the results.
+
+    With ``out``, a set of :data:`~sushi_prt.baking.store.STREAM_BYTES` or more is written
+    into its file as its last pass comes (under a temporary name, renamed into place with the
+    others before the manifest) and ``result`` holds it as a read-only memory map; without
+    ``out`` every set is in memory. The bytes are the same either way.
 
     ``chunk_points`` bounds a unit's points (default: the environment variable
     ``SUSHI_PRT_CHUNK_POINTS``, a testing and tuning knob, else :data:`DEFAULT_CHUNK_POINTS`);
