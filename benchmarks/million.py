@@ -3,11 +3,14 @@
 Run::
 
     .venv/bin/python benchmarks/million.py                      # quick: 100 k vertices, 64 rays
-    .venv/bin/python benchmarks/million.py --sizes 100000 300000 1000000 --rays 1024
-    .venv/bin/python benchmarks/million.py --sizes --texel 2048 --texel-rays 16
+    .venv/bin/python benchmarks/million.py --sizes 100000 300000 1000000 --rays 256 1024 \
+        --texel 2048 --texel-rays 64                            # the README's figures
+    .venv/bin/python benchmarks/million.py --sizes 1000000 --rays 64 --bounces 2 \
+        --output million_bounces.json
 
-Vertex case: a receiver grid of N vertices (a flat square, SHOrder(6) Spectral(1), ``--rays``
-rays, Bounces(1)) under a blocker box above it, so every vertex traces its rays. Texel case
+Vertex cases: a receiver grid of N vertices (a flat square, SHOrder(6) Spectral(1), each of
+``--rays``, ``--bounces`` passes) under a blocker box above it, so every vertex traces its rays
+(each size × each ray count is a case). Texel case
 (``--texel W``): the same square with TexTargets at W × W texels (SHOrder(6) Spectral(1),
 Bounces(1), ``--texel-rays`` rays: 2048² is the issue's 4 M texels, 1.7 GB of float32 result).
 Each case bakes into a fresh output folder in a fresh subprocess (so its peak memory is its
@@ -57,7 +60,7 @@ def grid(n: int, size: float = 2.0):
     return vertices, faces, uvs
 
 
-def build_scene(samples: int, rays: int, texel: int | None):
+def build_scene(samples: int, rays: int, texel: int | None, bounces: int = 1):
     """The receiver (``samples`` vertices, or ``texel``² texels) under a blocker box."""
     import trimesh
 
@@ -67,7 +70,7 @@ def build_scene(samples: int, rays: int, texel: int | None):
     scene = sushi_prt.Scene("million")
     n = max(1, round(np.sqrt(samples)) - 1)
     vertices, faces, uvs = grid(n)
-    header = f"PrtReceiver0 SHOrder(6) Spectral(1) Rays({rays})"
+    header = f"PrtReceiver0 SHOrder(6) Spectral(1) Rays({rays}) Bounces({bounces})"
     extra = {}
     if texel:
         names = ", ".join(f'"t{k}"' for k in range(27))  # 3 channels × 36 coefficients / 4
@@ -80,11 +83,11 @@ def build_scene(samples: int, rays: int, texel: int | None):
     return scene
 
 
-def worker(samples: int, rays: int, texel: int | None) -> dict:
+def worker(samples: int, rays: int, texel: int | None, bounces: int) -> dict:
     """One case in this process: bake into a temporary folder; the figures as a dict."""
     import sushi_prt
 
-    scene = build_scene(samples, rays, texel)
+    scene = build_scene(samples, rays, texel, bounces)
     base_rss = _rss()
     with tempfile.TemporaryDirectory(dir=os.environ.get("SUSHI_PRT_BENCH_TMP")) as tmp:
         last = [0.0]
@@ -116,12 +119,13 @@ def worker(samples: int, rays: int, texel: int | None) -> dict:
         "samples": points,
         "traced_samples": traced,
         "rays": rays,
+        "bounces": bounces,
         "rays_traced": rays_traced,
         "texel_resolution": texel,
         "wall_s": wall,
         "cpu_s": cpu,
-        "ns_per_ray_wall": 1e9 * wall / max(traced * rays, 1),
-        "ns_per_ray_cpu": 1e9 * cpu / max(traced * rays, 1),
+        "ns_per_ray_wall": 1e9 * wall / max(traced * rays * bounces, 1),
+        "ns_per_ray_cpu": 1e9 * cpu / max(traced * rays * bounces, 1),
         "peak_rss_gib": peak / GIB,
         "base_rss_gib": base_rss / GIB,
         "result_gib": points * 3 * 36 * 4 / GIB,
@@ -138,9 +142,10 @@ def _rss() -> float:
     return float("nan")
 
 
-def run_case(samples: int, rays: int, texel: int | None) -> dict:
+def run_case(samples: int, rays: int, texel: int | None, bounces: int) -> dict:
     """One case in a fresh subprocess (its own peak memory)."""
-    command = [sys.executable, __file__, "--worker", str(samples), str(rays), str(texel or 0)]
+    case = [str(samples), str(rays), str(texel or 0), str(bounces)]
+    command = [sys.executable, __file__, "--worker", *case]
     done = subprocess.run(command, stdout=subprocess.PIPE, text=True, check=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
 
@@ -148,37 +153,39 @@ def run_case(samples: int, rays: int, texel: int | None) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--sizes", type=int, nargs="*", default=[100_000], help="vertex counts")
-    parser.add_argument("--rays", type=int, default=64, help="rays per vertex")
+    parser.add_argument("--rays", type=int, nargs="+", default=[64], help="rays per vertex")
+    parser.add_argument("--bounces", type=int, default=1, help="passes of the vertex cases")
     parser.add_argument("--texel", type=int, default=0, help="texel case at W × W (0: none)")
     parser.add_argument("--texel-rays", type=int, default=16, help="rays per texel")
     parser.add_argument("--output", default="million.json", help="file in benchmarks/results")
-    parser.add_argument("--worker", nargs=3, type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--worker", nargs=4, type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
-        samples, rays, texel = args.worker
-        print(json.dumps(worker(samples, rays, texel or None)))
+        samples, rays, texel, bounces = args.worker
+        print(json.dumps(worker(samples, rays, texel or None, bounces)))
         return
 
-    cases = [(n, args.rays, None) for n in args.sizes]
+    cases = [(n, r, None, args.bounces) for r in args.rays for n in args.sizes]
     if args.texel:
-        cases.append((args.texel * args.texel, args.texel_rays, args.texel))
+        cases.append((args.texel * args.texel, args.texel_rays, args.texel, 1))
     rows = []
-    for samples, rays, texel in cases:
-        print(f"{'texel' if texel else 'vertex'} case, {samples} samples, {rays} rays ...")
-        rows.append(run_case(samples, rays, texel))
+    for samples, rays, texel, bounces in cases:
+        kind = "texel" if texel else "vertex"
+        print(f"{kind} case, {samples} samples, {rays} rays, {bounces} bounce(s) ...", flush=True)
+        rows.append(run_case(samples, rays, texel, bounces))
     load = os.getloadavg()
     RESULTS.mkdir(parents=True, exist_ok=True)
     record = {"load_average": load, "cpus": os.cpu_count(), "cases": rows}
     (RESULTS / args.output).write_text(json.dumps(record, indent=2))
 
     header = (
-        f"{'case':6} {'samples':>9} {'rays':>5} {'wall s':>8} {'cpu s':>8} {'ns/ray':>7} "
+        f"{'case':6} {'samples':>9} {'rays':>5} {'b':>2} {'wall s':>8} {'cpu s':>8} {'ns/ray':>7} "
         f"{'cpu ns/ray':>10} {'peak GiB':>9} {'base GiB':>9} {'result GiB':>10}"
     )
     print(header)
     for r in rows:
         print(
-            f"{r['case']:6} {r['samples']:>9} {r['rays']:>5} {r['wall_s']:>8.1f} "
+            f"{r['case']:6} {r['samples']:>9} {r['rays']:>5} {r['bounces']:>2} {r['wall_s']:>8.1f} "
             f"{r['cpu_s']:>8.1f} {r['ns_per_ray_wall']:>7.2f} {r['ns_per_ray_cpu']:>10.2f} "
             f"{r['peak_rss_gib']:>9.2f} {r['base_rss_gib']:>9.2f} {r['result_gib']:>10.2f}"
         )
