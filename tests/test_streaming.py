@@ -198,3 +198,23 @@ def test_kill_while_a_set_streams(scene_file, reference, tmp_path, streamed):
     _bake(scene_file, out)
     assert _files(out) == reference[0]
     assert not list(out.rglob(".*")), "partial files left after the resumed bake"
+
+
+def test_non_finite_rows_fail_and_leave_no_file(tmp_path, streamed):
+    from sushi_prt.baking.units import UnitResult
+    from sushi_prt.base.errors import SushiPrtError
+
+    def poisoned(units):  # one direct-pass value of the floor's second unit is NaN
+        for k, result in run_here(units):
+            values = np.array(result.values)
+            if k == 1 and units[k].bounce == 1:
+                assert units[k].receiver == "floor"
+                values[3, 0] = np.nan
+            yield k, UnitResult(values, result.rays_traced)
+
+    out = tmp_path / "nan"
+    with pytest.raises(SushiPrtError, match="non-finite transfer at .* of 'floor'"):
+        sushi_prt.bake(mixed_scene(), out=out, chunk_points=CHUNK, executor=poisoned)
+    folder = out / "transfer"
+    left = sorted(p.name for p in folder.iterdir()) if folder.is_dir() else []
+    assert left == [], left

@@ -166,6 +166,11 @@ class SetWriter:
 
     def abort(self) -> None:
         """Close and remove the temporary file."""
+        for part in ("_entry", "_zip"):  # closed first: a zip left open writes when collected
+            try:
+                getattr(self, part).close()
+            except (AttributeError, OSError, ValueError):
+                pass
         try:
             self._stream.close()
         finally:
