@@ -10,9 +10,9 @@ Run::
 
 Vertex cases: a receiver grid of N vertices (a flat square, SHOrder(6) Spectral(1), each of
 ``--rays``, ``--bounces`` passes) under a blocker box above it, so every vertex traces its rays
-(each size × each ray count is a case). Texel case
-(``--texel W``): the same square with TexTargets at W × W texels (SHOrder(6) Spectral(1),
-Bounces(1), ``--texel-rays`` rays: 2048² is the issue's 4 M texels, 1.7 GB of float32 result).
+(each size × each ray count is a case). Texel case (``--texel W``): a square of 40 401
+vertices with TexTargets at W × W texels (SHOrder(6) Spectral(1), Bounces(1), ``--texel-rays``
+rays: 2048² is the issue's 4 M texels, 1.7 GB of float32 result).
 Each case bakes into a fresh output folder in a fresh subprocess (so its peak memory is its
 own) and reports:
 
@@ -45,6 +45,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 GIB = 2.0**30
+TEXEL_GRID = 200  # the texel case's receiver: a grid of 200 × 200 quads (40 401 vertices)
 
 
 def grid(n: int, size: float = 2.0):
@@ -68,7 +69,7 @@ def build_scene(samples: int, rays: int, texel: int | None, bounces: int = 1):
     from sushi_prt.base.mesh import MeshData
 
     scene = sushi_prt.Scene("million")
-    n = max(1, round(np.sqrt(samples)) - 1)
+    n = TEXEL_GRID if texel else max(1, round(np.sqrt(samples)) - 1)
     vertices, faces, uvs = grid(n)
     header = f"PrtReceiver0 SHOrder(6) Spectral(1) Rays({rays}) Bounces({bounces})"
     extra = {}
@@ -169,14 +170,14 @@ def main() -> None:
     if args.texel:
         cases.append((args.texel * args.texel, args.texel_rays, args.texel, 1))
     rows = []
+    RESULTS.mkdir(parents=True, exist_ok=True)
     for samples, rays, texel, bounces in cases:
         kind = "texel" if texel else "vertex"
         print(f"{kind} case, {samples} samples, {rays} rays, {bounces} bounce(s) ...", flush=True)
-        rows.append(run_case(samples, rays, texel, bounces))
+        rows.append(dict(run_case(samples, rays, texel, bounces), load_average=os.getloadavg()))
+        record = {"cpus": os.cpu_count(), "cases": rows}  # written after each case
+        (RESULTS / args.output).write_text(json.dumps(record, indent=2))
     load = os.getloadavg()
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    record = {"load_average": load, "cpus": os.cpu_count(), "cases": rows}
-    (RESULTS / args.output).write_text(json.dumps(record, indent=2))
 
     header = (
         f"{'case':6} {'samples':>9} {'rays':>5} {'b':>2} {'wall s':>8} {'cpu s':>8} {'ns/ray':>7} "
