@@ -57,7 +57,7 @@ def _uv_plane(n: int = 6, size: float = 2.0) -> MeshData:
 def mixed_scene() -> sushi_prt.Scene:
     """One simulation with every kind of output: a mono receiver whose ρ is applied at run time
     (Bounces(3)), a Spectral(1) one of another order (Bounces(2)), a texel-target plane with
-    CPCA; a light group for relighting."""
+    CPCA and BC3 targets; a light group for relighting."""
     scene = sushi_prt.Scene("streaming")
     v, f = grid_plane(3.0, 10)
     scene.add_object("floor", mesh=(v, f), shader="PrtReceiver0 SHOrder(4) Rays(32) Bounces(3)")
@@ -74,6 +74,7 @@ def mixed_scene() -> sushi_prt.Scene:
         ' TexTargets("w0") Dilation(1)',
         texel_resolution=12,
         transform={"translate": [0.0, 1.4, 0.0]},
+        bc3="all",
     )
     sun = {"type": "directional", "direction": [0.3, 1, 0.2], "colour": [1.0, 0.9, 0.8]}
     scene.add_light_group("sun", [0], [sun])
