@@ -232,17 +232,19 @@ def test_no_reuse_takes_no_saved_unit(scene_file, reference, tmp_path, monkeypat
 
 
 def _fail_writes(monkeypatch, module, code: int, after: int = 0) -> None:
-    """Make ``module``'s atomic writes fail with ``OSError(code)`` after ``after`` writes."""
-    real = module.atomic_write
+    """Make ``module``'s file writes (the journal's atomic writes, the store's staged files)
+    fail with ``OSError(code)`` after ``after`` writes."""
+    name = "atomic_write" if module is journal_module else "_write_staged"
+    real = getattr(module, name)
     count = [0]
 
-    def write(path, writer, suffix=".tmp"):
+    def write(path, *args):
         if count[0] >= after:
             raise OSError(code, os.strerror(code), str(path))
         count[0] += 1
-        real(path, writer, suffix)
+        return real(path, *args)
 
-    monkeypatch.setattr(module, "atomic_write", write)
+    monkeypatch.setattr(module, name, write)
 
 
 @pytest.mark.parametrize(

@@ -219,3 +219,26 @@ def test_non_finite_rows_fail_and_leave_no_file(tmp_path, streamed):
     folder = out / "transfer"
     left = sorted(p.name for p in folder.iterdir()) if folder.is_dir() else []
     assert left == [], left
+
+
+def test_disk_full_while_streaming_keeps_earlier_results(tmp_path, monkeypatch, streamed):
+    import errno
+
+    from sushi_prt.base.errors import SushiPrtError
+
+    out = tmp_path / "full"
+    sushi_prt.bake(mixed_scene(), out=out, chunk_points=CHUNK, seed=5)
+    before = _files(out)
+    real = store_module.SetWriter.write
+
+    def write(self, rows):
+        if self.rows > 0:  # the first block goes in, the next finds the disk full
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(self.path))
+        real(self, rows)
+
+    monkeypatch.setattr(store_module.SetWriter, "write", write)
+    with pytest.raises(SushiPrtError, match="No space left on device") as caught:
+        sushi_prt.bake(mixed_scene(), out=out, chunk_points=CHUNK)
+    assert str(out) in str(caught.value)
+    assert _files(out) == before, "earlier results changed"
+    assert not list(out.rglob(".*")), "temporary files left"

@@ -51,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..base.atomic import _umask, atomic_write  # _umask: the permissions atomic_write gives
+from ..base.atomic import _umask  # the permissions atomic_write gives
 from ..base.errors import InputError
 
 __all__ = [
@@ -233,34 +233,64 @@ def save_sets(
     """Write ``sets`` and the manifest into folder ``out``; returns the manifest path.
 
     Sets whose ``(object, prt_index)`` is in ``unchanged`` were read from this folder and are
-    not written again (only listed in the new manifest)."""
+    not written again (only listed in the new manifest). Every file is first written complete
+    under a temporary name (and fsync'd; a streamed set already is, by its
+    :class:`SetWriter`), the manifest's too; only then are they renamed into place, the
+    manifest last. A write that fails (disk full) leaves the folder as it was."""
     out = Path(out)
-    entries = []
-    for ts in sets:
-        if (ts.object, ts.prt_index) in unchanged and (out / ts.file_name).is_file():
-            entries.append(_entry(ts))
-            continue
-        final = out / ts.file_name
-        if ts.staged is not None and ts.staged.parent == final.parent and ts.staged.is_file():
-            os.replace(ts.staged, final)  # streamed, checked and fsync'd: put in place
-            entries.append(_entry(ts))
-            continue
-        if not np.all(np.isfinite(ts.transfer)):
-            raise ValueError(f"refusing to save non-finite transfer of {ts.object}/{ts.prt_index}")
-        meta_text = json.dumps(ts.meta, sort_keys=True)
-
-        def write(tmp, ts=ts, meta_text=meta_text):
-            with open(tmp, "wb") as stream:
-                np.savez(
-                    stream, transfer=ts.transfer, meta=np.array(meta_text), **(ts.layout or {})
+    entries, moves = [], []  # moves: (temporary file, final path), the manifest's last
+    try:
+        for ts in sets:
+            final = out / ts.file_name
+            if (ts.object, ts.prt_index) in unchanged and final.is_file():
+                entries.append(_entry(ts))
+                continue
+            if ts.staged is not None and ts.staged.parent == final.parent and ts.staged.is_file():
+                moves.append((ts.staged, final))  # streamed, checked and fsync'd
+                entries.append(_entry(ts))
+                continue
+            if not np.all(np.isfinite(ts.transfer)):
+                raise ValueError(
+                    f"refusing to save non-finite transfer of {ts.object}/{ts.prt_index}"
                 )
+            meta_text = json.dumps(ts.meta, sort_keys=True)
 
-        atomic_write(out / ts.file_name, write)
-        entries.append(_entry(ts))
-    manifest = dict(bake_meta, schema_version=SCHEMA_VERSION, sets=entries)
-    text = json.dumps(manifest, indent=2, sort_keys=True)
-    atomic_write(out / MANIFEST, lambda tmp: Path(tmp).write_text(text))
+            def write(stream, ts=ts, meta_text=meta_text):
+                arrays = dict(transfer=ts.transfer, meta=np.array(meta_text), **(ts.layout or {}))
+                np.savez(stream, **arrays)
+
+            moves.append((_write_staged(final, write), final))
+            entries.append(_entry(ts))
+        manifest = dict(bake_meta, schema_version=SCHEMA_VERSION, sets=entries)
+        text = json.dumps(manifest, indent=2, sort_keys=True)
+        moves.append((_write_staged(out / MANIFEST, lambda s: s.write(text.encode())), None))
+    except BaseException:
+        streamed = {ts.staged for ts in sets if ts.staged is not None}
+        for tmp, _ in moves:
+            if tmp not in streamed:  # a streamed set's file is its bake's to keep or remove
+                tmp.unlink(missing_ok=True)
+        raise
+    for tmp, final in moves:
+        os.replace(tmp, out / MANIFEST if final is None else final)
     return out / MANIFEST
+
+
+def _write_staged(path: Path, write) -> Path:
+    """``write(stream)`` the content of ``path`` into a temporary file beside it, flushed to
+    disk, with the usual permissions (as :func:`~sushi_prt.base.atomic.atomic_write`); returns
+    the temporary file, removed if anything fails."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as stream:
+            write(stream)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return Path(tmp)
 
 
 def _entry(ts: TransferSet) -> dict:
