@@ -14,9 +14,10 @@ each layout vertex; the identity unless the mesh was unwrapped with xatlas, whic
 records as ``uv_source``). ``meta`` holds the schema version, the versions of sushi-prt and of
 the libraries that compute numbers (:func:`versions`), the seed, the material's header settings,
 ``input_hash`` — the simulation's key, a hash of its resolved inputs
-(:mod:`sushi_prt.baking.resolve`) — and bake statistics. Each file is written to a temporary
-name and renamed into place; the manifest is written last, so a reader that goes through it
-never sees a half-written bake.
+(:mod:`sushi_prt.baking.resolve`) — and bake statistics. Each file is written complete under a
+temporary name first (fsync'd), the manifest's too, and only then are they renamed into place,
+the manifest last: a reader that goes through it never sees a half-written bake, and a write
+that fails (disk full) leaves the folder as it was.
 
 A later bake into the same folder takes a simulation's sets from :func:`load_previous` when
 every receiver's ``input_hash`` equals its new key.
