@@ -163,6 +163,8 @@ class SetWriter:
             self.abort()
             raise
         transfer = open_transfer(self.path)
+        if transfer is None:  # nothing to map (no rows)
+            transfer = np.zeros(self.shape, np.float32)
         return TransferSet(self.object, self.prt_index, transfer, meta, layout, self.path)
 
     def abort(self) -> None:
@@ -180,8 +182,8 @@ class SetWriter:
 
 def open_transfer(path: str | os.PathLike) -> np.ndarray | None:
     """The ``transfer`` entry of a set file as a read-only ``numpy.memmap``, ``None`` when it
-    cannot be mapped (a compressed entry). The map holds the file open: it stays valid after
-    the file is renamed or replaced."""
+    cannot be mapped (a compressed entry, no rows). The map holds the file open: it stays valid
+    after the file is renamed or replaced."""
     with zipfile.ZipFile(path) as archive:
         info = archive.getinfo(_TRANSFER_ENTRY)
     if info.compress_type != zipfile.ZIP_STORED:
@@ -199,7 +201,7 @@ def open_transfer(path: str | os.PathLike) -> np.ndarray | None:
         else:
             shape, fortran, dtype = np.lib.format.read_array_header_2_0(stream)
         offset = stream.tell()
-    if fortran or dtype.hasobject:
+    if fortran or dtype.hasobject or 0 in shape:
         return None
     return np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=shape)
 
