@@ -2,6 +2,9 @@
 
 The plugin's manual — its parameters, what it computes and how to call it — is the docstring of
 :class:`PrtTransferIntegrator`. :class:`BounceSurface` carries what a bounce gathers from.
+Adaptive sampling (opt-in): :meth:`PrtTransferIntegrator.adaptive_projection` gives an
+:class:`AdaptiveEstimate`; :func:`adaptive_rays` is its ray-count rule, :func:`replicate_variance`
+its variance estimate, :func:`check_adaptive_rays` the check of its cap.
 Importing this module sets sushi-prt's variant (:func:`sushi_prt.base.backend.mitsuba`) and
 registers the plugin (last line).
 """
@@ -9,6 +12,7 @@ registers the plugin (last line).
 from __future__ import annotations
 
 import hashlib
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -18,10 +22,32 @@ mi = mitsuba()  # sushi-prt's variant, set before the classes below derive from 
 
 import drjit as dr  # noqa: E402  (configured by the line above)
 
-__all__ = ["BounceSurface", "PrtTransferIntegrator"]
+from mitsuba_plugins import owen_sobol  # noqa: E402
+
+__all__ = [
+    "ADAPTIVE_MIN_FINAL_RAYS",
+    "ADAPTIVE_MIN_RAYS",
+    "ADAPTIVE_PILOT_RAYS",
+    "REPLICATES",
+    "AdaptiveEstimate",
+    "BounceSurface",
+    "PrtTransferIntegrator",
+    "adaptive_rays",
+    "check_adaptive_rays",
+    "replicate_variance",
+]
 
 PLUGIN_NAME = "prt_transfer"
 LANES_PER_POINT = 16  # one Embree packet per point
+# Adaptive sampling: a pilot of REPLICATES independent Owen-scrambled Sobol replicates (4 lanes
+# each) estimates each point's variance; the lattice then traces between ADAPTIVE_MIN_FINAL_RAYS
+# and the cap (``rays`` >= ADAPTIVE_MIN_RAYS) rays.
+REPLICATES = 4
+ADAPTIVE_PILOT_RAYS = 64
+ADAPTIVE_MIN_FINAL_RAYS = 16
+ADAPTIVE_MIN_RAYS = 256
+_LANES_PER_REPLICATE = LANES_PER_POINT // REPLICATES
+_SQRT_4PI = 3.5449077018110318  # √(4π)
 # Ray origins move off the surface along the normal by the caller's per-point offset (a fraction
 # of the local feature size) plus this fraction of |x|_inf: ~250 float32 ulps of the coordinates,
 # which covers the rounding of ray-triangle tests at any scale.
@@ -93,6 +119,22 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
     point id), mapped to the cosine-weighted hemisphere. Every value that changes between
     launches (ray count, seed, offsets, η) enters the kernel as an opaque variable, so a kernel
     compiles once per SH order and scene.
+
+    **Adaptive sampling** (opt-in; the header's ``AdaptiveRays(1)``):
+    :meth:`adaptive_projection` estimates the same o_p with a ray count per point chosen from
+    that point's own estimated variance, ``rays`` being the *cap*. First a pilot of
+    :data:`ADAPTIVE_PILOT_RAYS` rays: :data:`REPLICATES` independent randomisations (4 lanes
+    each) of a 16-point Owen-scrambled Sobol net (:mod:`mitsuba_plugins.owen_sobol`: an
+    extensible (0, 2)-sequence whose randomisations are independent, so the spread of the
+    replicate means is an unbiased estimate of their average's squared error,
+    :func:`replicate_variance`; :meth:`replicate_means`). Then each point traces N_p fresh
+    lattice rays (:meth:`lattice_sums`, the lattice above with N = N_p), N_p ∝ the pilot's
+    per-ray standard deviation, relative to its largest possible value 1/√(4π), times the cap,
+    within [16, ``rays``] (:func:`adaptive_rays`). The estimate is the lattice's alone: the
+    pilot only decides N_p, so the estimate is unbiased (its rays are independent of the
+    decision) and its convention (normalisation, control variate) is the fixed-count one. A
+    point's N_p depends on its own pilot only: the result is deterministic for a seed and the
+    same whatever the chunking. The pilot's rays count in ``rays_traced``.
 
     It computes transfer only and renders no image (there is no ``sample()``): sushi-prt shows
     relit objects with Mitsuba's own ``path`` integrator at ``max_depth = 1``, the objects
@@ -339,6 +381,134 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
             out.append((ray, active))
         return out
 
+    # ---- adaptive sampling (opt-in: header AdaptiveRays(1)) -----------------------------
+    def adaptive_projection(
+        self,
+        scene: mi.Scene,
+        positions: np.ndarray,
+        normals: np.ndarray,
+        point_ids: np.ndarray,
+        offsets: np.ndarray | None = None,
+        stream: int = 0,
+    ) -> AdaptiveEstimate:
+        """The occluded part of the transfer, as :meth:`occluded_projection`, with each point's
+        ray count chosen from its own estimated variance; ``rays`` is the cap (class
+        docstring, "Adaptive sampling"). Returns an :class:`AdaptiveEstimate`."""
+        if self.sampling != "lattice":
+            raise ValueError(
+                f"{PLUGIN_NAME}: adaptive sampling refines the lattice estimator; it has no "
+                f"{self.sampling!r} variant"
+            )
+        check_adaptive_rays(self.rays)
+        count = len(positions)
+        offsets = np.zeros(count) if offsets is None else offsets
+        inputs = (scene, positions, normals, point_ids, offsets)
+        per_replicate = np.full(count, ADAPTIVE_PILOT_RAYS // REPLICATES)
+        pilot = self.replicate_means(*inputs, per_replicate, _pilot_key(self.seed, stream))
+        variance = replicate_variance(pilot)
+        rays = adaptive_rays(variance, self.rays)
+        sums = self.lattice_sums(*inputs, rays, _stream_key(self.seed, stream))
+        return AdaptiveEstimate((sums / rays[:, None]).astype(np.float32), rays, variance)
+
+    def replicate_means(
+        self,
+        scene: mi.Scene,
+        positions: np.ndarray,
+        normals: np.ndarray,
+        point_ids: np.ndarray,
+        offsets: np.ndarray,
+        per_replicate: np.ndarray,
+        key: int,
+    ) -> np.ndarray:
+        """``(P, REPLICATES, sh_order**2) float64``: per point p and replicate r, the mean of
+        Y(s)(1 − V(s)) (× F_t with ``eta``) over the first ``per_replicate[p]`` (>= 1) points
+        of replicate r's Owen-scrambled Sobol sequence (:mod:`mitsuba_plugins.owen_sobol`)
+        mapped to the cosine-weighted hemisphere as the lattice is, scramble seeds hashed
+        from (``key``, point id, r): R independent unbiased estimates of the occluded part."""
+        per_replicate = np.asarray(per_replicate, dtype=np.int64)
+        if len(per_replicate) and per_replicate.min() < 1:
+            raise ValueError(f"{PLUGIN_NAME}: every replicate needs at least one ray")
+
+        def lanes(span, device_key):
+            counts = _device_array(mi.UInt32, per_replicate[span].astype(np.uint32))
+            inputs = _point_inputs(positions[span], normals[span], point_ids[span], offsets[span])
+            return _SobolLanes(*inputs, counts, device_key)
+
+        sums = self._per_point_sums(scene, len(positions), lanes, key, REPLICATES)
+        self.rays_traced += int(per_replicate.sum()) * REPLICATES
+        return sums.reshape(len(positions), REPLICATES, -1) / per_replicate[:, None, None]
+
+    def lattice_sums(
+        self,
+        scene: mi.Scene,
+        positions: np.ndarray,
+        normals: np.ndarray,
+        point_ids: np.ndarray,
+        offsets: np.ndarray,
+        rays: np.ndarray,
+        key: int,
+    ) -> np.ndarray:
+        """``(P, sh_order**2) float64``: Σ_k Y(s_k)(1 − V(s_k)) (× F_t) over the ``rays[p]``
+        (>= 1) directions of each point's own rank-1 lattice, the lattice of
+        :meth:`occluded_projection` with N = ``rays[p]`` (the same bits where rays[p] equals
+        the plugin's ``rays``)."""
+        rays = np.asarray(rays, dtype=np.int64)
+        if len(rays) and rays.min() < 1:
+            raise ValueError(f"{PLUGIN_NAME}: every point needs at least one ray")
+
+        def lanes(span, device_key):
+            counts = _device_array(mi.UInt32, rays[span].astype(np.uint32))
+            lane_point = dr.arange(mi.UInt32, (span.stop - span.start) * LANES_PER_POINT)
+            per_lane = dr.gather(mi.UInt32, counts, lane_point // LANES_PER_POINT)
+            inputs = _point_inputs(positions[span], normals[span], point_ids[span], offsets[span])
+            return _Lanes(*inputs, per_lane, device_key)
+
+        sums = self._per_point_sums(scene, len(positions), lanes, key, 1)
+        self.rays_traced += int(rays.sum())
+        return sums
+
+    def _per_point_sums(self, scene, count: int, make_lanes, key: int, groups: int) -> np.ndarray:
+        """``(P·groups, sh_order**2) float64``: the occluded sums of ``make_lanes(span, key)``'s
+        lanes, ``LANES_PER_POINT // groups`` consecutive lanes per sum, chunked to the launch
+        budget."""
+        n2 = self.sh_order**2
+        out = np.empty((count * groups, n2))
+        step = self.points_per_launch()
+        for start in range(0, count, step):
+            span = slice(start, min(count, start + step))
+            lanes = make_lanes(span, dr.opaque(mi.UInt32, key))
+            sums = self._launch_lanes(scene, lanes, self._eta_input(), LANES_PER_POINT // groups)
+            rows = slice(start * groups, span.stop * groups)
+            out[rows] = np.stack([np.asarray(x, dtype=np.float64) for x in sums], axis=1)
+        return out
+
+    @dr.syntax
+    def _launch_lanes(self, scene, lanes, eta, block: int):
+        n2 = self.sh_order**2
+        fresnel = self.eta > 0
+        n_iter = lanes.iterations()
+
+        # ---- loop state ---------------------------------------------------------------------
+        i = mi.UInt32(0)  # iteration
+        acc = [mi.Float(0.0) for _ in range(n2)]  # Σ Y(s_k) over occluded rays (Kahan sum)
+        comp = [mi.Float(0.0) for _ in range(n2)]  # its running compensation
+
+        while dr.hint(i < n_iter, label="prt_transfer_adaptive"):
+            ray, active = lanes.ray(i)
+            occluded = scene.ray_test(ray, active)
+            weight = dr.select(occluded, 1.0, 0.0)
+            if dr.hint(fresnel, mode="scalar"):  # light enters through a smooth boundary
+                weight *= 1.0 - mi.fresnel(dr.dot(ray.d, lanes.frame.n), eta)[0]
+            basis = _sh_basis(ray.d, self.sh_order)
+            for j in range(n2):
+                acc[j], comp[j] = _kahan_add(acc[j], comp[j], basis[j] * weight)
+            i += 1
+
+        dr.eval(acc)
+        sums = [dr.block_sum(a, block) for a in acc]  # one sum per `block` consecutive lanes
+        dr.eval(sums)
+        return sums
+
     def to_string(self):
         return (
             f"PrtTransferIntegrator[sh_order={self.sh_order}, rays={self.rays}, seed={self.seed}]"
@@ -385,6 +555,10 @@ class _Lanes:
         self.inv_n = dr.rcp(mi.Float(n_rays))
         self.pid = pid
 
+    def iterations(self):
+        """Loop iterations of each lane: ⌈rays / 16⌉."""
+        return (self.n_rays + (LANES_PER_POINT - 1)) // LANES_PER_POINT
+
     def ray(self, i):
         """Ray k = 16 i + lane of each lane's point, and whether k < rays."""
         k = i * LANES_PER_POINT + self.sub
@@ -406,6 +580,96 @@ class _Lanes:
         sin_phi, cos_phi = dr.sincos(dr.two_pi * v)
         local = mi.Vector3f(cos_phi * sin_theta, sin_phi * sin_theta, cos_theta)
         return mi.Ray3f(self.origin, self.frame.to_world(local)), active
+
+
+class _SobolLanes(_Lanes):
+    """Lanes of the replicate estimator: lane 16 p + 4 r + j of point p traces, at loop
+    iteration i, point k = 4 i + j of replicate r's Owen-scrambled Sobol sequence
+    (:mod:`mitsuba_plugins.owen_sobol`), while k < ``per_replicate[p]``."""
+
+    def __init__(self, position, normal, point_id, lift, per_replicate, key):
+        super().__init__(position, normal, point_id, lift, dr.opaque(mi.UInt32, 1), key)
+        point = dr.arange(mi.UInt32, dr.width(point_id) * LANES_PER_POINT) // LANES_PER_POINT
+        self.count = dr.gather(mi.UInt32, per_replicate, point)
+        self.within = self.sub % _LANES_PER_REPLICATE
+        replicate = self.sub // _LANES_PER_REPLICATE
+        self.seed0, self.seed1 = owen_sobol.scramble_seeds(self.pid, key, replicate)
+
+    def iterations(self):
+        """Loop iterations of each lane: ⌈count / 4⌉."""
+        return (self.count + (_LANES_PER_REPLICATE - 1)) // _LANES_PER_REPLICATE
+
+    def ray(self, i):
+        """Ray k = 4 i + j of each lane's replicate, and whether k < its count."""
+        k = i * _LANES_PER_REPLICATE + self.within
+        u, v = owen_sobol.owen_sobol_2d(k, self.seed0, self.seed1)
+        return mi.Ray3f(self.origin, self.frame.to_world(_cosine_hemisphere(u, v))), k < self.count
+
+
+def _cosine_hemisphere(u, v):
+    """(u, v) in [0, 1)² to the cosine-weighted hemisphere about +z, as the lattice maps it:
+    sin²θ = u, φ = 2π v."""
+    sin_theta = dr.sqrt(u)
+    cos_theta = dr.safe_sqrt(1.0 - u)
+    sin_phi, cos_phi = dr.sincos(dr.two_pi * v)
+    return mi.Vector3f(cos_phi * sin_theta, sin_phi * sin_theta, cos_theta)
+
+
+@dataclass(frozen=True)
+class AdaptiveEstimate:
+    """What :meth:`PrtTransferIntegrator.adaptive_projection` gives, per point p:
+    ``occluded (P, n²) float32`` the estimate, ``rays (P,) int64`` the lattice rays it was
+    made of (the pilot's :data:`ADAPTIVE_PILOT_RAYS` not included), ``pilot_variance (P,)
+    float64`` the pilot's estimated squared error (:func:`replicate_variance`)."""
+
+    occluded: np.ndarray
+    rays: np.ndarray
+    pilot_variance: np.ndarray
+
+    @property
+    def rays_traced(self) -> int:
+        """Every ray traced: the lattice rays and the pilots."""
+        return int(self.rays.sum()) + ADAPTIVE_PILOT_RAYS * len(self.rays)
+
+
+def check_adaptive_rays(rays: int) -> None:
+    """``ValueError`` unless ``rays`` can cap adaptive sampling: >= :data:`ADAPTIVE_MIN_RAYS`."""
+    if rays < ADAPTIVE_MIN_RAYS:
+        raise ValueError(
+            f"{PLUGIN_NAME}: adaptive sampling needs rays >= {ADAPTIVE_MIN_RAYS} (a "
+            f"{ADAPTIVE_PILOT_RAYS}-ray pilot per point, then up to rays), got {rays}"
+        )
+
+
+def adaptive_rays(pilot_variance: np.ndarray, cap: int) -> np.ndarray:
+    """``(P,) int64``: the lattice rays of each point from its pilot's estimated squared error
+    (``pilot_variance (P,)``, the mean over coefficients at :data:`ADAPTIVE_PILOT_RAYS` rays).
+
+    The rule (class docstring): the pilot's per-ray standard deviation
+    s = √(ADAPTIVE_PILOT_RAYS · variance) relative to 1/√(4π) — the largest a cosine-weighted
+    ray's can be (Σ_i Y_i² = n²/(4π) in every direction) — times ``cap``, so rays ∝ s (what
+    minimises the summed squared error of points of independent errors for a given total),
+    rounded up to a multiple of 16 (one iteration of the 16 lanes), within
+    [:data:`ADAPTIVE_MIN_FINAL_RAYS`, ``cap``]. A point's count depends on its own pilot only.
+    """
+    s = np.sqrt(ADAPTIVE_PILOT_RAYS * np.asarray(pilot_variance, dtype=np.float64))
+    want = np.ceil(cap * np.minimum(s * _SQRT_4PI, 1.0) / LANES_PER_POINT) * LANES_PER_POINT
+    return np.clip(want, ADAPTIVE_MIN_FINAL_RAYS, cap).astype(np.int64)
+
+
+def replicate_variance(means: np.ndarray) -> np.ndarray:
+    """``(P,)``: the unbiased estimate of the squared error of the replicates' average,
+    mean over coefficients, from ``means (P, R, K)`` (R independent replicate means):
+    Σ_r |ŷ_r − ȳ|² / (R (R − 1) K)."""
+    r = means.shape[1]
+    spread = means - means.mean(axis=1, keepdims=True)
+    return np.einsum("prk,prk->p", spread, spread) / (r * (r - 1) * means.shape[2])
+
+
+def _pilot_key(seed: int, stream: int) -> int:
+    """32-bit key of the pilot batch of adaptive sampling (independent of the final rays)."""
+    digest = hashlib.sha256(f"sushi-prt/{seed}/{stream}/pilot".encode()).digest()
+    return int.from_bytes(digest[:4], "little")
 
 
 def _kahan_add(total, compensation, value):
@@ -438,6 +702,16 @@ def _int_property(props: mi.Properties, name: str, default: int, lo: int, hi: in
             f"{PLUGIN_NAME}: parameter {name!r} must be an integer {bound}, got {value!r}"
         )
     return value
+
+
+def _point_inputs(positions, normals, point_ids, offsets) -> tuple:
+    """Fresh Dr.Jit copies of the per-point inputs of a launch: positions, normals, ids, lifts."""
+    return (
+        _device_vector(mi.Point3f, positions),
+        _device_vector(mi.Vector3f, normals),
+        _device_array(mi.UInt32, np.asarray(point_ids, dtype=np.uint32)),
+        _device_array(mi.Float, np.asarray(offsets, dtype=np.float32)),
+    )
 
 
 def _device_array(cls, values: np.ndarray):

@@ -327,7 +327,7 @@ def test_header_text_round_trips(options):
 
 def test_option_names():
     assert OPTION_NAMES[:5] == ("SHOrder", "Rays", "Bounces", "SSS", "Spectral")
-    assert len(OPTION_NAMES) == 17
+    assert len(OPTION_NAMES) == 18
     assert "AbsorbtionCoef" not in OPTION_NAMES
     assert format_option(receiver("AbsorbtionCoef(1)"), "AbsorbtionCoef") == (
         "AbsorptionCoef(1.0, 1.0, 1.0)"

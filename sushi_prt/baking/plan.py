@@ -205,6 +205,7 @@ def plan_resolved(
                 seed,
                 chunk_points,
                 0.0 if medium is None else medium.eta,
+                material.is_receiver and material.adaptive_rays,
             )
         plans.append(MemberPlan(member, sets))
     plan = SimulationPlan(
@@ -240,7 +241,17 @@ def plan_resolved(
 
 
 def _sample_plan(
-    samples, traced, prt_index, name, shapes, sh_order, rays, seed, chunk_points, eta=0.0
+    samples,
+    traced,
+    prt_index,
+    name,
+    shapes,
+    sh_order,
+    rays,
+    seed,
+    chunk_points,
+    eta=0.0,
+    adaptive=False,
 ):
     """A :class:`SamplePlan` of ``samples`` with direct-pass units for the ``traced`` ones."""
     plan = SamplePlan(samples, traced)
@@ -262,6 +273,7 @@ def _sample_plan(
                 rays=rays,
                 seed=seed,
                 eta=eta,
+                adaptive=adaptive,
             )
         )
     return plan

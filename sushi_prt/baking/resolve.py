@@ -24,6 +24,8 @@ located at the option at fault (file, line, field):
 - albedo sources, textures, normal maps and UV layouts
   (:func:`sushi_prt.surface.samples.surface_inputs`);
 - subsurface coefficients (:func:`sushi_prt.sss.subsurface.dipole_material`);
+- ``AdaptiveRays(1)`` with fewer ``Rays`` than adaptive sampling's cap needs
+  (:data:`mitsuba_plugins.prt_transfer.ADAPTIVE_MIN_RAYS`);
 - the seed.
 
 (Checks that need the rasterised texel layout — UVs outside the unit square, a layout that
@@ -233,6 +235,7 @@ def _check_options(obj: SceneObject, material: PrtMaterial) -> None:
         log.warning("%s (object %r): %s", material.file, obj.name, note)
     if material.is_receiver:
         _check_cpca(obj, material)
+        _check_adaptive(obj, material)
     if material.is_receiver and material.tex_targets and material.pca_weight_vectors is None:
         try:
             texel.check_target_count(
@@ -246,6 +249,24 @@ def _check_options(obj: SceneObject, material: PrtMaterial) -> None:
                 field="TexTargets",
                 expected=exc.expected,
             ) from exc
+
+
+def _check_adaptive(obj: SceneObject, material: PrtMaterial) -> None:
+    """``AdaptiveRays(1)``: ``Rays`` is the cap of the rays after a pilot, so it must leave room."""
+    if not material.adaptive_rays:
+        return
+    from mitsuba_plugins.prt_transfer import ADAPTIVE_MIN_RAYS, ADAPTIVE_PILOT_RAYS
+
+    if material.rays < ADAPTIVE_MIN_RAYS:
+        raise InputError(
+            f"object {obj.name!r}: AdaptiveRays(1) needs Rays >= {ADAPTIVE_MIN_RAYS} (Rays is "
+            f"the cap of the rays after a {ADAPTIVE_PILOT_RAYS}-ray pilot), got "
+            f"Rays({material.rays})",
+            file=material.file,
+            line=material.line,
+            field="AdaptiveRays",
+            expected=f"Rays(n) with n >= {ADAPTIVE_MIN_RAYS}, or AdaptiveRays(0)",
+        )
 
 
 def _check_cpca(obj: SceneObject, material: PrtMaterial) -> None:

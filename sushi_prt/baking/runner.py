@@ -2,7 +2,8 @@
 
 A :class:`~sushi_prt.baking.units.SimulationUnit` is self-contained (shapes, points, SH order,
 rays, seed and, for a bounce, the previous pass); :func:`run_unit` loads the ``prt_transfer``
-integrator (:mod:`mitsuba_plugins.prt_transfer`) and traces it on the variant chosen in
+integrator (:mod:`mitsuba_plugins.prt_transfer`; its adaptive estimator for a direct-pass unit
+with ``adaptive``) and traces it on the variant chosen in
 :mod:`sushi_prt.base.backend`. Chunks of one simulation share one Mitsuba scene
 (:func:`sushi_prt.base.mitsuba_scene.mitsuba_scene` caches it) and, for bounces, one set of
 device buffers of the previous pass (cached here, matched by identity).
@@ -45,6 +46,9 @@ def run_unit(unit: SimulationUnit) -> UnitResult:
     integrator = make_integrator(unit.sh_order, unit.rays, unit.seed, eta=unit.eta)
     scene = mitsuba_scene(unit.shapes)
     args = (scene, unit.positions, unit.normals, unit.point_ids, unit.offsets, unit.stream)
+    if unit.bounce == 1 and unit.adaptive:
+        estimate = integrator.adaptive_projection(*args)
+        return UnitResult(estimate.occluded, estimate.rays_traced)
     if unit.bounce == 1:
         values = integrator.occluded_projection(*args)
     else:

@@ -43,6 +43,7 @@ class SimulationUnit:
     bounce: int = 1
     previous: np.ndarray | None = None
     eta: float = 0.0  # > 0: rays are weighted by the Fresnel transmittance (SSS receivers)
+    adaptive: bool = False  # direct pass: rays per point from its variance, ``rays`` the cap
 
     @property
     def stream(self) -> int:
@@ -61,6 +62,7 @@ class SimulationUnit:
             "offsets": self.offsets,
             "point_ids": self.point_ids,
             "eta": np.array(self.eta, dtype=np.float64),
+            "adaptive": np.array(self.adaptive),
         }
         if self.previous is not None:
             arrays["previous"] = self.previous
@@ -95,6 +97,7 @@ class SimulationUnit:
             bounce,
             arrays["previous"] if "previous" in arrays else None,
             float(arrays["eta"]),
+            bool(arrays["adaptive"]) if "adaptive" in arrays else False,
         )
 
     def with_pass(self, bounce: int, previous: np.ndarray) -> SimulationUnit:

@@ -70,7 +70,14 @@ ScatteringCoef     RGB >= 0, reduced scattering                  unset        ``
 AbsorptionCoef     RGB >= 0                                      unset        ``absorption_coef``
 SSSMaterial        a measured material by name, e.g. ``marble``  unset        ``sss_material``
 BindFrame          integer >= 0 or string                        unset        ``bind_frame``
+AdaptiveRays       0 or 1, rays per sample from its own variance 0            ``adaptive_rays``
 =================  ===========================================  ===========  =================
+
+``AdaptiveRays(1)`` (opt-in) chooses each sample's rays from the estimated variance of its
+own transfer estimate after a pilot of 64 rays, and ``Rays(n)`` becomes the *cap*: the most
+rays a sample traces besides its pilot (the mean is lower, and depends on the scene). It needs
+``Rays`` >= 256 and, for now, ``Bounces(1)``; the estimator, its rule and what it gains are in
+:class:`mitsuba_plugins.prt_transfer.PrtTransferIntegrator` ("Adaptive sampling").
 
 Aliases: ``TextureTargets`` and ``TextureTarget`` for ``TexTargets``, ``AbsorbtionCoef`` (the
 talk's spelling) for ``AbsorptionCoef``. A blocker takes only ``BindFrame`` and ``DiffuseCoef``
@@ -214,6 +221,7 @@ class PrtMaterial:
     absorption_coef: RGB | None = None
     sss_material: str | None = None
     bind_frame: int | str | None = None
+    adaptive_rays: bool = False
     explicit: frozenset[str] = frozenset()
     line: int = field(default=0, compare=False)
     file: str = field(default="<string>", compare=False)
@@ -362,7 +370,13 @@ class _Unsupported:
 
 
 # What the baker parses but does not implement yet. Delete a row when its feature lands.
-_NOT_SUPPORTED_YET: tuple[_Unsupported, ...] = ()
+_NOT_SUPPORTED_YET: tuple[_Unsupported, ...] = (
+    _Unsupported(
+        "AdaptiveRays",
+        "adaptive sampling covers the direct pass only, not Bounces(n > 1) yet",
+        lambda m: m.adaptive_rays and m.bounces > 1,
+    ),
+)
 
 # Options that only subsurface scattering reads.
 _SSS_ONLY = ("Refraction", "ScatteringCoef", "AbsorptionCoef", "SSSMaterial")
@@ -609,6 +623,7 @@ _OPTIONS: tuple[_Option, ...] = (
     _Option("AbsorptionCoef", "absorption_coef", _rgb, aliases=("AbsorbtionCoef",)),
     _Option("SSSMaterial", "sss_material", _sss_material),
     _Option("BindFrame", "bind_frame", _bind_frame, receivers_only=False),
+    _Option("AdaptiveRays", "adaptive_rays", _flag),
 )
 
 OPTION_NAMES: tuple[str, ...] = tuple(o.name for o in _OPTIONS)
