@@ -2,7 +2,7 @@
 
 Run::
 
-    .venv/bin/python benchmarks/time_vs_error.py [--repeats 3]
+    .venv/bin/python benchmarks/time_vs_error.py [--repeats 3] [--only adaptive]
 
 Two scenes: the default scene's statue and pedestal (PRT material 2), and a strongly occluded
 one (the statue inside an open-topped box). For each, Rays is swept from 64 to 4096 for
@@ -11,8 +11,20 @@ one (the statue inside an open-topped box). For each, Rays is swept from 64 to 4
 - ``uniform MC``: the plain baseline measured in the same run (independent uniform hemisphere
   directions, no control variate — what common PRT bakers do),
 
-timing the transfer kernel (median of ``--repeats``) and measuring the RMS error of the transfer
-against a converged estimate (2^15 lattice rays per vertex); at 1024 rays it also sweeps the
+- ``adaptive`` (on a third scene as well: a floor under a small ball, where per-vertex errors
+  differ more): ``AdaptiveRays(1)`` (:meth:`PrtTransferIntegrator.adaptive_projection`: a
+  64-ray Owen-scrambled Sobol pilot, then lattice rays per vertex ∝ its estimated standard
+  deviation) with the cap Rays swept from 256 to 8192,
+
+timing the transfer kernel (median of ``--repeats``; for adaptive sampling everything: pilot,
+rule and lattice pass) and measuring the RMS error of the transfer against a converged
+estimate (2^15 lattice rays per vertex). For adaptive sampling it reports the speed-up at equal
+RMS error (the fixed curve's time at the adaptive run's error, log-log interpolated, over the
+adaptive run's time; > 1 is a gain, goal >= 2), and the ceiling of any per-vertex ray
+allocation: G = mean(e²)/mean(e)² of the fixed 1024-ray run's per-vertex errors e (the time
+an allocation n_p ∝ e_p saves at equal RMS error when errors fall as n^-½). With
+``--only adaptive`` only the sushi-prt and adaptive curves run (written to
+``time_vs_error_adaptive.json`` / ``.png``). At 1024 rays it also sweeps the
 SH order (3, 6, 10) on the default statue. From the two curves it reports the
 baseline's error at the time sushi-prt takes with 1024 rays (log-log interpolation) and the
 ratio (target >= 4). It also measures, on the default statue, how long Mitsuba's path tracer
@@ -27,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from pathlib import Path
@@ -45,6 +58,7 @@ from sushi_prt.validate.reference import path_traced_radiance
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 RAYS = [64, 128, 256, 512, 1024, 2048, 4096]
+ADAPTIVE_CAPS = [256, 512, 1024, 2048, 4096, 8192]
 CONVERGED = 1 << 15
 
 
@@ -67,7 +81,30 @@ def boxed_statue():
     return scene, 0, "statue"
 
 
-def kernel_curve(scene, index, name, sampling, repeats, order=None, rays_list=RAYS):
+def floor_and_ball():
+    """An 8 m floor (3 721 vertices) under a ball of radius 0.3 m: most vertices see the ball
+    small, so per-vertex errors differ more than on the statues (adaptive curve only)."""
+    import trimesh
+
+    n = 60
+    xs = np.linspace(-4.0, 4.0, n + 1)
+    x, z = np.meshgrid(xs, xs, indexing="ij")
+    vertices = np.stack([x.ravel(), np.zeros(x.size), z.ravel()], axis=1)
+    idx = np.arange(len(vertices)).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:]
+    d = d.ravel()
+    faces = np.concatenate([np.stack([a, d, c], 1), np.stack([a, c, b], 1)])
+    scene = sushi_prt.Scene("floor_and_ball")
+    scene.add_object("floor", mesh=(vertices, faces), shader="PrtReceiver0 SHOrder(3) Rays(1024)")
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
+    scene.add_object("ball", mesh=(ball.vertices + [0, 0.5, 0], ball.faces), shader="PrtBlocker0")
+    return scene, 0, "floor"
+
+
+def kernel_curve(scene, index, name, sampling, repeats, order=None, rays_list=RAYS, truth=None):
+    """Rows ``{rays, seconds, rms_error}`` of ``sampling`` (``lattice``, ``uniform`` or
+    ``adaptive``, whose ``rays`` is the cap and rows add ``mean_rays``, the pilot included),
+    the converged transfer ``(P, n²)`` (computed unless given) and the unit."""
     plan = plan_simulation(scene, index)
     member = next(m for m in plan.receivers if m.obj.name == name)
     samples = member.sets["vertex"]
@@ -77,28 +114,73 @@ def kernel_curve(scene, index, name, sampling, repeats, order=None, rays_list=RA
     args = (mscene, unit.positions, unit.normals, unit.point_ids, unit.offsets, unit.stream)
 
     def transfer(rays, how):
-        integrator = make_integrator(order, rays, 0, how)
+        integrator = make_integrator(order, rays, 0, "lattice" if how == "adaptive" else how)
         start = time.perf_counter()
-        occluded = integrator.occluded_projection(*args)
-        return time.perf_counter() - start, shadowed_transfer(unit.normals, occluded, order)
+        if how == "adaptive":
+            occluded = integrator.adaptive_projection(*args).occluded
+        else:
+            occluded = integrator.occluded_projection(*args)
+        seconds = time.perf_counter() - start
+        mean_rays = integrator.rays_traced / len(unit.positions)
+        return seconds, shadowed_transfer(unit.normals, occluded, order), mean_rays
 
-    _, truth = transfer(CONVERGED, "lattice")
+    if truth is None:
+        _, truth, _ = transfer(CONVERGED, "lattice")
     rows = []
     for rays in rays_list:
         transfer(rays, sampling)  # compile
         times, errors = [], []
         for _ in range(repeats):
-            seconds, estimate = transfer(rays, sampling)
+            seconds, estimate, mean_rays = transfer(rays, sampling)
             times.append(seconds)
             errors.append(float(np.sqrt(np.mean((estimate - truth) ** 2))))
-        rows.append(
-            {
-                "rays": rays,
-                "seconds": statistics.median(times),
-                "rms_error": statistics.median(errors),
-            }
-        )
+        row = {
+            "rays": rays,
+            "seconds": statistics.median(times),
+            "rms_error": statistics.median(errors),
+        }
+        if sampling == "adaptive":
+            row["mean_rays"] = mean_rays
+        if rays == 1024 and sampling == "lattice":
+            per_vertex = np.sqrt(np.mean((estimate - truth) ** 2, axis=1))
+            row["allocation_ceiling"] = float(np.mean(per_vertex**2) / np.mean(per_vertex) ** 2)
+        rows.append(row)
     return rows, truth, unit
+
+
+def time_at_error(curve, error, key="seconds"):
+    """Log-log interpolation of a (``key``, rms_error) curve's ``key`` at ``error`` (``None``
+    outside the curve)."""
+    e = np.log([r["rms_error"] for r in curve])[::-1]
+    t = np.log([r[key] for r in curve])[::-1]
+    if not e[0] <= np.log(error) <= e[-1]:
+        return None
+    return float(np.exp(np.interp(np.log(error), e, t)))
+
+
+def adaptive_entry(fixed, adaptive):
+    """The adaptive curve with each row's speed-up at equal RMS error over ``fixed``: in
+    kernel time, and in rays (load-independent; the pilot's rays included)."""
+    for row in adaptive:
+        seconds = time_at_error(fixed, row["rms_error"])
+        rays = time_at_error(fixed, row["rms_error"], "rays")
+        row["fixed_seconds_at_equal_error"] = seconds
+        row["speedup_at_equal_error"] = None if seconds is None else seconds / row["seconds"]
+        row["fixed_rays_at_equal_error"] = rays
+        row["ray_saving_at_equal_error"] = None if rays is None else rays / row["mean_rays"]
+
+    def median(name):
+        values = [r[name] for r in adaptive if r[name] is not None]
+        return statistics.median(values) if values else None
+
+    return {
+        "curve": adaptive,
+        "median_speedup_at_equal_error": median("speedup_at_equal_error"),
+        "median_ray_saving_at_equal_error": median("ray_saving_at_equal_error"),
+        "allocation_ceiling_at_1024": next(
+            r["allocation_ceiling"] for r in fixed if "allocation_ceiling" in r
+        ),
+    }
 
 
 def error_at_time(curve, seconds):
@@ -179,38 +261,57 @@ def relight_rate(repeats):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--only", choices=["adaptive"], help="only the sushi-prt and adaptive curves"
+    )
     args = parser.parse_args()
-    report = {"benchmark": "time_vs_error", "scenes": {}}
+    only_adaptive = args.only == "adaptive"
+    report = {"benchmark": "time_vs_error", "scenes": {}, "load_average": os.getloadavg()}
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for ax, (label, build) in zip(
-        axes, [("default statue", default_statue), ("boxed statue", boxed_statue)], strict=True
-    ):
+    figure, axes = plt.subplots(1, 3, figsize=(15, 4))
+    scenes = [
+        ("default statue", default_statue),
+        ("boxed statue", boxed_statue),
+        ("floor and ball", floor_and_ball),
+    ]
+    for ax, (label, build) in zip(axes, scenes, strict=True):
         scene, index, name = build()
+        log(f"{label}: converged transfer and the fixed-count curve")
         ours, truth, unit = kernel_curve(scene, index, name, "lattice", args.repeats)
-        base, _, _ = kernel_curve(scene, index, name, "uniform", args.repeats)
-        at = next(r for r in ours if r["rays"] == 1024)
-        base_error = error_at_time(base, at["seconds"])
-        entry = {
-            "sushi_prt": ours,
-            "uniform_mc": base,
-            "at_1024_rays": at,
-            "baseline_error_at_equal_time": base_error,
-            "error_ratio_at_equal_time": base_error / at["rms_error"],
-        }
-        if label == "default statue":
-            rows, needed = path_tracer_time_to_error(
-                scene, index, unit, truth, at["rms_error"] * np.sqrt(4 * np.pi), args.repeats
+        log(f"{label}: the adaptive curve")
+        adaptive = kernel_curve(
+            scene, index, name, "adaptive", args.repeats, rays_list=ADAPTIVE_CAPS, truth=truth
+        )[0]
+        entry = {"sushi_prt": ours, "adaptive": adaptive_entry(ours, adaptive)}
+        curves = [(ours, "sushi-prt (fixed Rays)"), (adaptive, "adaptive (Rays = cap)")]
+        if not only_adaptive and label != "floor and ball":
+            log(f"{label}: the uniform baseline")
+            base, _, _ = kernel_curve(scene, index, name, "uniform", args.repeats, truth=truth)
+            at = next(r for r in ours if r["rays"] == 1024)
+            base_error = error_at_time(base, at["seconds"])
+            entry.update(
+                {
+                    "uniform_mc": base,
+                    "at_1024_rays": at,
+                    "baseline_error_at_equal_time": base_error,
+                    "error_ratio_at_equal_time": base_error / at["rms_error"],
+                }
             )
-            entry["path_tracer"] = rows
-            entry["path_tracer_seconds_to_bake_error"] = needed
-            entry["path_tracer_over_bake"] = needed / at["seconds"]
+            curves.append((base, "uniform MC"))
+            if label == "default statue":
+                log(f"{label}: the path tracer")
+                rows, needed = path_tracer_time_to_error(
+                    scene, index, unit, truth, at["rms_error"] * np.sqrt(4 * np.pi), args.repeats
+                )
+                entry["path_tracer"] = rows
+                entry["path_tracer_seconds_to_bake_error"] = needed
+                entry["path_tracer_over_bake"] = needed / at["seconds"]
         report["scenes"][label] = entry
-        for curve, tag in ((ours, "sushi-prt"), (base, "uniform MC")):
+        for curve, tag in curves:
             ax.loglog(
                 [r["seconds"] for r in curve], [r["rms_error"] for r in curve], "o-", label=tag
             )
@@ -219,48 +320,91 @@ def main() -> None:
         ax.set_ylabel("RMS transfer error")
         ax.legend()
     figure.tight_layout()
-    orders = {}
-    scene, index, name = default_statue()
-    for order in (3, 6, 10):
-        ours, _, _ = kernel_curve(scene, index, name, "lattice", args.repeats, order, [1024])
-        base, _, _ = kernel_curve(scene, index, name, "uniform", args.repeats, order, [1024])
-        orders[order] = {"sushi_prt": ours[0], "uniform_mc": base[0]}
-    report["sh_orders_at_1024_rays"] = orders
     RESULTS.mkdir(exist_ok=True)
-    figure.savefig(RESULTS / "time_vs_error.png", dpi=100)
-    report["relight"] = relight_rate(args.repeats * 3)
-    (RESULTS / "time_vs_error.json").write_text(json.dumps(report, indent=2))
-    print(f"{'scene':<16} {'rays':>5} {'ours s':>8} {'ours err':>9} {'base s':>8} {'base err':>9}")
+    stem = "time_vs_error_adaptive" if only_adaptive else "time_vs_error"
+    if not only_adaptive:
+        orders = {}
+        scene, index, name = default_statue()
+        for order in (3, 6, 10):
+            log(f"SH order {order}")
+            ours, _, _ = kernel_curve(scene, index, name, "lattice", args.repeats, order, [1024])
+            base, _, _ = kernel_curve(scene, index, name, "uniform", args.repeats, order, [1024])
+            orders[order] = {"sushi_prt": ours[0], "uniform_mc": base[0]}
+        report["sh_orders_at_1024_rays"] = orders
+        report["relight"] = relight_rate(args.repeats * 3)
+    report["load_average_end"] = os.getloadavg()
+    figure.savefig(RESULTS / f"{stem}.png", dpi=100)
+    (RESULTS / f"{stem}.json").write_text(json.dumps(report, indent=2))
+    print_report(report)
+    print(f"JSON and plot: {RESULTS / (stem + '.json')}, {RESULTS / (stem + '.png')}")
+
+
+def log(message: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {message}", flush=True)
+
+
+def print_report(report: dict) -> None:
     for label, entry in report["scenes"].items():
-        for a, b in zip(entry["sushi_prt"], entry["uniform_mc"], strict=True):
+        if "uniform_mc" in entry:
             print(
-                f"{label:<16} {a['rays']:>5} {a['seconds']:>8.3f} {a['rms_error']:>9.2e} "
-                f"{b['seconds']:>8.3f} {b['rms_error']:>9.2e}"
+                f"{'scene':<16} {'rays':>5} {'ours s':>8} {'ours err':>9} {'base s':>8} "
+                f"{'base err':>9}"
             )
-        print(
-            f"{label:<16} baseline error / ours at equal time (1024 rays): "
-            f"{entry['error_ratio_at_equal_time']:.1f}x (target >= 4)"
-        )
+            for a, b in zip(entry["sushi_prt"], entry["uniform_mc"], strict=True):
+                print(
+                    f"{label:<16} {a['rays']:>5} {a['seconds']:>8.3f} {a['rms_error']:>9.2e} "
+                    f"{b['seconds']:>8.3f} {b['rms_error']:>9.2e}"
+                )
+            print(
+                f"{label:<16} baseline error / ours at equal time (1024 rays): "
+                f"{entry['error_ratio_at_equal_time']:.1f}x (target >= 4)"
+            )
         if "path_tracer_over_bake" in entry:
             print(
                 f"{label:<16} path tracer time to the bake's error / bake time: "
                 f"{entry['path_tracer_over_bake']:.1f}x"
             )
-    print(
-        f"{'SH order':>8} {'ours s':>8} {'ours err':>9} {'base s':>8} {'base err':>9}  (1024 rays)"
-    )
-    for order, entry in orders.items():
-        a, b = entry["sushi_prt"], entry["uniform_mc"]
+        print(f"{'scene':<16} {'fixed':>5} {'s':>8} {'err':>9}")
+        for a in entry["sushi_prt"]:
+            print(f"{label:<16} {a['rays']:>5} {a['seconds']:>8.3f} {a['rms_error']:>9.2e}")
         print(
-            f"{order:>8} {a['seconds']:>8.3f} {a['rms_error']:>9.2e} {b['seconds']:>8.3f} "
-            f"{b['rms_error']:>9.2e}"
+            f"{'scene':<16} {'cap':>5} {'mean':>7} {'s':>8} {'err':>9} {'speed-up':>9} "
+            f"{'in rays':>8}"
         )
-    r = report["relight"]
-    print(
-        f"relighting the default scene ({r['points']} points): "
-        f"{r['lightings_per_second']:.0f} lightings/s"
-    )
-    print(f"JSON and plot: {RESULTS / 'time_vs_error.json'}, {RESULTS / 'time_vs_error.png'}")
+        adaptive = entry["adaptive"]
+        for a in adaptive["curve"]:
+            gain, saving = a["speedup_at_equal_error"], a["ray_saving_at_equal_error"]
+            print(
+                f"{label:<16} {a['rays']:>5} {a['mean_rays']:>7.0f} {a['seconds']:>8.3f} "
+                f"{a['rms_error']:>9.2e} {'-' if gain is None else f'{gain:.2f}x':>9} "
+                f"{'-' if saving is None else f'{saving:.2f}x':>8}"
+            )
+        median = adaptive["median_speedup_at_equal_error"]
+        saving = adaptive["median_ray_saving_at_equal_error"]
+        print(
+            f"{label:<16} adaptive speed-up at equal RMS error (median): "
+            f"{'-' if median is None else f'{median:.2f}x'} in kernel time (goal >= 2), "
+            f"{'-' if saving is None else f'{saving:.2f}x'} in rays; ceiling of any "
+            f"per-vertex allocation G = {adaptive['allocation_ceiling_at_1024']:.2f}x"
+        )
+    if "sh_orders_at_1024_rays" in report:
+        print(
+            f"{'SH order':>8} {'ours s':>8} {'ours err':>9} {'base s':>8} {'base err':>9}"
+            "  (1024 rays)"
+        )
+        for order, entry in report["sh_orders_at_1024_rays"].items():
+            a, b = entry["sushi_prt"], entry["uniform_mc"]
+            print(
+                f"{order:>8} {a['seconds']:>8.3f} {a['rms_error']:>9.2e} {b['seconds']:>8.3f} "
+                f"{b['rms_error']:>9.2e}"
+            )
+    if "relight" in report:
+        r = report["relight"]
+        print(
+            f"relighting the default scene ({r['points']} points): "
+            f"{r['lightings_per_second']:.0f} lightings/s"
+        )
+    print(f"load average {report['load_average']} (start), {report['load_average_end']} (end)")
 
 
 if __name__ == "__main__":

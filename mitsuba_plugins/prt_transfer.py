@@ -25,7 +25,7 @@ import drjit as dr  # noqa: E402  (configured by the line above)
 from mitsuba_plugins import owen_sobol  # noqa: E402
 
 __all__ = [
-    "ADAPTIVE_MIN_FINAL_RAYS",
+    "ADAPTIVE_MIN_FRACTION",
     "ADAPTIVE_MIN_RAYS",
     "ADAPTIVE_PILOT_RAYS",
     "REPLICATES",
@@ -40,11 +40,11 @@ __all__ = [
 PLUGIN_NAME = "prt_transfer"
 LANES_PER_POINT = 16  # one Embree packet per point
 # Adaptive sampling: a pilot of REPLICATES independent Owen-scrambled Sobol replicates (4 lanes
-# each) estimates each point's variance; the lattice then traces between ADAPTIVE_MIN_FINAL_RAYS
-# and the cap (``rays`` >= ADAPTIVE_MIN_RAYS) rays.
+# each) estimates each point's variance; the lattice then traces between ADAPTIVE_MIN_FRACTION
+# of the cap and the cap (``rays`` >= ADAPTIVE_MIN_RAYS) rays.
 REPLICATES = 4
 ADAPTIVE_PILOT_RAYS = 64
-ADAPTIVE_MIN_FINAL_RAYS = 16
+ADAPTIVE_MIN_FRACTION = 0.25
 ADAPTIVE_MIN_RAYS = 256
 _LANES_PER_REPLICATE = LANES_PER_POINT // REPLICATES
 _SQRT_4PI = 3.5449077018110318  # √(4π)
@@ -130,7 +130,7 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
     :func:`replicate_variance`; :meth:`replicate_means`). Then each point traces N_p fresh
     lattice rays (:meth:`lattice_sums`, the lattice above with N = N_p), N_p ∝ the pilot's
     per-ray standard deviation, relative to its largest possible value 1/√(4π), times the cap,
-    within [16, ``rays``] (:func:`adaptive_rays`). The estimate is the lattice's alone: the
+    within [``rays``/4, ``rays``] (:func:`adaptive_rays`). The estimate is the lattice's alone: the
     pilot only decides N_p, so the estimate is unbiased (its rays are independent of the
     decision) and its convention (normalisation, control variate) is the fixed-count one. A
     point's N_p depends on its own pilot only: the result is deterministic for a seed and the
@@ -649,12 +649,15 @@ def adaptive_rays(pilot_variance: np.ndarray, cap: int) -> np.ndarray:
     s = √(ADAPTIVE_PILOT_RAYS · variance) relative to 1/√(4π) — the largest a cosine-weighted
     ray's can be (Σ_i Y_i² = n²/(4π) in every direction) — times ``cap``, so rays ∝ s (what
     minimises the summed squared error of points of independent errors for a given total),
-    rounded up to a multiple of 16 (one iteration of the 16 lanes), within
-    [:data:`ADAPTIVE_MIN_FINAL_RAYS`, ``cap``]. A point's count depends on its own pilot only.
+    no fewer than :data:`ADAPTIVE_MIN_FRACTION` of the cap (a pilot of 64 rays can miss a
+    small occluder: with a floor of 16 rays such points dominated the error on a floor under a
+    small ball), rounded up to a multiple of 16 (one iteration of the 16 lanes), at most
+    ``cap``. A point's count depends on its own pilot only.
     """
     s = np.sqrt(ADAPTIVE_PILOT_RAYS * np.asarray(pilot_variance, dtype=np.float64))
-    want = np.ceil(cap * np.minimum(s * _SQRT_4PI, 1.0) / LANES_PER_POINT) * LANES_PER_POINT
-    return np.clip(want, ADAPTIVE_MIN_FINAL_RAYS, cap).astype(np.int64)
+    share = np.clip(s * _SQRT_4PI, ADAPTIVE_MIN_FRACTION, 1.0)
+    want = np.ceil(cap * share / LANES_PER_POINT) * LANES_PER_POINT
+    return np.minimum(want, cap).astype(np.int64)
 
 
 def replicate_variance(means: np.ndarray) -> np.ndarray:

@@ -157,24 +157,26 @@ def test_replicates_unbiased_and_variance_consistent(mi, plugin, wall):
 
 def test_adaptive_projection_unbiased_half_space(mi, plugin, wall):
     """The adaptive estimate of 256 points against the closed form: no bias (z-test on the
-    mean error per coefficient) and an RMS error at most that of a 16-ray lattice bound
-    (the fewest rays a point gets; measured about 10× below)."""
+    mean error per coefficient) and an RMS error no larger than that of the fixed 64-ray
+    lattice (the fewest rays a point gets at the cap 256: the same lattice where every point
+    gets the floor, as here)."""
     order, count = 3, 256
     it = integrator(mi, order, rays=256)
     est = it.adaptive_projection(wall, *points_at_origin(count))
     err = est.occluded - half_space_reference(order)
     assert_unbiased(err)
-    fixed = integrator(mi, order, rays=16).occluded_projection(wall, *points_at_origin(count))
-    rms, rms16 = np.sqrt(np.mean(err**2)), np.sqrt(np.mean((fixed - half_space_reference(3)) ** 2))
-    assert rms < rms16, f"adaptive RMS {rms:.2e} vs 16 fixed rays {rms16:.2e}"
+    fixed = integrator(mi, order, rays=64).occluded_projection(wall, *points_at_origin(count))
+    rms, rms64 = np.sqrt(np.mean(err**2)), np.sqrt(np.mean((fixed - half_space_reference(3)) ** 2))
+    assert rms <= rms64 * (1 + 1e-6), f"adaptive RMS {rms:.2e} vs 64 fixed rays {rms64:.2e}"
     assert est.rays_traced == int(est.rays.sum()) + 64 * count
     assert it.rays_traced == est.rays_traced
 
 
 def test_fully_occluded_point_gets_the_unoccluded_transfer(mi, plugin):
     """Inside a closed sphere every ray is occluded: o = the analytic unoccluded transfer
-    (clamped-cosine SH), to the lattice's quadrature error of Y alone (≤ 2e-2 at 16 rays:
-    bounded by the fixed 16-ray lattice's own error, measured in the same test)."""
+    (clamped-cosine SH), to the lattice's quadrature error of Y alone at the >= 128 rays each
+    point gets: at most twice the fixed 128-ray lattice's largest error, computed here (that
+    error falls about as 1/N; the factor covers its spread over points)."""
     order, count = 4, 64
     scene = mi.load_dict({"type": "scene", "s": {"type": "sphere", "radius": 10.0}})
     rng = np.random.default_rng(3)
@@ -183,8 +185,10 @@ def test_fully_occluded_point_gets_the_unoccluded_transfer(mi, plugin):
     args = (rng.normal(size=(count, 3)), normals, np.arange(count))
     est = integrator(mi, order, rays=512).adaptive_projection(scene, *args)
     exact = unoccluded_transfer(normals, order)
-    err = np.abs(est.occluded - exact).max()
-    assert err < 2e-2, f"max error {err:.2e}"
+    fixed = integrator(mi, order, rays=128).occluded_projection(scene, *args)
+    err, err128 = np.abs(est.occluded - exact).max(), np.abs(fixed - exact).max()
+    assert est.rays.min() >= 128
+    assert err <= 2 * err128, f"max error {err:.2e} vs the 128-ray lattice's {err128:.2e}"
 
 
 def test_rays_follow_the_rule(plugin):
@@ -192,7 +196,7 @@ def test_rays_follow_the_rule(plugin):
     cap = 1024
     v = np.array([0.0, 1e-12, 1e-6, 1e-4, 1.0 / (4 * np.pi * 64) / 4, 1.0, np.inf])
     rays = prt.adaptive_rays(v, cap)
-    assert rays[0] == prt.ADAPTIVE_MIN_FINAL_RAYS and rays[-1] == rays[-2] == cap
+    assert rays[0] == rays[1] == cap // 4 and rays[-1] == rays[-2] == cap
     assert np.all(np.diff(rays) >= 0) and np.all(rays % 16 == 0)
     assert rays[4] in (cap // 2, cap // 2 + 16), "half the bound's deviation: half the cap"
     with pytest.raises(ValueError, match="rays >= 256"):
@@ -259,11 +263,11 @@ def test_header_option_rejected_where_it_cannot_apply():
 
 def test_bake_with_adaptive_rays():
     """A bake with AdaptiveRays(1): other simulation key than without (no reuse between
-    them), units flagged, between 64 + 16 and 64 + 256 rays per point, and a transfer whose
-    RMS error against a fixed 4096-ray bake is below that of a fixed 16-ray bake (16: the
-    fewest rays a point's estimate gets)."""
+    them), units flagged, between 64 + 64 and 64 + 256 rays per point, and a transfer whose
+    RMS error against a fixed 4096-ray bake is below that of a fixed 64-ray bake (64: the
+    fewest rays a point's estimate gets at the cap 256)."""
     adaptive = ball_scene("Rays(256) AdaptiveRays(1)")
-    fixed = ball_scene("Rays(16)")
+    fixed = ball_scene("Rays(64)")
     assert simulation_key(adaptive, 0, 0) != simulation_key(fixed, 0, 0)
     (unit,) = plan_simulation(adaptive, 0).members[0].sets["vertex"].units
     assert unit.adaptive
@@ -273,7 +277,7 @@ def test_bake_with_adaptive_rays():
     err = np.sqrt(np.mean((got.transfer("floor", 0) - reference) ** 2))
     err_fixed = np.sqrt(np.mean((want.transfer("floor", 0) - reference) ** 2))
     assert np.all(np.isfinite(got.transfer("floor", 0)))
-    assert err < err_fixed, f"adaptive RMS {err:.2e} vs fixed 16 rays {err_fixed:.2e}"
+    assert err < err_fixed, f"adaptive RMS {err:.2e} vs fixed 64 rays {err_fixed:.2e}"
     rays = got.sets[("floor", 0)].meta["stats"]["rays_traced"]
     points = len(unit.point_ids)
-    assert (64 + 16) * points <= rays <= (64 + 256) * points, (rays, points)
+    assert (64 + 64) * points <= rays <= (64 + 256) * points, (rays, points)
