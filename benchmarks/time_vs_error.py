@@ -115,28 +115,30 @@ def kernel_curve(scene, index, name, sampling, repeats, order=None, rays_list=RA
 
     def transfer(rays, how):
         integrator = make_integrator(order, rays, 0, "lattice" if how == "adaptive" else how)
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         if how == "adaptive":
             occluded = integrator.adaptive_projection(*args).occluded
         else:
             occluded = integrator.occluded_projection(*args)
-        seconds = time.perf_counter() - start
+        seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
         mean_rays = integrator.rays_traced / len(unit.positions)
-        return seconds, shadowed_transfer(unit.normals, occluded, order), mean_rays
+        return seconds, shadowed_transfer(unit.normals, occluded, order), mean_rays, cpu
 
     if truth is None:
-        _, truth, _ = transfer(CONVERGED, "lattice")
+        _, truth, _, _ = transfer(CONVERGED, "lattice")
     rows = []
     for rays in rays_list:
         transfer(rays, sampling)  # compile
-        times, errors = [], []
+        times, cpus, errors = [], [], []
         for _ in range(repeats):
-            seconds, estimate, mean_rays = transfer(rays, sampling)
+            seconds, estimate, mean_rays, cpu = transfer(rays, sampling)
             times.append(seconds)
+            cpus.append(cpu)
             errors.append(float(np.sqrt(np.mean((estimate - truth) ** 2))))
         row = {
             "rays": rays,
             "seconds": statistics.median(times),
+            "cpu_seconds": statistics.median(cpus),
             "rms_error": statistics.median(errors),
         }
         if sampling == "adaptive":
@@ -168,6 +170,8 @@ def adaptive_entry(fixed, adaptive):
         row["speedup_at_equal_error"] = None if seconds is None else seconds / row["seconds"]
         row["fixed_rays_at_equal_error"] = rays
         row["ray_saving_at_equal_error"] = None if rays is None else rays / row["mean_rays"]
+        cpu = time_at_error(fixed, row["rms_error"], "cpu_seconds")
+        row["cpu_speedup_at_equal_error"] = None if cpu is None else cpu / row["cpu_seconds"]
 
     def median(name):
         values = [r[name] for r in adaptive if r[name] is not None]
@@ -177,6 +181,7 @@ def adaptive_entry(fixed, adaptive):
         "curve": adaptive,
         "median_speedup_at_equal_error": median("speedup_at_equal_error"),
         "median_ray_saving_at_equal_error": median("ray_saving_at_equal_error"),
+        "median_cpu_speedup_at_equal_error": median("cpu_speedup_at_equal_error"),
         "allocation_ceiling_at_1024": next(
             r["allocation_ceiling"] for r in fixed if "allocation_ceiling" in r
         ),
@@ -343,6 +348,10 @@ def log(message: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {message}", flush=True)
 
 
+def ratio(value) -> str:
+    return "-" if value is None else f"{value:.2f}x"
+
+
 def print_report(report: dict) -> None:
     for label, entry in report["scenes"].items():
         if "uniform_mc" in entry:
@@ -369,22 +378,21 @@ def print_report(report: dict) -> None:
             print(f"{label:<16} {a['rays']:>5} {a['seconds']:>8.3f} {a['rms_error']:>9.2e}")
         print(
             f"{'scene':<16} {'cap':>5} {'mean':>7} {'s':>8} {'err':>9} {'speed-up':>9} "
-            f"{'in rays':>8}"
+            f"{'in CPU':>8} {'in rays':>8}"
         )
         adaptive = entry["adaptive"]
         for a in adaptive["curve"]:
             gain, saving = a["speedup_at_equal_error"], a["ray_saving_at_equal_error"]
+            cpu = a["cpu_speedup_at_equal_error"]
             print(
                 f"{label:<16} {a['rays']:>5} {a['mean_rays']:>7.0f} {a['seconds']:>8.3f} "
-                f"{a['rms_error']:>9.2e} {'-' if gain is None else f'{gain:.2f}x':>9} "
-                f"{'-' if saving is None else f'{saving:.2f}x':>8}"
+                f"{a['rms_error']:>9.2e} {ratio(gain):>9} {ratio(cpu):>8} {ratio(saving):>8}"
             )
-        median = adaptive["median_speedup_at_equal_error"]
-        saving = adaptive["median_ray_saving_at_equal_error"]
         print(
             f"{label:<16} adaptive speed-up at equal RMS error (median): "
-            f"{'-' if median is None else f'{median:.2f}x'} in kernel time (goal >= 2), "
-            f"{'-' if saving is None else f'{saving:.2f}x'} in rays; ceiling of any "
+            f"{ratio(adaptive['median_speedup_at_equal_error'])} in kernel time (goal >= 2), "
+            f"{ratio(adaptive['median_cpu_speedup_at_equal_error'])} in CPU time, "
+            f"{ratio(adaptive['median_ray_saving_at_equal_error'])} in rays; ceiling of any "
             f"per-vertex allocation G = {adaptive['allocation_ceiling_at_1024']:.2f}x"
         )
     if "sh_orders_at_1024_rays" in report:

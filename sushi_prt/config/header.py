@@ -74,10 +74,11 @@ AdaptiveRays       0 or 1, rays per sample from its own variance 0            ``
 =================  ===========================================  ===========  =================
 
 ``AdaptiveRays(1)`` (opt-in) chooses each sample's rays from the estimated variance of its
-own transfer estimate after a pilot of 64 rays, and ``Rays(n)`` becomes the *cap*: the most
-rays a sample traces besides its pilot (the mean is lower, and depends on the scene). It needs
-``Rays`` >= 256 and, for now, ``Bounces(1)``; the estimator, its rule and what it gains are in
-:class:`mitsuba_plugins.prt_transfer.PrtTransferIntegrator` ("Adaptive sampling").
+own transfer estimate after a pilot of 64 rays, and ``Rays(n)`` becomes the *cap*: a sample
+traces between n/4 and n rays besides its pilot (the mean depends on the scene). It needs
+``Rays`` >= 256 and, for now, ``Bounces(1)``; the estimator, its rule and what it gains
+(measured: nothing on the default scene's statue, whose samples' errors are too alike) are
+in :class:`mitsuba_plugins.prt_transfer.PrtTransferIntegrator` ("Adaptive sampling").
 
 Aliases: ``TextureTargets`` and ``TextureTarget`` for ``TexTargets``, ``AbsorbtionCoef`` (the
 talk's spelling) for ``AbsorptionCoef``. A blocker takes only ``BindFrame`` and ``DiffuseCoef``
