@@ -102,9 +102,21 @@ def floor_and_ball():
 
 
 def kernel_curve(scene, index, name, sampling, repeats, order=None, rays_list=RAYS, truth=None):
-    """Rows ``{rays, seconds, rms_error}`` of ``sampling`` (``lattice``, ``uniform`` or
-    ``adaptive``, whose ``rays`` is the cap and rows add ``mean_rays``, the pilot included),
-    the converged transfer ``(P, n²)`` (computed unless given) and the unit."""
+    """Rows ``{rays, seconds, cpu_seconds, rms_error}`` of ``sampling`` (``lattice``,
+    ``uniform`` or ``adaptive``), the converged transfer ``(P, n²)`` (computed unless given)
+    and the unit: :func:`kernel_curves` with one curve."""
+    (rows,), truth, unit = kernel_curves(
+        scene, index, name, [(sampling, rays_list)], repeats, order, truth
+    )
+    return rows, truth, unit
+
+
+def kernel_curves(scene, index, name, specs, repeats, order=None, truth=None):
+    """One curve of rows per ``(sampling, rays_list)`` of ``specs``, measured interleaved (each
+    repeat runs every curve's i-th point before the (i+1)-th), so that a change of the shared
+    machine's load falls on all curves alike. ``adaptive`` rows take ``rays`` as the cap and
+    add ``mean_rays`` (the pilot included); the lattice's 1024-ray row adds
+    ``allocation_ceiling`` (module docstring)."""
     plan = plan_simulation(scene, index)
     member = next(m for m in plan.receivers if m.obj.name == name)
     samples = member.sets["vertex"]
@@ -126,28 +138,35 @@ def kernel_curve(scene, index, name, sampling, repeats, order=None, rays_list=RA
 
     if truth is None:
         _, truth, _, _ = transfer(CONVERGED, "lattice")
-    rows = []
-    for rays in rays_list:
-        transfer(rays, sampling)  # compile
-        times, cpus, errors = [], [], []
-        for _ in range(repeats):
-            seconds, estimate, mean_rays, cpu = transfer(rays, sampling)
-            times.append(seconds)
-            cpus.append(cpu)
-            errors.append(float(np.sqrt(np.mean((estimate - truth) ** 2))))
-        row = {
-            "rays": rays,
-            "seconds": statistics.median(times),
-            "cpu_seconds": statistics.median(cpus),
-            "rms_error": statistics.median(errors),
-        }
-        if sampling == "adaptive":
-            row["mean_rays"] = mean_rays
-        if rays == 1024 and sampling == "lattice":
-            per_vertex = np.sqrt(np.mean((estimate - truth) ** 2, axis=1))
-            row["allocation_ceiling"] = float(np.mean(per_vertex**2) / np.mean(per_vertex) ** 2)
-        rows.append(row)
-    return rows, truth, unit
+    runs = {(k, rays): [] for k, (_, rays_list) in enumerate(specs) for rays in rays_list}
+    for sampling, rays_list in specs:
+        for rays in rays_list:
+            transfer(rays, sampling)  # compile
+    for _ in range(repeats):
+        for i in range(max(len(rays_list) for _, rays_list in specs)):
+            for k, (sampling, rays_list) in enumerate(specs):
+                if i < len(rays_list):
+                    runs[(k, rays_list[i])].append(transfer(rays_list[i], sampling))
+    curves = []
+    for k, (sampling, rays_list) in enumerate(specs):
+        rows = []
+        for rays in rays_list:
+            results = runs[(k, rays)]
+            errors = [float(np.sqrt(np.mean((r[1] - truth) ** 2))) for r in results]
+            row = {
+                "rays": rays,
+                "seconds": statistics.median(r[0] for r in results),
+                "cpu_seconds": statistics.median(r[3] for r in results),
+                "rms_error": statistics.median(errors),
+            }
+            if sampling == "adaptive":
+                row["mean_rays"] = results[-1][2]
+            if rays == 1024 and sampling == "lattice":
+                e = np.sqrt(np.mean((results[-1][1] - truth) ** 2, axis=1))  # per vertex
+                row["allocation_ceiling"] = float(np.mean(e**2) / np.mean(e) ** 2)
+            rows.append(row)
+        curves.append(rows)
+    return curves, truth, unit
 
 
 def time_at_error(curve, error, key="seconds"):
@@ -285,12 +304,10 @@ def main() -> None:
     ]
     for ax, (label, build) in zip(axes, scenes, strict=True):
         scene, index, name = build()
-        log(f"{label}: converged transfer and the fixed-count curve")
-        ours, truth, unit = kernel_curve(scene, index, name, "lattice", args.repeats)
-        log(f"{label}: the adaptive curve")
-        adaptive = kernel_curve(
-            scene, index, name, "adaptive", args.repeats, rays_list=ADAPTIVE_CAPS, truth=truth
-        )[0]
+        log(f"{label}: converged transfer, the fixed-count and adaptive curves (interleaved)")
+        (ours, adaptive), truth, unit = kernel_curves(
+            scene, index, name, [("lattice", RAYS), ("adaptive", ADAPTIVE_CAPS)], args.repeats
+        )
         entry = {"sushi_prt": ours, "adaptive": adaptive_entry(ours, adaptive)}
         curves = [(ours, "sushi-prt (fixed Rays)"), (adaptive, "adaptive (Rays = cap)")]
         if not only_adaptive and label != "floor and ball":

@@ -401,6 +401,9 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
             )
         check_adaptive_rays(self.rays)
         count = len(positions)
+        if count == 0:
+            empty = np.empty(0, dtype=np.int64)
+            return AdaptiveEstimate(np.empty((0, self.sh_order**2), np.float32), empty, empty * 0.0)
         offsets = np.zeros(count) if offsets is None else offsets
         inputs = (scene, positions, normals, point_ids, offsets)
         per_replicate = np.full(count, ADAPTIVE_PILOT_RAYS // REPLICATES)

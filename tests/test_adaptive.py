@@ -228,6 +228,8 @@ def test_deterministic_and_independent_of_chunking(mi, plugin):
     np.testing.assert_array_equal(whole.occluded, chunked.occluded)
     np.testing.assert_array_equal(whole.rays, chunked.rays)
     np.testing.assert_array_equal(whole.occluded[order], shuffled.occluded)
+    none = integrator(mi, 3, 512).adaptive_projection(scene, positions[:0], normals[:0], ids[:0])
+    assert none.occluded.shape == (0, 9) and none.rays_traced == 0
     other = integrator(mi, 3, 512, seed=1).adaptive_projection(scene, positions, normals, ids)
     assert not np.array_equal(whole.occluded, other.occluded)
     assert whole.rays.min() < whole.rays.max(), "the counts adapt to the points"
