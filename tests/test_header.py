@@ -317,6 +317,7 @@ def test_unreadable_file_is_a_header_error(tmp_path):
         "DiffuseCoef(cBase) AbsorptionCoef(0.021, 0.041, 0.071) BindFrame(3)",
         "DiffuseCoef(VertexColor)",
         'DiffuseCoef("tBase")',
+        "Rays(512) AdaptiveRays(1)",
     ],
 )
 def test_header_text_round_trips(options):
@@ -395,6 +396,7 @@ ERRORS = [
     ("PrtReceiver0 PCAClusters(0)", 1, 26, "PCAClusters", None, "out of range"),
     ("PrtReceiver0 Dilation(-1)", 1, 23, "Dilation", None, "out of range"),
     ("PrtReceiver0 BindFrame(-1)", 1, 24, "BindFrame", None, "out of range"),
+    ("PrtReceiver0 AdaptiveRays(2)", 1, 27, "AdaptiveRays", None, "out of range"),
     ("PrtReceiver0 ScatteringCoef(1, -2, 3)", 1, 32, "ScatteringCoef", None, "negative"),
     ("PrtReceiver0 AbsorbtionCoef(-1)", 1, 29, "AbsorptionCoef", None, "negative"),
     ("PrtReceiver0 DiffuseCoef(1, 1, -1)", 1, 32, "DiffuseCoef", None, "negative"),
