@@ -657,7 +657,11 @@ def adaptive_rays(pilot_variance: np.ndarray, cap: int) -> np.ndarray:
     small ball), rounded up to a multiple of 16 (one iteration of the 16 lanes), at most
     ``cap``. A point's count depends on its own pilot only.
     """
-    s = np.sqrt(ADAPTIVE_PILOT_RAYS * np.asarray(pilot_variance, dtype=np.float64))
+    pilot_variance = np.asarray(pilot_variance, dtype=np.float64)
+    if not np.all(np.isfinite(pilot_variance)) or np.any(pilot_variance < 0):
+        bad = np.flatnonzero(~np.isfinite(pilot_variance) | (pilot_variance < 0))
+        raise ValueError(f"{PLUGIN_NAME}: pilot variance not finite and >= 0 at points {bad[:8]}")
+    s = np.sqrt(ADAPTIVE_PILOT_RAYS * pilot_variance)
     share = np.clip(s * _SQRT_4PI, ADAPTIVE_MIN_FRACTION, 1.0)
     want = np.ceil(cap * share / LANES_PER_POINT) * LANES_PER_POINT
     return np.minimum(want, cap).astype(np.int64)

@@ -194,13 +194,15 @@ def test_fully_occluded_point_gets_the_unoccluded_transfer(mi, plugin):
 def test_rays_follow_the_rule(plugin):
     prt, _ = plugin
     cap = 1024
-    v = np.array([0.0, 1e-12, 1e-6, 1e-4, 1.0 / (4 * np.pi * 64) / 4, 1.0, np.inf])
+    v = np.array([0.0, 1e-12, 1e-6, 1e-4, 1.0 / (4 * np.pi * 64) / 4, 1.0, 1e6])
     rays = prt.adaptive_rays(v, cap)
     assert rays[0] == rays[1] == cap // 4 and rays[-1] == rays[-2] == cap
     assert np.all(np.diff(rays) >= 0) and np.all(rays % 16 == 0)
     assert rays[4] in (cap // 2, cap // 2 + 16), "half the bound's deviation: half the cap"
     with pytest.raises(ValueError, match="rays >= 256"):
         prt.check_adaptive_rays(128)
+    with pytest.raises(ValueError, match=r"not finite .* points \[1\]"):
+        prt.adaptive_rays(np.array([0.0, np.nan]), cap)
 
 
 def test_deterministic_and_independent_of_chunking(mi, plugin):
