@@ -681,15 +681,20 @@ VIEWER = {
 
 SSS_HIERARCHY = {
     # closed form (a claim's threshold): issue 12 §3's goal for the hierarchical scatter sum,
-    # relative RMS over samples, channels and coefficients against the exact all-pairs sum
-    # (today's 1e-3-energy cut-off alone costs 9e-4 of it); also the slab's total energy. The
-    # default ε = 0.35 measured 1.4e-4 on the test's skin1 50 mm sphere of 3,000 samples (ε 0.5:
-    # 6.7e-4, and 7.6e-4 on the issue's 100 mm sphere of 20 k; ε 0.7: 3.3e-3, the error grows
-    # faster than ε²); the slab's red energy 8.3e-4 low at 0.35 (3.5e-3 at 0.5: a node used
-    # whole at its mean position under-counts a convex kernel). The test holds the goal, not
-    # the measurement.
+    # and the error bound its docstring states at the default ε: relative RMS over samples,
+    # channels and coefficients against the exact all-pairs sum (today's 1e-3-energy cut-off
+    # alone costs 9e-4 of it); also the slab's total energy, and a bake's exit transfer (float32
+    # storage adds 6e-8). The default ε = 0.7 (second-moment nodes, leaves of 16) measured
+    # 4.3e-4 on the test's skin1 50 mm sphere of 3,000 samples and 6.5e-4 on the issue's 100 mm
+    # sphere of 20 k (ε 0.9: 1.4e-3 and 2.0e-3: the error grows like ε^4); the slab's red energy
+    # 4.0e-4 low. The tests hold the stated bound, not the measurement.
     "relative_rms": 2e-3,
     # float64: ε = 0 with nothing skipped sums the same N = 3000 positive terms per entry as the
-    # all-pairs reference in another order: ≲ N u = 3.3e-13 relative; measured 1.6e-15
+    # all-pairs reference in another order, and the Dr.Jit kernel's exp/sqrt differ from numpy's
+    # by a few ulp: ≲ N u = 3.3e-13 relative; measured 1.8e-15
     "exact_float64": 1e-12,
+    # order of the node expansion (closed form): halving a cluster's size at a fixed distance
+    # divides the error of its second-order expansion by >= 2³ (third order; a symmetric
+    # cluster gives 2⁴, measured 15-25), the monopole's by about 2² (measured 3.7-4.0)
+    "third_order_ratio": 8.0,
 }

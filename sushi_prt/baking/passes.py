@@ -91,7 +91,12 @@ def simulate(
         if member is None or member.subsurface is None:
             return albedo_channels(samples.albedo, channels)[:, :, None] * arriving
         exit_transfer = sss.scatter(
-            member.obj, samples, arriving, member.subsurface, plan.mm_per_unit
+            member.obj,
+            samples,
+            arriving,
+            member.subsurface,
+            plan.mm_per_unit,
+            progress=None if progress is None else _increments(progress),
         )
         return to_channels(albedo_channels(samples.albedo, 3)[:, :, None] * exit_transfer, channels)
 
@@ -165,3 +170,15 @@ def _leaving(member: MemberPlan, transfer: np.ndarray) -> np.ndarray:
     if member.subsurface is None:
         return transfer
     return diffuse_transmittance(member.subsurface.eta) * transfer
+
+
+def _increments(progress: Progress) -> Callable[[int, int], None]:
+    """A ``(done, total)`` callback (the SS pass's) that reports increments to ``progress``."""
+    last = 0
+
+    def report(done: int, total: int) -> None:
+        nonlocal last
+        progress(done - last)
+        last = done
+
+    return report

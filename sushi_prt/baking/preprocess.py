@@ -163,6 +163,12 @@ def bake(
         for member in plan.members
         for sample_plan in member.sets.values()
         for unit in sample_plan.units
+    ) + sum(  # the SS pass after each pass of an SSS(1) receiver counts its samples
+        len(sample_plan.samples) * plan.bounces
+        for plan in plans
+        for member in plan.members
+        if member.subsurface is not None
+        for sample_plan in member.sets.values()
     )
     done = 0
 

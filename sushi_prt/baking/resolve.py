@@ -85,7 +85,7 @@ log = logging.getLogger(__name__)
 # (sushi_prt/baking/passes.py), the dipole (sushi_prt/sss), sample positions, normals and
 # ray-origin lifts (sushi_prt/surface), the skipping of rays (sushi_prt/baking/plan.py).
 # Earlier bakes are then simulated again instead of being reused.
-ESTIMATOR_VERSION = 1
+ESTIMATOR_VERSION = 2  # 2: the SS pass sums by the hierarchy (sushi_prt.sss.hierarchy)
 
 # Options only the second pass reads (CPCA compression at export): they change no baked number,
 # so they are not part of the simulation key and editing them reuses the bake.

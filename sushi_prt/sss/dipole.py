@@ -286,6 +286,9 @@ def _scatter_inputs(positions, areas, irradiance, receivers, mm_per_unit):
             raise ValueError(f"scatter_sum: receivers must be (M, 3), got {targets.shape}")
     if not (np.all(np.isfinite(points)) and np.all(np.isfinite(targets))):
         raise ValueError("scatter_sum: positions and receivers must be finite")
+    if not np.all(np.isfinite(values)):
+        bad = int(np.argmax(~np.isfinite(values).reshape(n, -1).all(axis=1)))
+        raise ValueError(f"scatter_sum: irradiance must be finite (sample {bad} is not)")
     return points, weights, values, targets
 
 

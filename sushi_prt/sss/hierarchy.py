@@ -10,44 +10,70 @@ is small as seen from the exit point,
     size / |x_o − x̄| < ε          size = 2 max_i (|x_i − x̄| + ρ_i),   ρ_i = √(A_i / π)
 
 (Jensen & Buhler's criterion, the node's extent including the discs its samples stand for), is
-used whole, ``R_d(|x_o − x̄|) S``; otherwise its children are visited, and the samples of a leaf
-that fails the test are summed exactly with :func:`sushi_prt.sss.dipole.area_kernel`. The
-mean position makes the error of a node second order in size / distance; with ``epsilon = 0`` no
-node is used whole and the sum is the exact all-pairs sum (to float rounding).
+used whole; otherwise its children are visited, and the samples of a leaf that fails the test are
+summed exactly with :func:`sushi_prt.sss.dipole.area_kernel`. A node used whole contributes the
+second-order expansion of its samples' kernels about its mean position (beyond Jensen & Buhler's
+monopole ``R_d(|x_o − x̄|) S``)::
+
+    S · [f + ½ (f'' · c_uu + (f'/r) (tr C − c_uu))],   f = R_d(r),  r = |x_o − x̄|
+
+with C the node's area-weighted second moments about x̄ (each sample's disc adding ρ_i²/3 per
+axis, the spread its area kernel has to second order) and ``c_uu`` C along x_o − x̄. The mean
+position makes the first-order term vanish for irradiance uniform over the node, the second
+moments remove the second-order one — the bias of the monopole, which under-counts a convex
+kernel (a slab's energy 8e-4 low at ε = 0.35 without them, 4e-4 at ε = 0.7 with them). The
+error left is third order in size / distance plus the first-order term of the irradiance's
+variation within a node (``tests/test_sss_hierarchy.py`` checks the order). Measured relative
+RMS against the exact sum at the default ε = 0.7: 6.5e-4 on the issue's skin1 100 mm sphere of
+20 k samples with irradiance uniform in [0, 1] (1.4e-4 at ε = 0.5, 2.0e-3 at 0.9), 8e-4 for a
+smooth (linear) irradiance on a 20 mm sphere. Irradiance that is white noise of both signs is
+the worst case, its exit transfer being small: 1e-2 on 800 samples of a 10 mm sphere (spacing
+1.3 mm, about skin1's blue diffusion length; 9e-4 at ε = 0.35). Storing each node's first
+moments of the irradiance (3 · 3K more values) cut these errors 5× but tripled the time at the
+same ε, a worse trade than a smaller ε. With ``epsilon = 0`` no node is used whole and the sum
+is the exact all-pairs sum (to float rounding).
 
 Stages, one private function each: the tree (``_build_tree``: Morton order, then level by level
-nodes as runs of that order, aggregates with ``np.add.reduceat``), the traversal of a block of
-exit points (``_block_traverse``: the frontier of (exit point, node) pairs, level by level with
-masks), and the accumulation (``_accumulate``: a sparse (exit point × node or sample) matrix per
-channel times the node sums or the sample irradiance). The kernel functions are the dipole
-module's own (``_rd_channel``, ``_kernel_channel``); there is no second dipole here.
+nodes as runs of that order, aggregates with ``np.add.reduceat``), its depth-first flattening
+(``_flatten``: nodes and samples as one sequence of *items*, each with the item to go on with
+when its subtree is skipped), and the traversal (``_traverse``: a Dr.Jit kernel, one lane per
+exit point, a stackless walk of that sequence with the exit transfer as loop state). The
+kernel's R_d and area kernel are ``_rd_channel`` and ``_kernel_channel`` of the dipole module
+written in Dr.Jit (``_weights``); ``tests/test_sss_hierarchy.py`` holds them to the exact sum.
+
+Determinism: each exit point's sum is accumulated by one lane in the fixed item order, so the
+result does not depend on the number of threads (or on how targets are blocked).
 
 Arrays: ``positions (N, 3)``, ``areas (N,)``, irradiance transfer ``(N, 3, K)`` (3 channels, K
 SH coefficients each, index ``l*l + l + m``, not touched), exit transfer ``(M, 3, K)`` float64,
 the same as :func:`sushi_prt.sss.dipole.scatter_sum`.
 
-Nodes wholly beyond the radius outside which the dipole leaves a share ``negligible`` (1e-6) of
-R_d,total are skipped (a far lower share than the cut-off of ``scatter_sum``, 1e-3, since the
-hierarchy makes the light from far away cheap, not free).
+Nodes (and samples) wholly beyond the radius outside which the dipole leaves a share
+``negligible`` (1e-6) of R_d,total are skipped (a far lower share than the cut-off of
+``scatter_sum``, 1e-3, since the hierarchy makes the light from far away cheap, not free).
+
+Cost: about 470 items per exit point at 200 k samples (200 nodes used whole, 135 samples, 80
+nodes descended into); ``benchmarks/sss_hierarchy.py`` times it.
 
 Public names: :data:`DEFAULT_EPSILON`, :data:`DEFAULT_NEGLIGIBLE`,
 :func:`hierarchical_scatter_sum`.
 
 Reference: H. W. Jensen, J. Buhler, "A Rapid Hierarchical Rendering Technique for Translucent
 Materials", SIGGRAPH 2002 (the octree, the area-weighted node values and the solid-angle-like
-error criterion).
+error criterion). The second-moment term is the quadrupole of a Barnes–Hut / multipole
+expansion (J. Barnes, P. Hut, Nature 324, 1986) of the radial kernel R_d.
 """
 
 from __future__ import annotations
 
 import logging
-import os
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable
 from dataclasses import dataclass
 
+import drjit as dr
 import numpy as np
-from scipy import sparse
 
+from ..base.backend import array_namespace
 from ..base.materials import DipoleMaterial
 from . import dipole
 
@@ -55,11 +81,18 @@ __all__ = ["DEFAULT_EPSILON", "DEFAULT_NEGLIGIBLE", "hierarchical_scatter_sum"]
 
 log = logging.getLogger(__name__)
 
-DEFAULT_EPSILON = 0.35  # size / distance; relative RMS 1.4e-4 on the tests' skin1 sphere
+# Dr.Jit array types of sushi-prt's variant (drjit.llvm.ad by default, drjit.cuda.ad on a GPU)
+_arrays = array_namespace()
+Array4f64, Bool, Float64, UInt32 = _arrays.Array4f64, _arrays.Bool, _arrays.Float64, _arrays.UInt32
+
+DEFAULT_EPSILON = 0.7  # size / distance; relative RMS 6.5e-4 on the issue's 20 k skin1 sphere
 DEFAULT_NEGLIGIBLE = 1e-6  # share of R_d,total beyond the skip radius (44 mm for skin1)
-_LEAF_SIZE = 8  # samples per leaf at most (unless the maximum depth is reached)
+_LEAF_SIZE = 16  # samples per leaf at most (unless the maximum depth is reached)
 _MAX_DEPTH = 16  # Morton bits per axis: 65,536 cells per side at the deepest level
-_BLOCK_TARGETS = 1024  # exit points traversed together (bounds the frontier's memory)
+_BLOCK_TARGETS = 1 << 16  # exit points per kernel launch (progress is reported per launch)
+_COEFFS_PER_LAUNCH = 16  # SH coefficients per channel summed by one launch (its loop state)
+
+Progress = Callable[[int, int], None]  # (exit points done, exit points in all)
 
 
 def hierarchical_scatter_sum(
@@ -73,7 +106,7 @@ def hierarchical_scatter_sum(
     mm_per_unit: float = 1.0,
     negligible: float = DEFAULT_NEGLIGIBLE,
     leaf_size: int = _LEAF_SIZE,
-    workers: int | None = None,
+    progress: Progress | None = None,
 ) -> np.ndarray:
     """Exit transfer t_o(x_o) ≈ Σ_i K(|x_o − x_i|, A_i) E(x_i) by the octree (module docstring).
 
@@ -84,7 +117,7 @@ def hierarchical_scatter_sum(
     ``areas``        (N,)                surface area A_i each sample stands for (units²)
     ``irradiance``   (N, 3, K)           irradiance transfer E(x_i), 3 channels, K coeffs
     ``material``     DipoleMaterial      the medium (coefficients per mm)
-    ``epsilon``      float (0.35)        a node is used whole when size / distance < ε;
+    ``epsilon``      float (0.7)         a node is used whole when size / distance < ε;
                                          0 gives the exact all-pairs sum
     ``receivers``    (M, 3) or None      exit points x_o (scene units); default the samples
     ``mm_per_unit``  float (1.0)         length scale: millimetres per scene unit
@@ -92,15 +125,16 @@ def hierarchical_scatter_sum(
                                          share of R_d,total are skipped
                                          (:func:`sushi_prt.sss.dipole.cutoff_radius`); 0
                                          skips none
-    ``leaf_size``    int (8)             samples per octree leaf at most
-    ``workers``      int or None         threads over blocks of exit points (numpy releases
-                                         the GIL in its kernels); default ``os.cpu_count()``
+    ``leaf_size``    int (16)            samples per octree leaf at most
+    ``progress``     callable or None    ``progress(done, total)`` after each block of exit
+                                         points (M in all)
     ===============  ==================  ==================================================
 
     Returns ``(M, 3, K)`` float64, like :func:`sushi_prt.sss.dipole.scatter_sum` (whose
     ``exact=True`` sum this approximates; no cut-off radius). Raises ``ValueError`` naming the
-    argument for bad shapes, non-finite positions, negative areas, ε < 0, ``negligible``
-    outside [0, 1) or leaf_size < 1. With ``epsilon=0, negligible=0`` it is the exact sum.
+    argument for bad shapes, non-finite positions or irradiance, negative areas, ε < 0,
+    ``negligible`` outside [0, 1) or leaf_size < 1. With ``epsilon=0, negligible=0`` it is the
+    exact sum.
     """
     points, weights, values, targets = dipole._scatter_inputs(
         positions, areas, irradiance, receivers, mm_per_unit
@@ -120,34 +154,37 @@ def hierarchical_scatter_sum(
         raise ValueError(f"hierarchical_scatter_sum: leaf_size must be >= 1, got {leaf_size}")
     if np.any(weights < 0) or not np.all(np.isfinite(weights)):
         raise ValueError("hierarchical_scatter_sum: areas must be finite and >= 0")
-    out = np.zeros((len(targets), 3, values.shape[2]))  # (M, 3, K)
-    if len(points) == 0 or len(targets) == 0:
+    m, k = len(targets), values.shape[2]
+    out = np.zeros((m, 3, k))  # (M, 3, K)
+    if len(points) == 0 or m == 0 or k == 0:
+        if progress is not None:
+            progress(m, m)
         return out
     tree = _build_tree(points, weights, values, int(leaf_size))
-    # Exit points in Morton order (the samples' own when they are the exit points): a block's
-    # pairs then touch few nodes, which keeps the gathers in cache; out is restored at the end.
+    items = _flatten(tree)
+    # Exit points in Morton order (the samples' own when they are the exit points): the lanes of
+    # a SIMD packet then walk nearly the same items; out is restored at the end.
     order = tree.order if receivers is None else np.argsort(_morton_codes(targets), kind="stable")
     targets = targets[order]
-    sorted_out = np.zeros_like(out)
-
-    def run(start: int) -> tuple[int, int]:
-        block = slice(start, start + _BLOCK_TARGETS)  # disjoint rows of out per block
-        return _block_traverse(material, tree, targets[block], epsilon, skip, sorted_out[block])
-
-    workers = (os.cpu_count() or 1) if workers is None else int(workers)
-    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
-        counts = list(pool.map(run, range(0, len(targets), _BLOCK_TARGETS)))
-    pairs = np.sum(counts, axis=0)
+    sorted_out = np.empty_like(out)
+    device = _DeviceItems.upload(items)
+    chunks = [(lo, hi, *device.values(lo, hi)) for lo, hi in _coefficient_chunks(k)]
+    for start in range(0, m, _BLOCK_TARGETS):
+        block = slice(start, min(m, start + _BLOCK_TARGETS))
+        xyz = [Float64(np.ascontiguousarray(targets[block, axis])) for axis in range(3)]
+        for lo, hi, table, quads in chunks:
+            sums = _traverse(material, device, table, quads, xyz, epsilon, skip, hi - lo)
+            sorted_out[block, :, lo:hi] = np.moveaxis(sums, 2, 0)  # sums (3, hi − lo, m)
+        if progress is not None:
+            progress(block.stop, m)
     out[order] = sorted_out
     log.debug(
-        "hierarchical_scatter_sum: %d receivers, %d samples, %d nodes, ε %.3g: %.3g nodes and "
-        "%.3g samples per receiver",
-        len(targets),
+        "hierarchical_scatter_sum: %d receivers, %d samples, %d nodes, ε %.3g, skip %.3g mm",
+        m,
         len(points),
         len(tree.area),
         epsilon,
-        pairs[0] / len(targets),
-        pairs[1] / len(targets),
+        skip,
     )
     return out
 
@@ -165,11 +202,11 @@ class _Tree:
     area: np.ndarray  # (Nn,) total area (mm²)
     size2: np.ndarray  # (Nn,) squared size: (2 max_i (|x_i − x̄| + ρ_i))²
     reach: np.ndarray  # (Nn,) max_i (|x_i − x̄| + ρ_i): half the size
+    second: np.ndarray  # (Nn, 6) second moments about x̄ (xx, yy, zz, xy, xz, yz), discs in
     sums: np.ndarray  # (3, Nn, K) area-weighted irradiance sum per channel
     first: np.ndarray  # (Nn,) first sample (sorted order)
     count: np.ndarray  # (Nn,) samples
-    child_first: np.ndarray  # (Nn,) first child's node id (-1 for leaves)
-    child_count: np.ndarray  # (Nn,) children (0 for leaves)
+    level_sizes: np.ndarray  # (depth + 1,) nodes per level (level 0: the root)
     points: np.ndarray  # (N, 3) samples in Morton order (mm)
     order: np.ndarray  # (N,) the input index of each sorted sample
     rho: np.ndarray  # (N,) disc radius √(A_i / π) of each sorted sample
@@ -213,20 +250,10 @@ def _build_tree(points: np.ndarray, weights: np.ndarray, values: np.ndarray, lea
         starts = idx[heads]
         ends = idx[np.append(heads[1:], len(idx)) - 1] + 1
 
-    # Concatenate the levels and link each split node to its children (the next level's runs).
+    # Concatenate the levels (a node's children are the next level's runs within it).
     offsets = np.cumsum([0] + [len(s) for s, _ in levels])
     first = np.concatenate([s for s, _ in levels])
     last = np.concatenate([e for _, e in levels])
-    child_first = np.full(len(first), -1, dtype=np.int64)
-    child_count = np.zeros(len(first), dtype=np.int64)
-    for depth in range(len(levels) - 1):
-        s, e = levels[depth]
-        nxt = levels[depth + 1][0]
-        lo_c = np.searchsorted(nxt, s)
-        hi_c = np.searchsorted(nxt, e)
-        node = slice(offsets[depth], offsets[depth + 1])
-        child_count[node] = hi_c - lo_c
-        child_first[node] = np.where(hi_c > lo_c, lo_c + offsets[depth + 1], -1)
 
     bounds = np.stack([first, last], axis=1).ravel()
     agg = np.add.reduceat(rows, bounds, axis=0)[::2]  # (Nn, 4 + 3K)
@@ -239,26 +266,43 @@ def _build_tree(points: np.ndarray, weights: np.ndarray, values: np.ndarray, lea
         plain = np.add.reduceat(np.vstack([pts, np.zeros((1, 3))]), bounds, axis=0)[::2]
         mean[empty] = plain[empty] / (last - first)[empty, None]
     sums = np.ascontiguousarray(np.moveaxis(agg[:, 4:].reshape(-1, 3, k), 1, 0))  # (3, Nn, K)
-    # Node extents: max over its samples of |x_i − x̄| + ρ_i, level by level.
+    # Node extents, max over its samples of |x_i − x̄| + ρ_i, and second moments about x̄,
+    # level by level. A sample's area kernel is, to second order in ρ / r, R_d spread
+    # isotropically with variance ρ²/3 per axis (the annulus mean: R + R'' ρ²/6 + R' ρ²/(3r));
+    # that spread is added to the diagonal, so a node's expansion matches its samples' kernels.
     reach = np.empty(len(first))
+    second = np.zeros((len(first), 6))  # xx, yy, zz, xy, xz, yz: Σ A_i δ_a δ_b / A (mm²)
+    pairs = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
     for depth, (s, e) in enumerate(levels):
         node = np.arange(offsets[depth], offsets[depth + 1])
         counts = e - s
         owner = np.repeat(node, counts)
         members = _ranges(s, e)
-        d = np.sqrt(np.sum((pts[members] - mean[owner]) ** 2, axis=1)) + rho[members]
+        delta = pts[members] - mean[owner]
+        d = np.sqrt(np.sum(delta**2, axis=1)) + rho[members]
         heads = np.concatenate([[0], np.cumsum(counts)[:-1]])
         reach[node] = np.maximum.reduceat(d, heads)
+        spread = w[members] * rho[members] ** 2 / 3.0
+        moments = np.stack(
+            [
+                w[members] * delta[:, a] * delta[:, b] + (spread if a == b else 0.0)
+                for a, b in pairs
+            ],
+            axis=1,
+        )
+        with np.errstate(invalid="ignore", divide="ignore"):
+            second[node] = np.add.reduceat(moments, heads, axis=0) / area[node, None]
+    second[~(area > 0)] = 0.0
     return _Tree(
         mean=mean,
         area=area,
         size2=(2.0 * reach) ** 2,
         reach=reach,
+        second=second,
         sums=sums,
         first=first,
         count=last - first,
-        child_first=child_first,
-        child_count=child_count,
+        level_sizes=np.diff(offsets),
         points=pts,
         order=order,
         rho=rho,
@@ -266,68 +310,224 @@ def _build_tree(points: np.ndarray, weights: np.ndarray, values: np.ndarray, lea
     )
 
 
-def _block_traverse(
+@dataclass
+class _Items:
+    """The tree flattened depth first: its nodes and, after each leaf, that leaf's samples.
+
+    A walk that goes on with ``i + 1`` descends (into a node's first child or a leaf's first
+    sample, or on to the next sample); ``after[i]`` is the first item not under item ``i``
+    (``i + 1`` for a sample), where a walk goes on when it uses a node whole or skips it."""
+
+    position: np.ndarray  # (I, 3) node mean or sample position (mm)
+    size2: np.ndarray  # (I,) node: squared size; sample: −1 (never used as a node)
+    reach: np.ndarray  # (I,) node: half its size; sample: its disc radius ρ (mm)
+    after: np.ndarray  # (I,) first item past the subtree
+    second: np.ndarray  # (I, 6) node: second moments (_Tree.second); sample: 0
+    values: np.ndarray  # (I, 3, K) node: area-weighted sums S; sample: irradiance E
+
+
+def _flatten(tree: _Tree) -> _Items:
+    """``tree``'s nodes and samples in depth-first order (:class:`_Items`).
+
+    A depth-first preorder of runs of the Morton order is the order of (first sample, depth):
+    a node comes right after its parent's earlier children's subtrees. A leaf's samples follow
+    it (key (sample, ∞)); a node's subtree is every item whose first sample is below its end."""
+    nodes = len(tree.first)
+    n = len(tree.points)
+    depth = np.repeat(np.arange(len(tree.level_sizes)), tree.level_sizes)
+    first = np.concatenate([tree.first, np.arange(n)])
+    rank = np.concatenate([depth, np.full(n, _MAX_DEPTH + 1)])
+    end = np.concatenate([tree.first + tree.count, np.arange(n) + 1])
+    order = np.lexsort((rank, first))
+    first, end = first[order], end[order]
+    after = np.searchsorted(first, end, side="left")
+    is_node = order < nodes
+    node, sample = order[is_node], order[~is_node] - nodes
+    position = np.empty((len(order), 3))
+    position[is_node], position[~is_node] = tree.mean[node], tree.points[sample]
+    size2 = np.full(len(order), -1.0)
+    size2[is_node] = tree.size2[node]
+    reach = np.empty(len(order))
+    reach[is_node], reach[~is_node] = tree.reach[node], tree.rho[sample]
+    second = np.zeros((len(order), 6))
+    second[is_node] = tree.second[node]
+    values = np.empty((len(order), 3, tree.values.shape[2]))
+    values[is_node] = np.moveaxis(tree.sums, 0, 1)[node]
+    values[~is_node] = np.moveaxis(tree.values, 0, 1)[sample]
+    return _Items(
+        position=position, size2=size2, reach=reach, after=after, second=second, values=values
+    )
+
+
+_HEAD = 12  # doubles per item in _DeviceItems.head: x y z size² | reach after cxx cyy | czz ...
+
+
+@dataclass
+class _DeviceItems:
+    """:class:`_Items` as flat Dr.Jit arrays in rows of 4 doubles (read with packet gathers)."""
+
+    head: Float64  # (I · 12,): x, y, z, size², reach, after, cxx, cyy, czz, cxy, cxz, cyz
+    items: _Items
+    count: int
+
+    @classmethod
+    def upload(cls, items: _Items) -> _DeviceItems:
+        head = np.concatenate(
+            [
+                items.position,
+                items.size2[:, None],
+                items.reach[:, None],
+                items.after[:, None].astype(np.float64),  # exact below 2⁵³
+                items.second,
+            ],
+            axis=1,
+        )
+        return cls(head=Float64(np.ascontiguousarray(head).ravel()), items=items, count=len(head))
+
+    def values(self, lo: int, hi: int) -> tuple[Float64, int]:
+        """Coefficients [lo, hi) of every item's values, channel-major, padded to rows of 4:
+        ``(flat Float64 (I · 4q,), q)``; item i, channel c, coefficient lo + j is at
+        4 q i + c (hi − lo) + j."""
+        part = self.items.values[:, :, lo:hi].reshape(self.count, -1)  # (I, 3 (hi − lo))
+        quads = -(-part.shape[1] // 4)
+        table = np.zeros((self.count, 4 * quads))
+        table[:, : part.shape[1]] = part
+        return Float64(table.ravel()), quads
+
+
+def _coefficient_chunks(k: int) -> list[tuple[int, int]]:
+    """Coefficient ranges [lo, hi) of at most :data:`_COEFFS_PER_LAUNCH`, nearly equal."""
+    launches = -(-k // _COEFFS_PER_LAUNCH)
+    bounds = np.linspace(0, k, launches + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+
+
+@dr.syntax
+def _traverse(
     material: DipoleMaterial,
-    tree: _Tree,
-    targets: np.ndarray,
+    items: _DeviceItems,
+    values: Float64,
+    quads: int,
+    target: list[Float64],
     epsilon: float,
     skip: float,
-    out: np.ndarray,
-) -> tuple[int, int]:
-    """Adds the hierarchical sum at ``targets (m, 3)`` (mm) to ``out (m, 3, K)``; returns the
-    numbers of (target, node) pairs used whole and (target, sample) pairs summed exactly.
+    width: int,
+) -> np.ndarray:
+    """The hierarchical sum at exit points ``target`` (x, y, z, each ``Float64 (m,)``, mm) of
+    ``width`` coefficients per channel, ``values`` as :meth:`_DeviceItems.values` lays them out:
+    ``(3, width, m)`` float64. One lane per exit point walks the items (:class:`_Items`) from
+    the root: a node wholly beyond ``skip`` (mm) is skipped, a node with size < ε · distance is
+    used whole, otherwise the walk descends; samples are summed with the area kernel."""
+    eps2 = dr.opaque(Float64, epsilon * epsilon)
+    reach_skip = dr.opaque(Float64, skip)
+    count = dr.opaque(UInt32, items.count)
+    tx, ty, tz = target
+    medium = _coefficients(material)
 
-    The frontier is a list of (target, node) pairs, sorted by target (the order every expansion
-    keeps); each step classifies its pairs with masks: far (used whole), a leaf to sum exactly,
-    or a node to replace by its children; pairs wholly beyond ``skip`` (mm) are dropped."""
-    m = len(targets)
-    eps2 = epsilon * epsilon
-    t = np.arange(m)  # frontier: target of each pair
-    node = np.zeros(m, dtype=np.int64)  # frontier: node of each pair (the root)
-    whole = exact = 0
-    while t.size:
-        diff = targets[t] - tree.mean[node]
-        dist2 = np.einsum("ij,ij->i", diff, diff)
-        if np.isfinite(skip):
-            keep = dist2 < (skip + tree.reach[node]) ** 2  # some sample closer than skip
-            t, node, diff, dist2 = t[keep], node[keep], diff[keep], dist2[keep]
-        far = tree.size2[node] < eps2 * dist2  # size / distance < ε
-        if far.any():
-            tf, nf = t[far], node[far]
-            r2 = dist2[far]
-            weights = [dipole._rd_channel(material, c, r2) for c in range(3)]
-            _accumulate(out, m, tf, nf, weights, tree.sums)
-            whole += tf.size
-        near = ~far
-        t, node = t[near], node[near]
-        leaf = tree.child_count[node] == 0
-        if leaf.any():
-            tl, nl = t[leaf], node[leaf]
-            ts = np.repeat(tl, tree.count[nl])
-            samples = _ranges(tree.first[nl], tree.first[nl] + tree.count[nl])
-            d = targets[ts] - tree.points[samples]
-            r = np.sqrt(np.einsum("ij,ij->i", d, d))
-            rho = tree.rho[samples]
-            weights = [dipole._kernel_channel(material, c, r, rho) for c in range(3)]
-            _accumulate(out, m, ts, samples, weights, tree.values)
-            exact += ts.size
-        inner = ~leaf
-        t, node = t[inner], node[inner]
-        counts = tree.child_count[node]
-        t = np.repeat(t, counts)
-        node = _ranges(tree.child_first[node], tree.child_first[node] + counts)
-    return whole, exact
+    # ---- loop state ------------------------------------------------------------------------
+    i = dr.zeros(UInt32, dr.width(tx))  # the item this lane visits (0: the root)
+    acc = [Float64(0.0) for _ in range(4 * quads)]  # exit transfer, channel c coeff j at c·w + j
+
+    while dr.hint(i < count, label="sss_hierarchy"):
+        # ---- the item: a node (size² >= 0) or a sample --------------------------------------
+        row = i * (_HEAD // 4)
+        h0 = dr.gather(Array4f64, items.head, row)
+        h1 = dr.gather(Array4f64, items.head, row + 1)
+        h2 = dr.gather(Array4f64, items.head, row + 2)
+        dx, dy, dz = tx - h0[0], ty - h0[1], tz - h0[2]
+        d2 = dx * dx + dy * dy + dz * dz
+        size2, reach, after = h0[3], h1[0], UInt32(h1[1])
+        limit = reach_skip + reach
+        beyond = d2 >= limit * limit  # every sample under it farther than skip
+        is_sample = size2 < 0.0
+        far = ~is_sample & (size2 < eps2 * d2)  # size / distance < ε: used whole
+        active = ~beyond & (far | is_sample)
+        # ---- second moment along the direction, trace --------------------------------------
+        along = (
+            h1[2] * dx * dx
+            + h1[3] * dy * dy
+            + h2[0] * dz * dz
+            + 2.0 * (h2[1] * dx * dy + h2[2] * dx * dz + h2[3] * dy * dz)
+        ) / dr.select(far, d2, 1.0)
+        trace = h1[2] + h1[3] + h2[0]
+        # ---- weights per channel and accumulation ------------------------------------------
+        weights = _weights(medium, d2, reach, far, along, trace)
+        for q in range(quads):
+            value = dr.gather(Array4f64, values, i * quads + q, active)
+            for lane in range(4):
+                slot = 4 * q + lane
+                c = min(slot // width, 2)  # padding slots (c would be 3) are zeros
+                acc[slot] = dr.fma(weights[c], value[lane], acc[slot])
+        i = dr.select(beyond | far, after, i + 1)
+
+    dr.eval(acc)  # every output of the loop at once (reading one would re-run the loop)
+    sums = np.stack([np.asarray(a) for a in acc[: 3 * width]])
+    return sums.reshape(3, width, -1)
 
 
-def _accumulate(out, m, rows, cols, weights, table) -> None:
-    """``out[:, c] += W_c @ table[c]`` for the sparse (m × len(table[c])) matrices W_c of
-    entries ``weights[c]`` at (``rows``, ``cols``); ``rows`` is sorted (a CSR layout)."""
-    indptr = np.zeros(m + 1, dtype=np.int64)
-    np.cumsum(np.bincount(rows, minlength=m), out=indptr[1:])
-    shape = (m, table.shape[1])
-    for c in range(3):
-        matrix = sparse.csr_matrix((weights[c], cols, indptr), shape=shape)
-        out[:, c, :] += matrix @ table[c]
+def _coefficients(material: DipoleMaterial) -> tuple[tuple[float, float, float, float], ...]:
+    """(σtr, α', z_r, z_v) per channel as Python floats: literals of the traced kernel."""
+    return tuple(
+        (
+            float(material.sigma_tr[c]),
+            float(material.alpha_prime[c]),
+            float(material.z_r[c]),
+            float(material.z_v[c]),
+        )
+        for c in range(3)
+    )
+
+
+def _weights(
+    medium: tuple[tuple[float, float, float, float], ...],
+    d2: Float64,
+    rho: Float64,
+    far: Bool,
+    along: Float64,
+    trace: Float64,
+) -> list[Float64]:
+    """The weight of an item per channel, in Dr.Jit (0 where the caller's mask is off).
+
+    A node used whole (``far``) at squared distance ``d2`` (mm²), with second moments ``along``
+    its direction and ``trace`` (mm²): the second-order expansion of Σ A_i R_d(|x_o − x_i|)
+    about its mean, per unit area: f + ½ (f'' along + (f'/r)(trace − along)), f = R_d (it
+    multiplies the node's area-weighted sum S). With d = √(r² + z²) and each pole term
+    g = z (σd + 1) e^{−σd} / d³: f'/r = z h, h = −e^{−σd} (σ²d² + 3σd + 3) / d⁵, and
+    f'' = z (h + r² h'/d), h' = e^{−σd} (σ³d³ + 6σ²d² + 15σd + 15) / d⁶ — the same exponential.
+
+    A sample of disc radius ``rho``: the area kernel (``dipole._kernel_channel``: r > ρ:
+    ρ (tail(r − ρ) − tail(r + ρ)) / 4r, r ≤ ρ: ρ² (tail(0) − tail(r + ρ)) / (r + ρ)², 0 where
+    r = ρ = 0). Both share the exponentials at the inner radius (r for a node)."""
+    r = dr.sqrt(d2)
+    inside = r <= rho
+    inner = dr.select(far, r, dr.select(inside, 0.0, r - rho))
+    outer = r + rho
+    inner2, outer2 = inner * inner, outer * outer
+    has_area = outer > 0.0
+    across = trace - along
+    out = []
+    for sigma, alpha, z_r, z_v in medium:
+        node = tail_in = tail_out = 0.0
+        for z in (z_r, z_v):
+            d = dr.sqrt(inner2 + z * z)
+            e = dr.exp(-sigma * d)
+            sd = sigma * d
+            inv = 1.0 / d
+            inv3 = inv * inv * inv
+            g = dr.fma(sigma, d, 1.0) * inv3
+            h = -(dr.fma(sd, sd + 3.0, 3.0)) * inv3 * inv * inv
+            hp = dr.fma(sd, dr.fma(sd, sd + 6.0, 15.0), 15.0) * inv3 * inv3
+            curvature = h + inner2 * hp * inv
+            node += z * e * (g + 0.5 * (curvature * along + h * across))
+            tail_in += z * e * inv
+            d_out = dr.sqrt(outer2 + z * z)
+            tail_out += z * dr.exp(-sigma * d_out) / d_out
+        ring = 0.5 * alpha * (tail_in - tail_out)  # D(outer) − D(inner)
+        annulus = rho * ring / (4.0 * dr.select(inside, 1.0, r))
+        disc = rho * rho * ring / dr.select(has_area, outer2, 1.0)
+        sample = dr.select(has_area, dr.select(inside, disc, annulus), 0.0)
+        out.append(dr.select(far, alpha / (4.0 * np.pi) * node, sample))
+    return out
 
 
 def _ranges(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:

@@ -14,14 +14,17 @@ scene objects and surface samples:
 - :func:`scatter` turns irradiance transfer at a member's samples ``(N, n²)`` or ``(N, 3, n²)``
   into exit transfer ``(N, 3, n²)``: T = Σ K(|x_o − x_i|, A_i) t_E(x_i) over the member's own
   samples (light does not scatter from one object into another), in millimetres via the scene's
-  ``mm_per_unit``, with the dipole's energy cut-off (:func:`sushi_prt.sss.dipole.cutoff_radius`).
+  ``mm_per_unit``, by the hierarchical sum (:mod:`sushi_prt.sss.hierarchy`, Jensen & Buhler's
+  octree; the cut-off and exact sums of :mod:`sushi_prt.sss.dipole` on request).
 
-Public names: :func:`dipole_material`, :func:`media`, :func:`sample_areas`, :func:`scatter`.
+Public names: :data:`SCATTER_METHODS`, :func:`dipole_material`, :func:`media`,
+:func:`sample_areas`, :func:`scatter`.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 
 import numpy as np
 
@@ -31,9 +34,11 @@ from ..base.mesh import transform_points
 from ..config.header import PrtMaterial
 from ..config.scene import Scene, SceneObject
 from ..surface.samples import SurfaceSamples
-from . import dipole
+from . import dipole, hierarchy
 
-__all__ = ["dipole_material", "media", "sample_areas", "scatter"]
+__all__ = ["SCATTER_METHODS", "dipole_material", "media", "sample_areas", "scatter"]
+
+SCATTER_METHODS = ("hierarchical", "cutoff", "exact")  # scatter(method=...)
 
 log = logging.getLogger(__name__)
 
@@ -121,36 +126,58 @@ def scatter(
     irradiance: np.ndarray,
     material: materials.DipoleMaterial,
     mm_per_unit: float,
+    *,
+    method: str = "hierarchical",
+    progress: Callable[[int, int], None] | None = None,
 ) -> np.ndarray:
     """Exit transfer ``(N, 3, n²)`` of irradiance transfer ``(N, n²)`` (the same for every
-    channel) or ``(N, C, n²)`` (C = 1 or 3) at ``samples`` of ``obj`` (module docstring)."""
+    channel) or ``(N, C, n²)`` (C = 1 or 3) at ``samples`` of ``obj`` (module docstring).
+
+    ``method`` is the scatter sum: ``"hierarchical"`` (default; the octree of
+    :func:`sushi_prt.sss.hierarchy.hierarchical_scatter_sum`, relative RMS error ≲ 1e-3
+    against the exact sum), ``"cutoff"`` (:func:`sushi_prt.sss.dipole.scatter_sum` with its
+    energy cut-off) or ``"exact"`` (the all-pairs sum, O(N²): references and tests).
+    ``progress(done, total)`` is called as samples are done (``total`` = N). Raises
+    ``ValueError`` for another ``method`` or non-finite irradiance (naming ``obj``)."""
+    if method not in SCATTER_METHODS:
+        raise ValueError(
+            f"scatter: method must be one of {', '.join(SCATTER_METHODS)}, got {method!r}"
+        )
     values = np.asarray(irradiance, dtype=np.float64)
     if values.ndim == 2:
         values = values[:, None, :]
     if values.shape[1] == 1:
         values = np.broadcast_to(values, (len(values), 3, values.shape[2]))
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"object {obj.name!r}: non-finite irradiance transfer before the SS pass")
     areas = sample_areas(obj, samples)
     valid = np.linalg.norm(samples.normals, axis=1) > 0.5  # undefined samples take no part
     out = np.zeros((len(values), 3, values.shape[2]))
-    cutoff = dipole.cutoff_radius(material)
-    out[valid] = dipole.scatter_sum(
-        samples.positions[valid],
-        areas[valid],
-        values[valid],
-        material,
-        cutoff,
-        mm_per_unit=mm_per_unit,
-    )
+    total, skipped = len(values), int(len(values) - valid.sum())
+    args = (samples.positions[valid], areas[valid], values[valid], material)
+    if method == "hierarchical":
+        report = None if progress is None else lambda done, _: progress(skipped + done, total)
+        out[valid] = hierarchy.hierarchical_scatter_sum(
+            *args, mm_per_unit=mm_per_unit, progress=report
+        )
+        detail = f"hierarchy ε {hierarchy.DEFAULT_EPSILON}"
+    else:
+        exact = method == "exact"
+        cutoff = None if exact else dipole.cutoff_radius(material)
+        out[valid] = dipole.scatter_sum(*args, cutoff, exact, mm_per_unit=mm_per_unit)
+        detail = "exact all-pairs" if exact else f"cut-off {cutoff:.3g} mm"
+        if progress is not None:
+            progress(total, total)
     spacing = float(np.sqrt(np.median(areas[valid]))) * mm_per_unit if valid.any() else 0.0
     log.info(
         "%s: subsurface scattering over %d %s samples (spacing ~%.3g mm, diffusion length "
-        "%s mm, cut-off %.3g mm)",
+        "%s mm, %s)",
         obj.name,
         int(valid.sum()),
         samples.kind,
         spacing,
         np.array2string(1.0 / np.maximum(material.sigma_tr, 1e-30), precision=3),
-        cutoff,
+        detail,
     )
     return out
 
