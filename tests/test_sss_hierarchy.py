@@ -144,7 +144,8 @@ def test_one_sample_and_no_receivers():
     got = hierarchy.hierarchical_scatter_sum(point, area, irradiance, m)
     want = dipole.area_kernel(m, 0.0, 2.0)[:, None] * irradiance[0]  # D(ρ) E at its own point
     np.testing.assert_allclose(got[0], want, rtol=1e-12)
-    none = hierarchy.hierarchical_scatter_sum(point, area, irradiance, m, receivers=np.zeros((0, 3)))
+    nowhere = np.zeros((0, 3))
+    none = hierarchy.hierarchical_scatter_sum(point, area, irradiance, m, receivers=nowhere)
     assert none.shape == (0, 3, 2)
 
 

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 from conftest import grid_plane, icosphere
+from tolerances import SSS_HIERARCHY as HIERARCHY_TOL
 from tolerances import SUBSURFACE as TOL
 
 import sushi_prt
 from sushi_prt import sh
+from sushi_prt.baking import passes
 from sushi_prt.baking.passes import simulate
 from sushi_prt.baking.plan import plan_simulation
 from sushi_prt.base import materials
@@ -269,3 +273,51 @@ def test_length_scale_changes_the_simulation_key():
     d, _ = sphere_scene(1.0, "")
     assert simulation_key(a, 0, 0) != simulation_key(b, 0, 0)
     assert simulation_key(c, 0, 0) == simulation_key(d, 0, 0)  # opaque: the scale plays no part
+
+
+def test_scatter_methods_agree_and_keep_the_slab_energy():
+    """The SS pass through :func:`subsurface.scatter` on a skin1 slab (40 mm, 1 mm spacing) under
+    a smooth irradiance: the default hierarchical sum is within the hierarchy's stated bound of
+    the exact all-pairs sum, sample by sample and in the slab's total re-emerging light; the
+    progress callback ends at (N, N); a bad method or non-finite irradiance raises."""
+    scene, vertices = slab_scene("skin1", 1.0, 20.0)
+    member = plan_simulation(scene, 0).members[0]
+    samples = member.sets["vertex"].samples
+    m = member.subsurface
+    x = vertices[:, 0] / 20.0
+    irradiance = np.stack([np.ones(len(x)), x, x * x, np.cos(3.0 * x)], axis=1)  # (N, 4)
+    calls = []
+    got = subsurface.scatter(
+        member.obj, samples, irradiance, m, 1.0, progress=lambda d, t: calls.append((d, t))
+    )
+    exact = subsurface.scatter(member.obj, samples, irradiance, m, 1.0, method="exact")
+    err = float(np.linalg.norm(got - exact) / np.linalg.norm(exact))
+    areas = subsurface.sample_areas(member.obj, samples)
+    energy = np.einsum("n,nc->c", areas, got[:, :, 0])
+    want = np.einsum("n,nc->c", areas, exact[:, :, 0])
+    print(f"hierarchy vs exact: relative RMS {err:.2e}; slab energy {energy} vs {want}")
+    assert err <= HIERARCHY_TOL["relative_rms"], err
+    assert np.all(np.abs(energy / want - 1.0) <= HIERARCHY_TOL["relative_rms"]), (energy, want)
+    assert calls[-1] == (len(samples.positions), len(samples.positions)), calls[-1]
+    with pytest.raises(ValueError, match="method"):
+        subsurface.scatter(member.obj, samples, irradiance, m, 1.0, method="fast")
+    with pytest.raises(ValueError, match="non-finite"):
+        subsurface.scatter(member.obj, samples, irradiance * np.nan, m, 1.0)
+
+
+def test_bake_with_the_hierarchy_agrees_with_the_exact_sum(monkeypatch):
+    """An SSS(1) ball (2,562 vertices, 10 mm, skin1) baked with the default SS pass and again
+    with the exact all-pairs sum: the same rays, so the transfers differ by the hierarchy's
+    error alone, within its stated bound (float32 storage adds 6e-8). The bake's progress
+    counts the SS pass and ends at its total."""
+    scene, _ = sphere_scene(10.0, "SSS(1) SSSMaterial(skin1) Spectral(1)")
+    calls = []
+    fast = sushi_prt.bake(scene, progress=lambda d, t: calls.append((d, t))).transfer("ball")
+    exact_scatter = functools.partial(subsurface.scatter, method="exact")
+    monkeypatch.setattr(passes.sss, "scatter", exact_scatter)
+    exact = sushi_prt.bake(scene).transfer("ball")
+    err = float(np.linalg.norm(fast - exact) / np.linalg.norm(exact))
+    print(f"bake: hierarchy vs exact relative RMS {err:.2e}; progress {calls[-1]}")
+    assert err <= HIERARCHY_TOL["relative_rms"], err
+    done = [d for d, _ in calls]
+    assert done == sorted(done) and calls[-1][0] == calls[-1][1], calls[-3:]

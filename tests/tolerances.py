@@ -684,10 +684,11 @@ SSS_HIERARCHY = {
     # and the error bound its docstring states at the default ε: relative RMS over samples,
     # channels and coefficients against the exact all-pairs sum (today's 1e-3-energy cut-off
     # alone costs 9e-4 of it); also the slab's total energy, and a bake's exit transfer (float32
-    # storage adds 6e-8). The default ε = 0.7 (second-moment nodes, leaves of 16) measured
-    # 4.3e-4 on the test's skin1 50 mm sphere of 3,000 samples and 6.5e-4 on the 100 mm
-    # sphere of 20 k (ε 0.9: 1.4e-3 and 2.0e-3: the error grows like ε^4); the slab's red energy
-    # 4.0e-4 low. The tests hold the stated bound, not the measurement.
+    # storage adds 6e-8). The default ε = 0.5 (second-moment nodes, leaves of 16) measured
+    # 7.6e-5 on the test's skin1 50 mm sphere of 3,000 samples, 1.4e-4 on the 100 mm
+    # sphere of 20 k and 8e-4 on test_subsurface's slab under (1, x, x², cos 3x), the hardest
+    # smooth case (ε 0.7: 4.3e-4, 6.5e-4, 2.2e-3: the error grows like ε^3-4); the slab's energy
+    # 6e-5 low. The tests hold the stated bound, not the measurement.
     "relative_rms": 2e-3,
     # float64: ε = 0 with nothing skipped sums the same N = 3000 positive terms per entry as the
     # all-pairs reference in another order, and the Dr.Jit kernel's exp/sqrt differ from numpy's

@@ -3,6 +3,7 @@
 Takes a translucent receiver's surface samples, their areas and the irradiance transfer of a
 pass, gives the exit transfer (:func:`~.subsurface.scatter`): Jensen et al.'s dipole
 (:mod:`~.dipole`: R_d, the area-integrated kernel, cut-off and exact scatter sums) over the
-receiver's own samples, with the medium resolved from the header, the scene and the measured
-table (:func:`~.subsurface.dipole_material`).
+receiver's own samples, summed by Jensen & Buhler's octree (:mod:`~.hierarchy`, a Dr.Jit
+kernel), with the medium resolved from the header, the scene and the measured table
+(:func:`~.subsurface.dipole_material`).
 """

@@ -21,16 +21,18 @@ with C the node's area-weighted second moments about x̄ (each sample's disc add
 axis, the spread its area kernel has to second order) and ``c_uu`` C along x_o − x̄. The mean
 position makes the first-order term vanish for irradiance uniform over the node, the second
 moments remove the second-order one — the bias of the monopole, which under-counts a convex
-kernel (a slab's energy 8e-4 low at ε = 0.35 without them, 4e-4 at ε = 0.7 with them). The
-error left is third order in size / distance plus the first-order term of the irradiance's
-variation within a node (``tests/test_sss_hierarchy.py`` checks the order). Measured relative
-RMS against the exact sum at the default ε = 0.7: 6.5e-4 on the issue's skin1 100 mm sphere of
-20 k samples with irradiance uniform in [0, 1] (1.4e-4 at ε = 0.5, 2.0e-3 at 0.9), 8e-4 for a
-smooth (linear) irradiance on a 20 mm sphere. Irradiance that is white noise of both signs is
-the worst case, its exit transfer being small: 1e-2 on 800 samples of a 10 mm sphere (spacing
-1.3 mm, about skin1's blue diffusion length; 9e-4 at ε = 0.35). Storing each node's first
-moments of the irradiance (3 · 3K more values) cut these errors 5× but tripled the time at the
-same ε, a worse trade than a smaller ε. With ``epsilon = 0`` no node is used whole and the sum
+kernel (a slab's energy 8e-4 low at ε = 0.35 without them, 6e-5 at ε = 0.5 with them). The
+error left is third order in size / distance plus the terms of the irradiance's variation
+within a node, first order in its gradient (``tests/test_sss_hierarchy.py`` checks the order).
+Measured relative RMS against the exact sum at the default ε = 0.5 (and at 0.7): 1.4e-4
+(6.5e-4) on the issue's skin1 100 mm sphere of 20 k samples with irradiance uniform in [0, 1];
+8e-4 (2.2e-3) on a skin1 slab of 40 mm at 1 mm spacing under the smooth irradiance (1, x, x²,
+cos 3x) of ``tests/test_subsurface.py``, whose signed and curved coefficients are the hard
+part; 2.4e-4 (8e-4) for (1, x, y, z) on a 20 mm sphere. White noise of both signs, whose exit
+transfer is small, is the worst case: 3.3e-3 (1e-2) on 800 samples of a 10 mm sphere (spacing
+1.3 mm, about skin1's blue diffusion length). Storing each node's first moments of the
+irradiance (3 · 3K more values per node) cut these errors 4-5× at the same ε but tripled the
+time, a worse trade than a smaller ε. With ``epsilon = 0`` no node is used whole and the sum
 is the exact all-pairs sum (to float rounding).
 
 Stages, one private function each: the tree (``_build_tree``: Morton order, then level by level
@@ -52,7 +54,7 @@ Nodes (and samples) wholly beyond the radius outside which the dipole leaves a s
 ``negligible`` (1e-6) of R_d,total are skipped (a far lower share than the cut-off of
 ``scatter_sum``, 1e-3, since the hierarchy makes the light from far away cheap, not free).
 
-Cost: about 470 items per exit point at 200 k samples (200 nodes used whole, 135 samples, 80
+Cost: about 800 items per exit point at 200 k samples (330 nodes used whole, 270 samples, 140
 nodes descended into); ``benchmarks/sss_hierarchy.py`` times it.
 
 Public names: :data:`DEFAULT_EPSILON`, :data:`DEFAULT_NEGLIGIBLE`,
@@ -85,7 +87,7 @@ log = logging.getLogger(__name__)
 _arrays = array_namespace()
 Array4f64, Bool, Float64, UInt32 = _arrays.Array4f64, _arrays.Bool, _arrays.Float64, _arrays.UInt32
 
-DEFAULT_EPSILON = 0.7  # size / distance; relative RMS 6.5e-4 on the issue's 20 k skin1 sphere
+DEFAULT_EPSILON = 0.5  # size / distance; relative RMS 1.4e-4 on the issue's 20 k skin1 sphere
 DEFAULT_NEGLIGIBLE = 1e-6  # share of R_d,total beyond the skip radius (44 mm for skin1)
 _LEAF_SIZE = 16  # samples per leaf at most (unless the maximum depth is reached)
 _MAX_DEPTH = 16  # Morton bits per axis: 65,536 cells per side at the deepest level
@@ -117,7 +119,7 @@ def hierarchical_scatter_sum(
     ``areas``        (N,)                surface area A_i each sample stands for (units²)
     ``irradiance``   (N, 3, K)           irradiance transfer E(x_i), 3 channels, K coeffs
     ``material``     DipoleMaterial      the medium (coefficients per mm)
-    ``epsilon``      float (0.7)         a node is used whole when size / distance < ε;
+    ``epsilon``      float (0.5)         a node is used whole when size / distance < ε;
                                          0 gives the exact all-pairs sum
     ``receivers``    (M, 3) or None      exit points x_o (scene units); default the samples
     ``mm_per_unit``  float (1.0)         length scale: millimetres per scene unit
