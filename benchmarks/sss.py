@@ -6,9 +6,10 @@ Run::
 
 Samples N = 10 k, 50 k, 200 k Fibonacci points on a sphere (radius in mm, area weights = sphere
 area / N) with random irradiance transfer (N, 3, 9) (order-3 SH per channel), and times
-:func:`sushi_prt.sss.dipole.scatter_sum` with the default cut-off (R_d < 1e-4 R_d(0)) and, where it
-fits (N <= 20 k), the exact O(N²) sum: the median of ``--repeats`` runs each. Where both are
-measured it reports the cut-off sum's relative error ||cut − exact|| / ||exact||.
+:func:`sushi_prt.sss.dipole.scatter_sum` with the default cut-off (the tail beyond it < 1e-3
+R_d,total) and, where it fits (N <= 20 k), the exact O(N²) sum: the median of ``--repeats`` runs
+each. Where both are measured it reports the cut-off sum's relative error ||cut − exact|| /
+||exact||. The bake's SS pass uses the hierarchical sum instead (``benchmarks/sss_hierarchy.py``).
 
 Prints a table (N, cut-off, time of each, speed-up, error, candidate pairs per receiver) and writes
 ``benchmarks/results/sss.json``. Machines are shared: compare times measured in the same run.

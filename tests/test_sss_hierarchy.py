@@ -71,10 +71,10 @@ def test_zero_epsilon_is_the_exact_sum(skin_sphere):
     got = hierarchy.hierarchical_scatter_sum(points, areas, irradiance, m, 0.0, negligible=0.0)
     err = relative_rms(got, exact)
     print(f"ε = 0, nothing skipped: relative RMS {err:.3e}")
-    assert err <= TOL["exact_float64"], err
+    assert err <= TOL["exact_float32"], err
     # The dipole module's own exact sum agrees as well (the same kernel, other blocking).
     mine = dipole.scatter_sum(points, areas, irradiance, m, exact=True)
-    assert relative_rms(got, mine) <= TOL["exact_float64"]
+    assert relative_rms(got, mine) <= TOL["exact_float32"]
 
 
 def test_slab_energy_equals_the_exact_sum():
@@ -108,7 +108,8 @@ def test_shapes_units_receivers_and_checks():
     scaled = hierarchy.hierarchical_scatter_sum(
         points / 10.0, areas / 100.0, irradiance, m, mm_per_unit=10.0
     )
-    np.testing.assert_allclose(scaled, out, rtol=1e-9, atol=1e-12 * np.abs(out).max())
+    # the same sums up to the float32 rounding of distances that differ in their last float64 bit
+    np.testing.assert_allclose(scaled, out, rtol=1e-6, atol=1e-9 * np.abs(out).max())
     some = hierarchy.hierarchical_scatter_sum(points, areas, irradiance, m, receivers=points[:7])
     np.testing.assert_allclose(some, out[:7], rtol=1e-12, atol=1e-15)
     # Other exit points than the samples, against the all-pairs sum (irradiance of one sign, as
@@ -143,7 +144,7 @@ def test_one_sample_and_no_receivers():
     irradiance = np.arange(6.0).reshape(1, 3, 2)
     got = hierarchy.hierarchical_scatter_sum(point, area, irradiance, m)
     want = dipole.area_kernel(m, 0.0, 2.0)[:, None] * irradiance[0]  # D(ρ) E at its own point
-    np.testing.assert_allclose(got[0], want, rtol=1e-12)
+    np.testing.assert_allclose(got[0], want, rtol=TOL["exact_float32"])
     nowhere = np.zeros((0, 3))
     none = hierarchy.hierarchical_scatter_sum(point, area, irradiance, m, receivers=nowhere)
     assert none.shape == (0, 3, 2)

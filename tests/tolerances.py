@@ -690,10 +690,11 @@ SSS_HIERARCHY = {
     # smooth case (ε 0.7: 4.3e-4, 6.5e-4, 2.2e-3: the error grows like ε^3-4); the slab's energy
     # 6e-5 low. The tests hold the stated bound, not the measurement.
     "relative_rms": 2e-3,
-    # float64: ε = 0 with nothing skipped sums the same N = 3000 positive terms per entry as the
-    # all-pairs reference in another order, and the Dr.Jit kernel's exp/sqrt differ from numpy's
-    # by a few ulp: ≲ N u = 3.3e-13 relative; measured 1.8e-15
-    "exact_float64": 1e-12,
+    # float32: ε = 0 with nothing skipped sums the same N = 3000 positive terms per entry as the
+    # all-pairs reference, each weight evaluated in float32 (~20 operations: ≲ 20 u = 1.2e-6,
+    # u = 6e-8; the ring's difference of two tails loses up to r/ρ ≈ 100 more for the farthest
+    # samples, whose share is ~e^{-σ r} small); the float64 sum adds ~N u64. Measured 8.9e-8
+    "exact_float32": 1e-5,
     # order of the node expansion (closed form): halving a cluster's size at a fixed distance
     # divides the error of its second-order expansion by >= 2³ (third order; a symmetric
     # cluster gives 2⁴, measured 15-25), the monopole's by about 2² (measured 3.7-4.0)
