@@ -173,13 +173,16 @@ def hierarchical_scatter_sum(
         return out
     tree = _build_tree(points, weights, values, int(leaf_size))
     items = _flatten(tree)
+    nodes = len(tree.area)
     # Exit points in Morton order (the samples' own when they are the exit points): the lanes of
     # a SIMD packet then walk nearly the same items; out is restored at the end.
     order = tree.order if receivers is None else np.argsort(_morton_codes(targets), kind="stable")
+    del tree  # copied into the items; the host arrays go as soon as they are on the device
     targets = targets[order]
     sorted_out = np.empty_like(out)
     device = _DeviceItems.upload(items)
-    chunks = [(lo, hi, *device.values(lo, hi)) for lo, hi in _coefficient_chunks(k)]
+    chunks = [(lo, hi, *_value_table(items, lo, hi)) for lo, hi in _coefficient_chunks(k)]
+    del items
     for start in range(0, m, _BLOCK_TARGETS):
         block = slice(start, min(m, start + _BLOCK_TARGETS))
         xyz = [Float64(np.ascontiguousarray(targets[block, axis])) for axis in range(3)]
@@ -193,7 +196,7 @@ def hierarchical_scatter_sum(
         "hierarchical_scatter_sum: %d receivers, %d samples, %d nodes, ε %.3g, skip %.3g mm",
         m,
         len(points),
-        len(tree.area),
+        nodes,
         epsilon,
         skip,
     )
@@ -375,10 +378,9 @@ _HEAD = 12  # doubles per item in _DeviceItems.head: x y z size² | reach after 
 
 @dataclass
 class _DeviceItems:
-    """:class:`_Items` as flat Dr.Jit arrays in rows of 4 doubles (read with packet gathers)."""
+    """:class:`_Items`' geometry as a flat Dr.Jit array in rows of 4 doubles (packet gathers)."""
 
     head: Float64  # (I · 12,): x, y, z, size², reach, after, cxx, cyy, czz, cxy, cxz, cyz
-    items: _Items
     count: int
 
     @classmethod
@@ -393,17 +395,18 @@ class _DeviceItems:
             ],
             axis=1,
         )
-        return cls(head=Float64(np.ascontiguousarray(head).ravel()), items=items, count=len(head))
+        return cls(head=Float64(np.ascontiguousarray(head).ravel()), count=len(head))
 
-    def values(self, lo: int, hi: int) -> tuple[Float64, int]:
-        """Coefficients [lo, hi) of every item's values, channel-major, padded to rows of 4:
-        ``(flat Float64 (I · 4q,), q)``; item i, channel c, coefficient lo + j is at
-        4 q i + c (hi − lo) + j."""
-        part = self.items.values[:, :, lo:hi].reshape(self.count, -1)  # (I, 3 (hi − lo))
-        quads = -(-part.shape[1] // 4)
-        table = np.zeros((self.count, 4 * quads))
-        table[:, : part.shape[1]] = part
-        return Float64(table.ravel()), quads
+
+def _value_table(items: _Items, lo: int, hi: int) -> tuple[Float64, int]:
+    """Coefficients [lo, hi) of every item's values, channel-major, padded to rows of 4:
+    ``(flat Float64 (I · 4q,), q)``; item i, channel c, coefficient lo + j is at
+    4 q i + c (hi − lo) + j."""
+    part = items.values[:, :, lo:hi].reshape(len(items.values), -1)  # (I, 3 (hi − lo))
+    quads = -(-part.shape[1] // 4)
+    table = np.zeros((len(part), 4 * quads))
+    table[:, : part.shape[1]] = part
+    return Float64(table.ravel()), quads
 
 
 def _coefficient_chunks(k: int) -> list[tuple[int, int]]:
@@ -425,7 +428,7 @@ def _traverse(
     width: int,
 ) -> np.ndarray:
     """The hierarchical sum at exit points ``target`` (x, y, z, each ``Float64 (m,)``, mm) of
-    ``width`` coefficients per channel, ``values`` as :meth:`_DeviceItems.values` lays them out:
+    ``width`` coefficients per channel, ``values`` as :func:`_value_table` lays them out:
     ``(3, width, m)`` float64. One lane per exit point walks the items (:class:`_Items`) from
     the root: a node wholly beyond ``skip`` (mm) is skipped, a node with size < ε · distance is
     used whole, otherwise the walk descends; samples are summed with the area kernel."""
