@@ -193,7 +193,12 @@ def stream_passes(
             return rho[rows][:, :, None] * arriving
         samples = sample_plan.samples
         exit_transfer = sss.scatter(
-            member.obj, samples, arriving, member.subsurface, plan.mm_per_unit
+            member.obj,
+            samples,
+            arriving,
+            member.subsurface,
+            plan.mm_per_unit,
+            progress=None if progress is None else _increments(progress),
         )
         channels = rho.shape[1]
         return to_channels(albedo_channels(samples.albedo, 3)[:, :, None] * exit_transfer, channels)
@@ -330,3 +335,15 @@ def _leaving(member: MemberPlan, transfer: np.ndarray) -> np.ndarray:
     if member.subsurface is None:
         return transfer
     return diffuse_transmittance(member.subsurface.eta) * transfer
+
+
+def _increments(progress: Progress) -> Callable[[int, int], None]:
+    """A ``(done, total)`` callback (the SS pass's) that reports increments to ``progress``."""
+    last = 0
+
+    def report(done: int, total: int) -> None:
+        nonlocal last
+        progress(done - last)
+        last = done
+
+    return report
