@@ -205,6 +205,7 @@ def plan_resolved(
                 seed,
                 chunk_points,
                 0.0 if medium is None else medium.eta,
+                material.is_receiver and material.adaptive_rays,
             )
         plans.append(MemberPlan(member, sets))
     plan = SimulationPlan(
@@ -240,15 +241,30 @@ def plan_resolved(
 
 
 def _sample_plan(
-    samples, traced, prt_index, name, shapes, sh_order, rays, seed, chunk_points, eta=0.0
+    samples,
+    traced,
+    prt_index,
+    name,
+    shapes,
+    sh_order,
+    rays,
+    seed,
+    chunk_points,
+    eta=0.0,
+    adaptive=False,
 ):
-    """A :class:`SamplePlan` of ``samples`` with direct-pass units for the ``traced`` ones."""
+    """A :class:`SamplePlan` of ``samples`` with direct-pass units for the ``traced`` ones.
+
+    A chunk of consecutive samples (every one traced) gives its unit views of the sample
+    arrays, not copies: a million samples are not held twice."""
     plan = SamplePlan(samples, traced)
     ids = np.flatnonzero(traced)
     step = max(1, min(chunk_points, UNIT_RAYS // max(rays, 1)))
     for start in range(0, len(ids), step):
         chunk = ids[start : start + step]
         plan.rows.append(chunk)
+        if chunk[-1] - chunk[0] + 1 == len(chunk):
+            chunk = slice(int(chunk[0]), int(chunk[-1]) + 1)
         plan.units.append(
             SimulationUnit(
                 prt_index=prt_index,
@@ -262,6 +278,7 @@ def _sample_plan(
                 rays=rays,
                 seed=seed,
                 eta=eta,
+                adaptive=adaptive,
             )
         )
     return plan
