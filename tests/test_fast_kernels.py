@@ -12,21 +12,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import grid_plane, icosphere
-from tolerances import U32
+from tolerances import GATHER_FLOAT32, GRAZING_COS
 
 import sushi_prt
 from sushi_prt.baking.plan import plan_simulation
 from sushi_prt.baking.runner import bounce_surface, make_integrator
 from sushi_prt.base.mesh import is_self_occlusion_free
 from sushi_prt.base.mitsuba_scene import mitsuba_scene
-
-# float32: each gathered value b0 t0 + b1 t1 + b2 t2 (two fma and a product: 3u of Σ|b t|), the
-# lane's blocked sum (SUM_BLOCK = 16 plain float32 additions, then a Kahan step: 18u), the
-# 16-lane block sum (15u), the division by N (u): 37u of the mean Σ_c |b_c t_c| over rays.
-GATHER_FLOAT32 = 37 * U32
-# A ray whose front/back classification is within rounding (|cos| between its direction and the
-# face normal below this) may count either way: its |value| joins the bound.
-GRAZING_COS = 1e-5
 
 
 def floor_and_ball(order: int, spectral: bool, rays: int) -> sushi_prt.Scene:

@@ -63,13 +63,22 @@ def sh_sum_float32_bound(coefficients, order: int) -> float:
     return 2.0 * sh_float32_bound(order) * float(c.sum(axis=1).max())
 
 
-# Kernel accumulation (prt_transfer): Σ_k Y_i(s_k) w_k over occluded rays, Kahan-compensated per
-# lane (≤ 2u Σ|terms|), a float32 16-lane block sum (≤ 15u), the division by N (u): 18u of
-# Σ|terms| ≤ N · max|Y| (occluded fraction 1 at worst), on top of each float32 basis value.
-KERNEL_SUM_FLOAT32 = (3**2 + 18) * U32 * sh_max_abs(3)  # order 3, absolute: 1.0e-6
-# The DC Y00 (1 − m/N) of the control variate: the same 18u plus the subtraction: 19u · Y00
-# = 3.2e-7; tolerances use 1e-6 (3× that).
+# Kernel accumulation (prt_transfer): Σ_k Y_i(s_k) w_k over occluded rays. Each lane sums a block
+# of 16 iterations in plain float32 (16 additions from 0: ≤ 16u of the block's Σ|terms|) and adds
+# the block to its total with a Kahan step (≤ 2u), a float32 16-lane block sum (≤ 15u), the
+# division by N (u): 34u of Σ|terms| ≤ N · max|Y| (occluded fraction 1 at worst), on top of each
+# float32 basis value (n² u).
+KERNEL_SUM_FLOAT32 = (3**2 + 34) * U32 * sh_max_abs(3)  # order 3, absolute: 1.6e-6
+# The DC Y00 (1 − m/N) of the control variate: the same 34u plus the subtraction: 35u · Y00
+# = 5.9e-7; tolerances use 1e-6 (1.7× that).
 DC_FLOAT32 = 1e-6
+# The bounce kernel's gather: each gathered value b0 t0 + b1 t1 + b2 t2 (two fma and a product:
+# 3u of Σ|b t|), the lane's blocked sum (18u), the 16-lane block sum (15u), the division by N
+# (u): 37u of the mean Σ_c |b_c t_c| over rays.
+GATHER_FLOAT32 = 37 * U32
+# A ray whose front/back classification is within rounding (|cos| between its direction and the
+# face normal below this) may count either way: its |value| joins the bound.
+GRAZING_COS = 1e-5
 
 
 # ---------------------------------------------------------------------------------------------
@@ -110,13 +119,13 @@ STRESS = {
     # nothing loses the whole bounce part (0.028): the test requires it above 2× this.
     "mirror_bounce": 5 * 1.62e-3,
     # float32: max |kernel − float64 sum of the same rays| / DC: KERNEL_SUM_FLOAT32 / Y00 =
-    # 3.6e-6 (DC = Y00 × occluded fraction, the terms' share ≤ max|Y| / Y00); measured
+    # 5.7e-6 (DC = Y00 × occluded fraction, the terms' share ≤ max|Y| / Y00); measured
     # 1.2e-7-1.8e-7 at 2^18 rays (seeds 0-3); uncompensated float32 drifted 1.6e-4 at 2^20
     "accumulation_drift": KERNEL_SUM_FLOAT32 / Y00,
-    # float32: the same, absolute, at 4 096 rays: 1.0e-6
+    # float32: the same, absolute, at 4 096 rays: 1.6e-6
     "kernel_vs_float64": KERNEL_SUM_FLOAT32,
     # float32: DC below 0, above the unoccluded Y00, or above 0 when every ray is occluded:
-    # DC_FLOAT32 (3× the 19u · Y00 = 3.2e-7 of the control variate's arithmetic)
+    # DC_FLOAT32 (1.7× the 35u · Y00 = 5.9e-7 of the control variate's arithmetic)
     "graze_dc": DC_FLOAT32,
 }
 
