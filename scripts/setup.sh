@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up sushi-prt on Debian/Ubuntu: a libLLVM Dr.Jit can use, a virtual environment at .venv
-# with the project installed editable (with its test dependencies). Idempotent; run as root on a
-# fresh machine (apt-get is used only for what is missing).
+# with the project installed editable (with its test dependencies and the bake farm's Ray, the
+# farm extra). Idempotent; run as root on a fresh machine (apt-get is used only for what is
+# missing).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -52,7 +53,7 @@ stamp=.venv/.sushi-prt-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   say "installing sushi-prt and its dependencies into .venv"
   .venv/bin/python -m pip install --quiet --upgrade pip
-  .venv/bin/python -m pip install --quiet -e '.[test]'
+  .venv/bin/python -m pip install --quiet -e '.[test,farm]'
   touch "$stamp"
 fi
 # The Khronos glTF-Validator (npm package gltf-validator, pinned in tools/gltf/package-lock.json)

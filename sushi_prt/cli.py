@@ -3,8 +3,11 @@
 Subcommands and their options::
 
     sushi-prt [-v] bake SCENE.toml --out DIR [--seed N] [--no-progress] [--no-reuse]
+                       [--farm ray[://HOST:PORT]]
         first pass: simulate transfer and save it (reusing an earlier bake's unchanged
-        simulations in DIR unless --no-reuse)
+        simulations in DIR unless --no-reuse); --farm runs the units on a Ray cluster
+        (sushi_prt.baking.farm: 'ray' a local instance or $RAY_ADDRESS, ray://HOST:PORT a
+        cluster's client address; the farm extra), the results written here as locally
     sushi-prt [-v] export SCENE.toml BAKE_DIR [--out DIR] [--no-progress]
         second pass: texel targets and runtime meshes (default DIR: BAKE_DIR/export)
     sushi-prt [-v] relight SCENE.toml BAKE_DIR [--out DIR]
@@ -122,14 +125,28 @@ def _stage_progress(enabled: bool):
     return update, lambda: None
 
 
-def _bake(scene_path: Path, out: Path, seed: int, progress: bool, reuse: bool = True) -> BakeResult:
+def _bake(
+    scene_path: Path,
+    out: Path,
+    seed: int,
+    progress: bool,
+    reuse: bool = True,
+    farm: str | None = None,
+) -> BakeResult:
     scene = Scene.load(scene_path)
+    executor = None
+    if farm is not None:
+        from .baking.farm import executor_for
+
+        executor = executor_for(farm)  # connects (or starts a local instance) before any work
     update, close = _progress_bar(progress)
     start = time.perf_counter()
     try:
-        result = bake(scene, out=out, seed=seed, progress=update, reuse=reuse)
+        result = bake(scene, out=out, seed=seed, progress=update, reuse=reuse, executor=executor)
     finally:
         close()
+        if executor is not None:
+            executor.close()
     seconds = time.perf_counter() - start
     rays = sum(ts.meta["stats"]["rays_traced"] for ts in result.sets.values())
     if result.reused:
@@ -380,6 +397,13 @@ def main(argv: list[str] | None = None) -> int:
     p_bake.add_argument(
         "--no-reuse", action="store_true", help="simulate everything, ignoring an earlier bake"
     )
+    p_bake.add_argument(
+        "--farm",
+        default=None,
+        metavar="ray[://HOST:PORT]",
+        help="run the units on a Ray cluster (its client address; 'ray': a local instance, or "
+        "$RAY_ADDRESS); needs the farm extra: pip install 'sushi-prt[farm]'",
+    )
 
     p_export = sub.add_parser("export", help="second pass: texel targets, runtime meshes")
     p_export.add_argument("scene", type=Path)
@@ -497,7 +521,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         if args.command == "bake":
-            _bake(args.scene, args.out, args.seed, not args.no_progress, reuse=not args.no_reuse)
+            _bake(
+                args.scene,
+                args.out,
+                args.seed,
+                not args.no_progress,
+                reuse=not args.no_reuse,
+                farm=args.farm,
+            )
         elif args.command == "export":
             _export(
                 args.scene,
