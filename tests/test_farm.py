@@ -88,7 +88,7 @@ def cluster(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def farm(cluster):
-    with farm_module.RayExecutor() as executor:  # on the module's instance
+    with farm_module.RayExecutor(cpus_per_unit=1) as executor:  # 2 workers at once
         yield executor
 
 
@@ -163,9 +163,19 @@ def test_a_killed_worker_loses_nothing(scene_file, reference, farm, cluster, tmp
 def test_a_unit_lost_beyond_its_retries_is_an_error(scene_file, cluster, tmp_path):
     cluster.write_text("armed")
     with farm_module.RayExecutor(max_retries=0) as executor:
+        assert executor.cpus_per_unit == 2, executor.cpus_per_unit  # default: a whole node
         with pytest.raises(SushiPrtError, match=r"lost on the farm after 0 retries"):
             _bake(scene_file, tmp_path / "lost", executor=executor)
     assert not cluster.exists(), "no worker was killed"
+
+
+def test_workers_of_other_versions_are_refused(scene_file, farm, tmp_path, monkeypatch):
+    """A worker whose package versions differ from the driver's would not give the same
+    bytes: its unit fails with the worker's error, raised here as it was raised there."""
+    expected = dict(farm._expected, versions={"sushi-prt": "0.0.0-other"})
+    monkeypatch.setattr(farm, "_expected", expected)
+    with pytest.raises(SetupError, match="install the same versions everywhere"):
+        _bake(scene_file, tmp_path / "versions", executor=farm)
 
 
 def test_a_stopped_farm_bake_resumes(scene_file, reference, farm, tmp_path, monkeypatch):

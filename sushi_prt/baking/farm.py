@@ -10,7 +10,7 @@ seed and stream only, and every worker runs the same :func:`~sushi_prt.baking.ru
 What travels: the shapes of a pass (one tuple for all its units) and, for a bounce, the previous
 pass (one ``(ΣV, C·n²) float32`` array for all its units) are put into Ray's object store once
 per pass (``ray.put``); each task gets references to them and the unit's own points (positions,
-normals, offsets, ids: 56 bytes a point), and returns the unit's values ``(P, K) float32``. A
+normals, offsets, ids: 60 bytes a point), and returns the unit's values ``(P, K) float32``. A
 worker keeps the last shared objects it fetched, so the chunks of one pass share one Mitsuba
 scene and one set of bounce buffers there as they do locally.
 
@@ -21,8 +21,12 @@ cluster's CPUs over ``cpus_per_unit``), so the driver's memory and the object st
 whatever the number of units; if the driver stops (an error, Ctrl-C), its pending tasks are
 cancelled and the journal keeps every unit that came back.
 
-Dr.Jit threads: a task asks Ray for ``cpus_per_unit`` CPUs (default 1) and its worker sets
-Dr.Jit's thread pool to that many threads, so the workers of a node never oversubscribe it.
+Dr.Jit threads: a task asks Ray for ``cpus_per_unit`` CPUs and its worker sets Dr.Jit's thread
+pool to that many threads, so the workers of a node never oversubscribe it. The default is a
+whole node (the smallest node's CPUs): one worker per node, whose Dr.Jit threads use all its
+cores, so a node holds one Mitsuba scene and one copy of a bounce's buffers (a worker per core
+would hold one each, and measured 1.3–1.4× slower on a bounce-heavy scene here);
+``cpus_per_unit=1`` runs a worker per core.
 The worker's Mitsuba variant is the driver's (:func:`sushi_prt.base.backend.variant`, sent to
 the workers through the job's environment and checked on each unit), and its package versions
 must equal the driver's (:func:`sushi_prt.baking.store.versions`): a mismatch fails the unit.
@@ -79,7 +83,8 @@ class RayExecutor:
     ``address``    ``None``: ``$RAY_ADDRESS`` if set, else a new local Ray instance;
                    ``"ray://HOST:PORT"``: a Ray Client server; ``"HOST:PORT"``: a cluster's
                    GCS (the driver on a cluster node); ``"auto"``: the cluster on this node
-    ``cpus_per_unit`` CPUs Ray reserves for a task, and its worker's Dr.Jit threads (1)
+    ``cpus_per_unit`` CPUs Ray reserves for a task, and its worker's Dr.Jit threads
+                   (default: the CPUs of the cluster's smallest node)
     ``max_retries`` runs of a unit whose worker or node died, after the first (3)
     ``in_flight``  tasks queued at once (default: 2 × cluster CPUs / ``cpus_per_unit``)
     ``local_cpus`` CPUs of a new local instance (default: all of this machine's)
@@ -97,7 +102,7 @@ class RayExecutor:
         self,
         address: str | None = None,
         *,
-        cpus_per_unit: int = 1,
+        cpus_per_unit: int | None = None,
         max_retries: int = DEFAULT_MAX_RETRIES,
         in_flight: int | None = None,
         local_cpus: int | None = None,
@@ -105,16 +110,16 @@ class RayExecutor:
         for name, value, low in (
             ("cpus_per_unit", cpus_per_unit, 1),
             ("max_retries", max_retries, 0),
+            ("in_flight", in_flight, 1),
         ):
-            if not isinstance(value, int) or value < low:
+            if value is not None and (not isinstance(value, int) or value < low):
                 raise InputError(f"RayExecutor {name}={value!r}: expected an integer >= {low}")
-        if in_flight is not None and (not isinstance(in_flight, int) or in_flight < 1):
-            raise InputError(f"RayExecutor in_flight={in_flight!r}: expected an integer >= 1")
+        if max_retries is None:
+            raise InputError("RayExecutor max_retries=None: expected an integer >= 0")
         self._ray = ray = _import_ray()
         from ..base.backend import variant
         from .store import versions
 
-        self.cpus_per_unit = cpus_per_unit
         self.max_retries = max_retries
         self._started = False
         self._expected = {"variant": variant(), "versions": versions()}
@@ -130,17 +135,27 @@ class RayExecutor:
         else:
             self.address, self._from_env = None, False
             log.info("using the Ray connection this process already has")
-        cpus = int(ray.cluster_resources().get("CPU", 0))
-        if cpus < cpus_per_unit:
+        nodes = [int(n["Resources"].get("CPU", 0)) for n in ray.nodes() if n["Alive"]]
+        nodes = [c for c in nodes if c > 0]
+        if not nodes or (cpus_per_unit or 1) > max(nodes):
             raise SetupError(
-                f"the Ray cluster{self._where()} has {cpus} CPUs; a unit asks for "
-                f"cpus_per_unit={cpus_per_unit}"
+                f"the Ray cluster{self._where()} has no node with "
+                f"{cpus_per_unit or 1} CPUs (nodes' CPUs: {nodes})"
             )
+        cpus = sum(nodes)
+        self.cpus_per_unit = cpus_per_unit = cpus_per_unit or min(nodes)
         self.in_flight = in_flight or max(1, 2 * cpus // cpus_per_unit)
         self._task = ray.remote(_run_on_worker).options(
             num_cpus=cpus_per_unit, max_retries=max_retries, retry_exceptions=False
         )
-        log.info("Ray farm%s: %d CPUs, %d tasks in flight", self._where(), cpus, self.in_flight)
+        log.info(
+            "Ray farm%s: %d nodes, %d CPUs, %d CPUs a unit, %d tasks in flight",
+            self._where(),
+            len(nodes),
+            cpus,
+            cpus_per_unit,
+            self.in_flight,
+        )
 
     def __call__(self, units: Sequence[SimulationUnit]) -> Iterator[tuple[int, UnitResult]]:
         """Run ``units`` (one pass's, independent) on the cluster; yield ``(position, result)``
