@@ -240,6 +240,49 @@ def test_a_killed_cli_farm_driver_resumes(scene_file, reference, farm, tmp_path)
     assert result.units["computed"] == counts["total"] - saved, (result.units, saved)
 
 
+@pytest.mark.slow
+def test_a_ray_client_farm_bake_is_the_local_bake(scene_file, reference, cluster, tmp_path):
+    """``sushi-prt bake --farm ray://HOST:PORT`` through a Ray Client server on the module's
+    cluster (started as ``ray start --head`` starts it) has the local bake's bytes."""
+    files, _ = reference
+    node = next(n for n in ray.nodes() if n["Alive"])
+    port = _free_port()
+    server = subprocess.Popen(
+        [sys.executable, "-m", "ray.util.client.server", "--mode=proxy", "--host=127.0.0.1"]
+        + [f"--port={port}", f"--address={ray.get_runtime_context().gcs_address}"]
+        + [f"--runtime-env-agent-address=http://127.0.0.1:{node['RuntimeEnvAgentPort']}"]
+        + [f"--node-id={node['NodeID']}"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    address = f"ray://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                farm_module._check_reachable(address)
+                break
+            except SushiPrtError:
+                assert time.monotonic() < deadline, "the Ray Client server did not start"
+                time.sleep(0.5)
+        out = tmp_path / "client"
+        env = dict(os.environ, SUSHI_PRT_CHUNK_POINTS=str(CHUNK))
+        command = [sys.executable, "-m", "sushi_prt.cli", "bake", str(scene_file)]
+        done = subprocess.run(
+            [*command, "--out", str(out), "--farm", address, "--no-progress"],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=False,
+        )
+    finally:
+        server.kill()
+        server.wait()
+    assert done.returncode == 0, done.stderr
+    assert _files(out) == files
+
+
 def test_without_ray_says_which_extra_to_install(scene_file, tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
     with pytest.raises(SetupError, match=r"pip install 'sushi-prt\[farm\]'"):
