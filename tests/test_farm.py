@@ -246,14 +246,16 @@ def test_a_ray_client_farm_bake_is_the_local_bake(scene_file, reference, cluster
     cluster (started as ``ray start --head`` starts it) has the local bake's bytes."""
     files, _ = reference
     node = next(n for n in ray.nodes() if n["Alive"])
+    agent = f"{node['NodeManagerAddress']}:{node['RuntimeEnvAgentPort']}"
     port = _free_port()
     server = subprocess.Popen(
         [sys.executable, "-m", "ray.util.client.server", "--mode=proxy", "--host=127.0.0.1"]
         + [f"--port={port}", f"--address={ray.get_runtime_context().gcs_address}"]
-        + [f"--runtime-env-agent-address=http://127.0.0.1:{node['RuntimeEnvAgentPort']}"]
+        + [f"--runtime-env-agent-address=http://{agent}"]
         + [f"--node-id={node['NodeID']}"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        start_new_session=True,  # its own process group: the servers it starts end with it
     )
     address = f"ray://127.0.0.1:{port}"
     try:
@@ -277,7 +279,7 @@ def test_a_ray_client_farm_bake_is_the_local_bake(scene_file, reference, cluster
             check=False,
         )
     finally:
-        server.kill()
+        os.killpg(server.pid, signal.SIGKILL)
         server.wait()
     assert done.returncode == 0, done.stderr
     assert _files(out) == files
