@@ -15,8 +15,9 @@ worker keeps the last shared objects it fetched, so the chunks of one pass share
 scene and one set of bounce buffers there as they do locally.
 
 Faults: the tasks are declared with ``max_retries`` (a worker process or node that dies
-mid-unit has its unit run again elsewhere; a unit that *raises* is not retried: its error is
-raised here, as locally); at most ``in_flight`` tasks are queued at once (default: twice the
+mid-unit has its unit run again elsewhere — Ray's retry of system failures, which also rebuilds
+a finished result lost with its node; a unit that *raises* is not retried: its error is raised
+here, as locally); at most ``in_flight`` tasks are queued at once (default: twice the
 cluster's CPUs over ``cpus_per_unit``), so the driver's memory and the object store stay bounded
 whatever the number of units; if the driver stops (an error, Ctrl-C), its pending tasks are
 cancelled and the journal keeps every unit that came back.
@@ -25,11 +26,12 @@ Dr.Jit threads: a task asks Ray for ``cpus_per_unit`` CPUs and its worker sets D
 pool to that many threads, so the workers of a node never oversubscribe it. The default is a
 whole node (the smallest node's CPUs): one worker per node, whose Dr.Jit threads use all its
 cores, so a node holds one Mitsuba scene and one copy of a bounce's buffers (a worker per core
-would hold one each, and measured 1.3–1.4× slower on a bounce-heavy scene here);
-``cpus_per_unit=1`` runs a worker per core.
-The worker's Mitsuba variant is the driver's (:func:`sushi_prt.base.backend.variant`, sent to
-the workers through the job's environment and checked on each unit), and its package versions
-must equal the driver's (:func:`sushi_prt.baking.store.versions`): a mismatch fails the unit.
+would hold one each, and measured 1.1–1.7× the local time on a bounce-heavy receiver here,
+against 0.9–1.2× for a whole-node worker: ``benchmarks/farm.py``); ``cpus_per_unit=1`` runs a
+worker per core. The worker's Mitsuba variant is the driver's
+(:func:`sushi_prt.base.backend.variant`, sent to the workers through the job's environment and
+checked on each unit), and its package versions must equal the driver's
+(:func:`sushi_prt.baking.store.versions`): a mismatch fails the unit.
 
 Ray is the optional ``farm`` extra (``pip install 'sushi-prt[farm]'``), imported only here.
 
