@@ -2,7 +2,7 @@
 
 Run::
 
-    .venv/bin/python benchmarks/farm.py [--scenes default large] [--repeats 3]
+    .venv/bin/python benchmarks/farm.py [--scenes default large] [--repeats 2]
         [--samples 200000] [--rays 16] [--order 4] [--bounces 2]
 
 Scenes: ``default``, the bundled hall (``scenes/default/hall.toml``, every PRT index); ``large``,
@@ -184,7 +184,7 @@ def measure(name: str, scene, repeats: int, farms: dict, work: Path) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--scenes", nargs="+", default=["default", "large"])
-    parser.add_argument("--repeats", type=int, default=3, help="warm rounds after the cold one")
+    parser.add_argument("--repeats", type=int, default=2, help="warm rounds after the cold one")
     parser.add_argument("--samples", type=int, default=200_000, help="large: receiver vertices")
     parser.add_argument("--rays", type=int, default=16, help="large: rays per sample")
     parser.add_argument("--order", type=int, default=4, help="large: SH order")
