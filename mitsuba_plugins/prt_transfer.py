@@ -332,6 +332,7 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
     @dr.syntax
     def _launch_gather(self, scene, position, normal, point_id, lift, n_rays, key, eta, surface):
         width, packet, row_packets = surface.width, surface.packet, surface.row_packets
+        columns = surface.columns  # gathered per vertex: width, or n² when factored
         fresnel = self.eta > 0
         lanes = _Lanes(position, normal, point_id, lift, n_rays, key)
         n_iter = (n_rays + (LANES_PER_POINT - 1)) // LANES_PER_POINT
@@ -362,15 +363,21 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
                     b0, b1, b2 = b0 * entry, b1 * entry, b2 * entry
                 # zero weights off the front faces (masked gathers read 0 there): values are 0
                 b0, b1, b2 = (dr.select(active_hit, b, 0.0) for b in (b0, b1, b2))
+                # per output channel the weights of the 3 vertices: (b0, b1, b2), or factored
+                # b_v ρ_vc (one 4-float albedo gather per vertex)
+                weights = _vertex_weights(surface, v, (b0, b1, b2), active_hit)
                 rows = (v[0] * row_packets, v[1] * row_packets, v[2] * row_packets)
                 for q in range(row_packets):  # a packet of contiguous columns per vertex at once
                     t0, t1, t2 = (
                         _gather_packet(mi.ArrayXf, surface.previous, r + q, active_hit, packet)
                         for r in rows
                     )
-                    for c in range(min(packet, width - q * packet)):
+                    for c in range(min(packet, columns - q * packet)):
                         j = q * packet + c
-                        part[j] += dr.fma(b0, t0[c], dr.fma(b1, t1[c], b2 * t2[c]))
+                        for channel, (w0, w1, w2) in enumerate(weights):
+                            part[channel * columns + j] += dr.fma(
+                                w0, t0[c], dr.fma(w1, t1[c], w2 * t2[c])
+                            )
                 i += 1
             for j in range(width):
                 acc[j], comp[j] = _kahan_add(acc[j], comp[j], part[j])
@@ -549,22 +556,39 @@ class BounceSurface:
     Arguments: ``positions (V, 3)`` world, ``faces (F, 3)`` global vertex indices,
     ``face_offset (S,)`` first face of each shape, ``previous (V, width)`` float32 (width =
     channels × n²); ``shape_ids`` the Mitsuba ids of the shapes in that order (to map
-    ``shape_index``).
+    ``shape_index``). Factored (rank-1) form, with ``albedo (V, C)`` float32: ``previous`` is
+    ``(V, n²)`` and the pass it stands for is ``albedo[v, c] · previous[v, j]`` at column
+    ``c·n² + j`` (the output keeps that width, ``C·n²``), gathered as n² + 4 floats per vertex
+    instead of C·n²; each product is rounded in float32 in the kernel (``b_v ρ_vc`` once, then
+    the same fma chain): one more rounding per term than gathering the product.
 
     Device layout, for packet gathers (one contiguous load per lane instead of one gather per
     scalar): ``faces (F, 4)`` uint32 (the 4th is padding), ``face_cross (F, 4)`` float32 the
     unnormalised normal (p1 − p0) × (p2 − p0) of each face (padded), ``face_offset`` indexed by
     Mitsuba's ``shape_index``, and ``previous (V, row_packets · packet)`` float32, each row
     zero-padded to whole packets of ``packet`` (a power of two, at most 8: an AVX2 register)
-    columns.
+    columns; factored, ``albedo (V, 4)`` float32 (zero-padded).
     """
 
-    def __init__(self, scene, shape_ids, positions, faces, face_offset, previous):
+    def __init__(self, scene, shape_ids, positions, faces, face_offset, previous, albedo=None):
         order = {sid: k for k, sid in enumerate(shape_ids)}
         table = np.asarray([order[s.id()] for s in scene.shapes()], dtype=np.int64)
-        self.width = int(previous.shape[1])
-        self.packet = min(8, 1 << max(0, self.width - 1).bit_length())
-        self.row_packets = -(-self.width // self.packet)
+        self.columns = int(previous.shape[1])  # gathered per vertex
+        self.channels = 1 if albedo is None else int(np.shape(albedo)[1])
+        shape = (len(previous), self.channels)
+        if albedo is not None and (np.shape(albedo) != shape or not 1 <= self.channels <= 4):
+            raise ValueError(
+                f"BounceSurface: albedo must be (V, C) with C in 1..4 and V = {len(previous)} "
+                f"previous rows, got {np.shape(albedo)}"
+            )
+        self.width = self.channels * self.columns  # output columns c·n² + j
+        self.packet = min(8, 1 << max(0, self.columns - 1).bit_length())
+        self.row_packets = -(-self.columns // self.packet)
+        self.albedo = None
+        if albedo is not None:
+            padded_albedo = np.zeros((len(albedo), 4), np.float32)
+            padded_albedo[:, : self.channels] = albedo
+            self.albedo = _device_array(mi.Float, padded_albedo.ravel())
         self.face_offset = _device_array(mi.UInt32, np.asarray(face_offset, np.uint32)[table])
         faces = np.ascontiguousarray(faces, np.uint32)
         padded = np.zeros((len(faces), 4), np.uint32)
@@ -572,7 +596,7 @@ class BounceSurface:
         self.faces = _device_array(mi.UInt32, padded.ravel())
         self.face_cross = _face_cross(_device_vector(mi.Point3f, positions), faces)
         rows = np.zeros((len(previous), self.row_packets * self.packet), np.float32)
-        rows[:, : self.width] = previous
+        rows[:, : self.columns] = previous
         self.previous = _device_array(mi.Float, rows.ravel())
 
 
@@ -735,6 +759,17 @@ def _gather_packet(cls, source, index, active, packet: int):
     if packet == 1:
         return [dr.gather(dr.value_t(cls), source, index, active)]
     return dr.gather(cls, source, index, active, shape=(packet, dr.width(index)))
+
+
+def _vertex_weights(surface: BounceSurface, v, b: tuple, active) -> list[tuple]:
+    """The weights of a hit's 3 vertices per output channel: ``[(b0, b1, b2)]`` (a full
+    previous pass), or factored (:class:`BounceSurface` with ``albedo``) ``[(b0 ρ_0c, b1 ρ_1c,
+    b2 ρ_2c) for c]``, ``ρ_vc`` gathered as one packet of 4 per vertex (plain Python: which
+    mode is fixed per surface, so it never enters the traced kernel as a condition)."""
+    if surface.albedo is None:
+        return [b]
+    rho = [_gather_packet(mi.ArrayXf, surface.albedo, v[k], active, 4) for k in range(3)]
+    return [tuple(b[k] * rho[k][c] for k in range(3)) for c in range(surface.channels)]
 
 
 def _face_cross(positions, faces: np.ndarray):

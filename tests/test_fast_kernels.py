@@ -2,7 +2,9 @@
 
 - The bounce kernel (packet gathers of the previous pass, of face vertex ids and of face normals;
   blocked float32 + Kahan sums) against a float64 numpy gather of the very same hits, taken from
-  Mitsuba's own ``ray_intersect_preliminary`` on ``packet_rays``.
+  Mitsuba's own ``ray_intersect_preliminary`` on ``packet_rays``; the same in factored form
+  (float32 ρ and t per vertex, the reference their float64 products), and the factored pass
+  that bounce 2 of a bake gathers against the direct pass and the albedo themselves.
 - The flat-patch bound of :func:`sushi_prt.base.mesh.is_self_occlusion_free` against the
   brute-force test over every vertex and every face.
 """
@@ -12,25 +14,33 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import grid_plane, icosphere
-from tolerances import GATHER_FLOAT32, GRAZING_COS
+from tolerances import GATHER_FACTORED_FLOAT32, GATHER_FLOAT32, GRAZING_COS
 
 import sushi_prt
+from sushi_prt.baking.passes import direct_transfer, run_here, simulate
 from sushi_prt.baking.plan import plan_simulation
 from sushi_prt.baking.runner import bounce_surface, make_integrator
+from sushi_prt.baking.units import SimulationUnit
 from sushi_prt.base.mesh import is_self_occlusion_free
 from sushi_prt.base.mitsuba_scene import mitsuba_scene
+from sushi_prt.sh.transfer import albedo_channels
 
 
-def floor_and_ball(order: int, spectral: bool, rays: int) -> sushi_prt.Scene:
+def floor_and_ball(order: int, spectral: bool, rays: int, bounces: int = 2) -> sushi_prt.Scene:
     scene = sushi_prt.Scene()
-    header = f"PrtReceiver0 SHOrder({order}) Rays({rays}) Spectral({int(spectral)}) Bounces(2)"
-    scene.add_object("floor", mesh=grid_plane(3.0, 10), shader=header)
-    scene.add_object("ball", mesh=icosphere(2, 0.5, (0.3, 0.6, -0.2)), shader=header)
+    header = f"PrtReceiver0 SHOrder({order}) Rays({rays}) Spectral({int(spectral)}) "
+    header += f"Bounces({bounces})"
+    scene.add_object("floor", mesh=grid_plane(3.0, 10), shader=header + " DiffuseCoef(0.8)")
+    scene.add_object(
+        "ball", mesh=icosphere(2, 0.5, (0.3, 0.6, -0.2)), shader=header + " DiffuseCoef(0.3)"
+    )
     return scene
 
 
-def gather_case(order: int, spectral: bool, rays: int, eta: float = 0.0):
-    """(kernel, float64 reference, bound) of one bounce gather at every point, ``(P, width)``."""
+def gather_case(order: int, spectral: bool, rays: int, eta: float = 0.0, factored=False):
+    """(kernel, float64 reference, bound) of one bounce gather at every point, ``(P, width)``;
+    ``factored``: the previous pass given as float32 ρ (V, 3) and t (V, n²), the reference
+    gathering their float64 products ρ_vc t_vj."""
     from sushi_prt.base.backend import mitsuba
 
     mi = mitsuba()
@@ -43,15 +53,26 @@ def gather_case(order: int, spectral: bool, rays: int, eta: float = 0.0):
     starts = np.cumsum([0] + [len(s.vertices) for s in plan.shapes])
     faces = [s.faces + v0 for s, v0 in zip(plan.shapes, starts, strict=False)]
     width = (3 if spectral else 1) * order**2
-    previous = np.random.default_rng(3).uniform(-0.2, 0.5, (len(vertices), width))
-    previous = previous.astype(np.float32)
+    rng = np.random.default_rng(3)
+    albedo, bound_u = None, GATHER_FLOAT32
+    if factored:
+        previous = rng.uniform(-0.2, 0.5, (len(vertices), order**2)).astype(np.float32)
+        albedo = rng.uniform(0.0, 1.0, (len(vertices), 3)).astype(np.float32)
+        # the pass it stands for, column c·n² + j, exact in float64
+        full = albedo.astype(np.float64)[:, :, None] * previous.astype(np.float64)[:, None, :]
+        full = full.reshape(len(vertices), width)
+        bound_u = GATHER_FACTORED_FLOAT32
+    else:
+        previous = rng.uniform(-0.2, 0.5, (len(vertices), width)).astype(np.float32)
+        full = previous.astype(np.float64)
     integrator = make_integrator(order, rays, 0, eta=eta)
     shape_of = [int(s.id().removeprefix("shape")) for s in mscene.shapes()]
     kernel, reference, bound = [], [], []
     for unit in units:
-        unit = unit.with_pass(2, previous)
+        unit = unit.with_pass(2, previous, albedo)
         args = (unit.positions, unit.normals, unit.point_ids, unit.offsets)
         surface = bounce_surface(mscene, unit)
+        assert surface.width == width
         kernel.append(integrator.gather_bounce(mscene, *args, unit.stream, surface))
         total = np.zeros((len(unit.positions), width))
         spread = np.zeros(len(unit.positions))
@@ -76,12 +97,12 @@ def gather_case(order: int, spectral: bool, rays: int, eta: float = 0.0):
             uv = np.asarray(pi.prim_uv, dtype=np.float32).T[lane]
             b = np.stack([np.float32(1.0) - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
             b = (b * np.asarray(entry, np.float32)[lane, None]).astype(np.float64)
-            terms = np.abs(b[:, :, None] * previous[tri].astype(np.float64))  # (H, 3, width)
-            value = np.einsum("hc,hcw->hw", b, previous[tri].astype(np.float64))
+            terms = np.abs(b[:, :, None] * full[tri])  # (H, 3, width)
+            value = np.einsum("hc,hcw->hw", b, full[tri])
             point = lane // 16
             front = cos < 0
             np.add.at(total, point[front], value[front])
-            np.add.at(spread, point, GATHER_FLOAT32 * terms.sum(axis=1).max(axis=1))
+            np.add.at(spread, point, bound_u * terms.sum(axis=1).max(axis=1))
             grazing = np.abs(cos) < GRAZING_COS
             np.add.at(spread, point[grazing], np.abs(value[grazing]).max(axis=1))
         reference.append(total / rays)
@@ -90,13 +111,22 @@ def gather_case(order: int, spectral: bool, rays: int, eta: float = 0.0):
 
 
 @pytest.mark.parametrize(
-    ("order", "spectral", "rays", "eta"),
-    [(1, False, 256, 0.0), (3, False, 300, 0.0), (2, True, 512, 0.0), (3, True, 64, 1.4)],
+    ("order", "spectral", "rays", "eta", "factored"),
+    [
+        (1, False, 256, 0.0, False),
+        (3, False, 300, 0.0, False),
+        (2, True, 512, 0.0, False),
+        (3, True, 64, 1.4, False),
+        (1, True, 256, 0.0, True),
+        (2, True, 300, 0.0, True),
+        (3, True, 64, 1.4, True),
+    ],
 )
-def test_bounce_gather_is_a_float64_gather_of_the_same_hits(order, spectral, rays, eta):
+def test_bounce_gather_is_a_float64_gather_of_the_same_hits(order, spectral, rays, eta, factored):
     """Widths 1 (no packet), 9 (a padded packet), 12 and 27; ray counts that are not a multiple
-    of 16 or of a block; Fresnel-weighted entry."""
-    kernel, reference, bound = gather_case(order, spectral, rays, eta)
+    of 16 or of a block; Fresnel-weighted entry; factored (ρ and t per vertex) with n² = 1, 4
+    and 9 (a padded packet)."""
+    kernel, reference, bound = gather_case(order, spectral, rays, eta, factored)
     assert np.abs(reference).max() > 0.05, "the points must gather something"
     err = np.abs(kernel - reference)
     worst = np.unravel_index(np.argmax(err - bound[:, None]), err.shape)
@@ -106,13 +136,16 @@ def test_bounce_gather_is_a_float64_gather_of_the_same_hits(order, spectral, ray
     )
 
 
-def test_bounce_gather_is_deterministic_and_independent_of_chunking():
+@pytest.mark.parametrize("factored", [False, True])
+def test_bounce_gather_is_deterministic_and_independent_of_chunking(factored):
     plan = plan_simulation(floor_and_ball(3, True, 512), 0)
     (unit,) = plan.members[0].sets["vertex"].units
     mscene = mitsuba_scene(plan.shapes)
     vertices = sum(len(s.vertices) for s in plan.shapes)
-    previous = np.random.default_rng(5).uniform(0, 0.4, (vertices, 27)).astype(np.float32)
-    unit = unit.with_pass(2, previous)
+    rng = np.random.default_rng(5)
+    previous = rng.uniform(0, 0.4, (vertices, 9 if factored else 27)).astype(np.float32)
+    albedo = rng.uniform(0, 1, (vertices, 3)).astype(np.float32) if factored else None
+    unit = unit.with_pass(2, previous, albedo)
     surface = bounce_surface(mscene, unit)
     points = (unit.positions, unit.normals, unit.point_ids, unit.offsets)
 
@@ -125,6 +158,44 @@ def test_bounce_gather_is_deterministic_and_independent_of_chunking():
     halves = np.concatenate([gather(slice(None, cut)), gather(slice(cut, None))])
     np.testing.assert_array_equal(halves, whole)
     np.testing.assert_array_equal(gather(slice(None)), whole)
+
+
+@pytest.mark.parametrize("spectral", [True, False])
+def test_bounce_two_gathers_the_direct_pass_factored(spectral):
+    """Spectral(1) without SSS: bounce 2's units carry the direct pass as float32 t (ΣV, n²),
+    the mono visibility transfer of every vertex, and ρ (ΣV, 3), one pair of arrays for all
+    units (a farm ships each once); bounce 3 gathers the full pass; mono: never factored."""
+    order = 2
+    plan = plan_simulation(floor_and_ball(order, spectral, 64, bounces=3), 0)
+    seen = []
+
+    def executor(units):
+        seen.append(list(units))
+        return run_here(units)
+
+    simulate(plan, executor)
+    assert [u.bounce for u in seen[1]] == [2] * len(seen[1])
+    starts = np.cumsum([0] + [len(m.sets["vertex"].samples) for m in plan.members])
+    previous, albedo = seen[1][0].previous, seen[1][0].previous_albedo
+    if not spectral:
+        assert albedo is None and previous.shape == (starts[-1], order**2)
+        assert all(u.previous_albedo is None for u in seen[2])
+        return
+    assert all(u.previous is previous and u.previous_albedo is albedo for u in seen[1])
+    assert previous.shape == (starts[-1], order**2) and previous.dtype == np.float32
+    assert albedo.shape == (starts[-1], 3) and albedo.dtype == np.float32
+    for m, a, b in zip(plan.members, starts[:-1], starts[1:], strict=True):
+        vertex = m.sets["vertex"]
+        t = direct_transfer(m, vertex, order)
+        np.testing.assert_array_equal(previous[a:b], t.astype(np.float32))
+        rho = albedo_channels(vertex.samples.albedo, 3).astype(np.float32)
+        np.testing.assert_array_equal(albedo[a:b], rho)
+    assert np.ptp(albedo, axis=0).max() > 0.1, "the members' albedos must differ"
+    third = seen[2][0]
+    assert third.previous_albedo is None and third.previous.shape == (starts[-1], 3 * order**2)
+    again = SimulationUnit.from_arrays(seen[1][0].to_arrays())
+    np.testing.assert_array_equal(again.previous_albedo, albedo)
+    np.testing.assert_array_equal(again.previous, previous)
 
 
 # ---- the flat-patch bound of the self-occlusion test ----------------------------------------

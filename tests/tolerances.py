@@ -76,6 +76,12 @@ DC_FLOAT32 = 1e-6
 # 3u of Σ|b t|), the lane's blocked sum (18u), the 16-lane block sum (15u), the division by N
 # (u): 37u of the mean Σ_c |b_c t_c| over rays.
 GATHER_FLOAT32 = 37 * U32
+# Factored (rank-1) gather, the previous pass given as float32 ρ_vc and t_vj: the weight
+# w = b_v ρ_vc is one more float32 product (u of |b ρ t|) before the same chain: 38u of the mean
+# Σ_v |b_v ρ_vc t_vj| over rays, against the float64 products of the float32 ρ and t. (Against a
+# float32 product ρ t formed in float64 and gathered, the old path, ρ and t are each rounded
+# once more: 2u more per term than that path's 1u.)
+GATHER_FACTORED_FLOAT32 = 38 * U32
 # A ray whose front/back classification is within rounding (|cos| between its direction and the
 # face normal below this) may count either way: its |value| joins the bound.
 GRAZING_COS = 1e-5

@@ -8,8 +8,9 @@ bake, so a farm bake is resumable and gives the same bytes (a unit's rays depend
 seed and stream only, and every worker runs the same :func:`~sushi_prt.baking.runner.run_unit`).
 
 What travels: the shapes of a pass (one tuple for all its units) and, for a bounce, the previous
-pass (one ``(ΣV, C·n²) float32`` array for all its units) are put into Ray's object store once
-per pass (``ray.put``); each task gets references to them and the unit's own points (positions,
+pass (one ``(ΣV, C·n²) float32`` array for all its units; factored, ``(ΣV, n²)`` and the
+albedo ``(ΣV, C)``, one reference each) are put into Ray's object store once per pass
+(``ray.put``); each task gets references to them and the unit's own points (positions,
 normals, offsets, ids: 60 bytes a point), and returns the unit's values ``(P, K) float32``. A
 worker keeps the last shared objects it fetched, so the chunks of one pass share one Mitsuba
 scene and one set of bounce buffers there as they do locally.
@@ -174,9 +175,10 @@ class RayExecutor:
 
         def submit(k: int):
             unit = units[k]
-            own = dataclasses.replace(unit, shapes=(), previous=None)  # the unit's own points
+            # the unit's own points
+            own = dataclasses.replace(unit, shapes=(), previous=None, previous_albedo=None)
             # the references are boxed in lists, so the worker fetches (and keeps) them itself
-            refs = [put(unit.shapes), put(unit.previous)]
+            refs = [put(unit.shapes), put(unit.previous), put(unit.previous_albedo)]
             return self._task.remote(own, refs, self._expected)
 
         pending: dict[object, int] = {}
@@ -347,9 +349,9 @@ _FETCHED: dict[str, object] = {}  # the shared objects of the current pass, by r
 
 
 def _run_on_worker(own: SimulationUnit, refs: list, expected: dict) -> UnitResult:
-    """A Ray task: run one unit with the shared objects of its pass (``refs``: shapes and the
-    previous pass, or ``None``) through the same :func:`~sushi_prt.baking.runner.run_unit` a
-    local bake calls."""
+    """A Ray task: run one unit with the shared objects of its pass (``refs``: shapes, the
+    previous pass and its factored albedo, each or ``None``) through the same
+    :func:`~sushi_prt.baking.runner.run_unit` a local bake calls."""
     from ..base.backend import mitsuba, variant
     from . import runner
     from .store import versions
@@ -366,8 +368,10 @@ def _run_on_worker(own: SimulationUnit, refs: list, expected: dict) -> UnitResul
     cpus = int(ray.get_runtime_context().get_assigned_resources().get("CPU", 1))
     if dr.thread_count() != max(cpus, 1):
         dr.set_thread_count(max(cpus, 1))
-    shapes, previous = (_fetch(ref) for ref in refs)
-    unit = dataclasses.replace(own, shapes=shapes, previous=previous)
+    shapes, previous, previous_albedo = (_fetch(ref) for ref in refs)
+    unit = dataclasses.replace(
+        own, shapes=shapes, previous=previous, previous_albedo=previous_albedo
+    )
     return runner.run_unit(unit)
 
 
@@ -381,7 +385,7 @@ def _fetch(ref):
 
     key = ref.hex()
     if key not in _FETCHED:
-        if len(_FETCHED) >= 2:  # a pass's shapes and previous pass: older ones are done
+        if len(_FETCHED) >= 3:  # a pass's shapes, previous pass and its albedo: older are done
             _FETCHED.pop(next(iter(_FETCHED)))
         _FETCHED[key] = ray.get(ref)
     return _FETCHED[key]

@@ -154,13 +154,14 @@ def stream_passes(
     def order(member: MemberPlan | None) -> int:
         return plan.sh_order if member is None else plan.order_of(member)
 
-    def run_pass(bounce: int, previous: np.ndarray | None, feeds: list[_SetFeed]) -> None:
-        """Every unit of pass ``bounce`` (over ``previous``), from the journal where saved,
-        else from the executor (then saved at once), its values fed to its set's feed."""
+    def run_pass(bounce: int, previous: tuple | None, feeds: list[_SetFeed]) -> None:
+        """Every unit of pass ``bounce`` (over ``previous``: the pass and its factored albedo
+        or ``None``), from the journal where saved, else from the executor (then saved at
+        once), its values fed to its set's feed."""
         units, places = [], []  # places[k] = (work item, unit of its sample plan)
         for w, (_, _, sample_plan) in enumerate(work):
             for j, unit in enumerate(sample_plan.units):
-                units.append(unit if bounce == 1 else unit.with_pass(bounce, previous))
+                units.append(unit if bounce == 1 else unit.with_pass(bounce, *previous))
                 places.append((w, j))
 
         def record(k: int, result: UnitResult) -> None:
@@ -215,7 +216,7 @@ def stream_passes(
     def finished(w: int, bounce: int, rho, following, rows: slice, values: np.ndarray) -> None:
         """Rows ``rows`` of work item ``w``'s pass ``bounce`` from their unit values (zero
         where not traced), ``rho`` the set's :func:`albedo_channels`: into ``following`` (the
-        previous pass of the next bounce, if any) and the sink."""
+        previous pass of the next bounce and its factored albedo, if any) and the sink."""
         member, kind, sample_plan = work[w]
         if bounce == 1:
             arriving = _shadowed(member, sample_plan, order(member), values, rows)[:, None, :]
@@ -224,18 +225,33 @@ def stream_passes(
         sent = finish(member, sample_plan, arriving, rho, rows)
         if following is not None and member is not None and kind == "vertex":
             first = gathered_from[member.obj.name]
-            leaving = _leaving(member, sent).reshape(len(sent), -1)
-            following[first + rows.start : first + rows.stop] = leaving
+            at = slice(first + rows.start, first + rows.stop)
+            passed, albedo = following
+            if albedo is None:
+                passed[at] = _leaving(member, sent).reshape(len(sent), -1)
+            else:  # factored: sent = ρ · arriving (no SSS member, one arriving channel)
+                passed[at], albedo[at] = arriving[:, 0, :], rho[rows]
         name = outputs.get(("" if member is None else member.obj.name, kind))
         if name is not None:
             sink(name, bounce, rows, len(sample_plan.samples), kept(member, arriving, sent))
 
+    # the direct pass sent on is rank-1 per vertex, ρ_vc · t_vj (t the mono visibility
+    # transfer), unless an SSS member's exit transfer is not: bounce 2 then gathers n² + C
+    # floats per vertex instead of C·n² (BounceSurface, factored)
+    factored = (
+        plan.bounces > 1 and plan.channels == 3 and all(m.subsurface is None for m in plan.members)
+    )
     previous = None
     for bounce in range(1, plan.bounces + 1):
         # what the next pass gathers: every member's vertex pass, ρ inside, in member order
         following = None
-        if bounce < plan.bounces:
-            following = np.empty((start, plan.channels * plan.sh_order**2), np.float32)
+        if bounce == 1 and factored:  # bounce 2 gathers ρ (ΣV, C) and t (ΣV, n²) per vertex
+            following = (
+                np.empty((start, plan.sh_order**2), np.float32),
+                np.empty((start, plan.channels), np.float32),
+            )
+        elif bounce < plan.bounces:
+            following = (np.empty((start, plan.channels * plan.sh_order**2), np.float32), None)
         feeds = []
         for w, (member, _, sample_plan) in enumerate(work):
             channels = plan.channels

@@ -89,7 +89,9 @@ log = logging.getLogger(__name__)
 # Earlier bakes are then simulated again instead of being reused.
 # 2: the SS pass sums by the hierarchy (sushi_prt.sss.hierarchy); 3: blocked float32 + Kahan
 # sums in the transfer kernels (issue 12 §4)
-ESTIMATOR_VERSION = 3
+# 4: bounce 2 of a simulation without SSS gathers the direct pass factored (ρ and t per vertex,
+# the products rounded in float32 in the kernel: BounceSurface)
+ESTIMATOR_VERSION = 4
 
 # Options only the second pass reads (CPCA compression at export): they change no baked number,
 # so they are not part of the simulation key and editing them reuses the bake.

@@ -56,18 +56,19 @@ def run_unit(unit: SimulationUnit) -> UnitResult:
     return UnitResult(values, integrator.rays_traced)
 
 
-_SURFACE_CACHE: list = []  # [(scene, previous, surface)]: the last pass's device buffers
+_SURFACE_CACHE: list = []  # [(scene, previous, previous_albedo, surface)]: the last pass's
 
 
 def bounce_surface(scene, unit: SimulationUnit):
     """The device buffers (:class:`~mitsuba_plugins.prt_transfer.BounceSurface`) a bounce unit
     gathers from in Mitsuba ``scene``, shared by the chunks of one pass. The cache
-    holds the scene and the previous-pass array themselves and matches them by identity (an
+    holds the scene and the previous-pass arrays themselves and matches them by identity (an
     ``id()`` key could be reused by a later pass's array once the earlier one is freed)."""
     from mitsuba_plugins.prt_transfer import BounceSurface
 
-    if _SURFACE_CACHE and _SURFACE_CACHE[0][0] is scene and _SURFACE_CACHE[0][1] is unit.previous:
-        return _SURFACE_CACHE[0][2]
+    key = (scene, unit.previous, unit.previous_albedo)
+    if _SURFACE_CACHE and all(a is b for a, b in zip(_SURFACE_CACHE[0][:3], key, strict=True)):
+        return _SURFACE_CACHE[0][3]
     counts = [len(s.vertices) for s in unit.shapes]
     vertex_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
     face_start = np.concatenate([[0], np.cumsum([len(s.faces) for s in unit.shapes])[:-1]])
@@ -78,6 +79,7 @@ def bounce_surface(scene, unit: SimulationUnit):
         np.concatenate([s.faces + v0 for s, v0 in zip(unit.shapes, vertex_start, strict=True)]),
         face_start,
         unit.previous,
+        unit.previous_albedo,
     )
-    _SURFACE_CACHE[:] = [(scene, unit.previous, surface)]
+    _SURFACE_CACHE[:] = [(*key, surface)]
     return surface

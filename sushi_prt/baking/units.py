@@ -27,7 +27,11 @@ class SimulationUnit:
 
     ``bounce`` 1 is the direct pass (the occluded part of the transfer, ``(P, n²)``); bounce
     k >= 2 gathers ``previous``, the pass k − 1 transfer of every vertex of every shape in
-    shape order, ``(ΣV, channels·n²)``, giving ``(P, channels·n²)``.
+    shape order, ``(ΣV, channels·n²)``, giving ``(P, channels·n²)``. With ``previous_albedo
+    (ΣV, channels)`` float32 the pass is given in factored (rank-1) form: ``previous`` is
+    ``(ΣV, n²)`` float32 and the pass is ``previous_albedo[v, c] · previous[v, j]`` at column
+    ``c·n² + j`` (bounce 2 of a simulation without SSS: ρ times the mono direct transfer),
+    gathered as n² + 4 floats per vertex; the output is ``(P, channels·n²)`` as well.
     """
 
     prt_index: int
@@ -42,6 +46,7 @@ class SimulationUnit:
     seed: int
     bounce: int = 1
     previous: np.ndarray | None = None
+    previous_albedo: np.ndarray | None = None  # (ΣV, C): ``previous`` is factored (above)
     eta: float = 0.0  # > 0: rays are weighted by the Fresnel transmittance (SSS receivers)
     adaptive: bool = False  # direct pass: rays per point from its variance, ``rays`` the cap
 
@@ -66,6 +71,8 @@ class SimulationUnit:
         }
         if self.previous is not None:
             arrays["previous"] = self.previous
+        if self.previous_albedo is not None:
+            arrays["previous_albedo"] = self.previous_albedo
         for k, shape in enumerate(self.shapes):
             arrays[f"shape{k}_name"] = np.array(shape.name)
             arrays[f"shape{k}_vertices"] = shape.vertices
@@ -96,13 +103,19 @@ class SimulationUnit:
             seed,
             bounce,
             arrays["previous"] if "previous" in arrays else None,
+            arrays["previous_albedo"] if "previous_albedo" in arrays else None,
             float(arrays["eta"]),
             bool(arrays["adaptive"]) if "adaptive" in arrays else False,
         )
 
-    def with_pass(self, bounce: int, previous: np.ndarray) -> SimulationUnit:
-        """The same points and rays for a bounce pass over ``previous``."""
-        return dataclasses.replace(self, bounce=bounce, previous=previous)
+    def with_pass(
+        self, bounce: int, previous: np.ndarray, previous_albedo: np.ndarray | None = None
+    ) -> SimulationUnit:
+        """The same points and rays for a bounce pass over ``previous`` (factored with
+        ``previous_albedo``: class docstring)."""
+        return dataclasses.replace(
+            self, bounce=bounce, previous=previous, previous_albedo=previous_albedo
+        )
 
 
 @dataclass(frozen=True, eq=False)
