@@ -11,7 +11,11 @@ ball + canopy had 10.9 M). For SHOrder(4) mono and SHOrder(6) Spectral(1) it mea
 alternating in one run and reporting medians of wall-clock and of process CPU seconds:
 
 - ``direct``: seconds of ``occluded_projection`` (the direct pass) over every unit;
-- ``bounce``: seconds of ``gather_bounce`` (one bounce pass) from the previous pass's transfer;
+- ``bounce``: seconds of ``gather_bounce`` (one bounce pass: bounce 2) from the previous
+  pass's transfer, built as a bake builds it (``SimulationUnit.with_pass`` and
+  ``runner.bounce_surface``): at Spectral(1) in factored form, float32 ρ (ΣV, 3) and the mono
+  transfer t (ΣV, n²) per vertex, so the gather loads n² (padded to 8) + 4 floats per vertex
+  instead of 3 n² (a ``--baseline`` checkout without it gathers the products ρ t);
 - ``raw_intersect``: seconds of ``scene.ray_intersect_preliminary`` alone on the very rays the
   bounce traces (materialised beforehand, 16 rays of one point per packet, as in the kernel),
   the floor of a gather; ``raw_test``: ``scene.ray_test`` on the direct pass's rays;
@@ -28,6 +32,7 @@ processes). Writes ``benchmarks/results/bounces.json`` and prints a table.
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import os
 import statistics
@@ -42,6 +47,7 @@ import trimesh
 import sushi_prt
 from sushi_prt.baking.plan import plan_simulation
 from sushi_prt.baking.runner import make_integrator
+from sushi_prt.baking.units import SimulationUnit
 from sushi_prt.base.backend import mitsuba
 from sushi_prt.base.mitsuba_scene import mitsuba_scene
 
@@ -50,6 +56,8 @@ try:
 except ImportError:  # --baseline: a checkout from before it was public
     from sushi_prt.baking.runner import _bounce_surface as bounce_surface
 
+# the factored (rank-1) gather of bounce 2 (absent from a --baseline checkout before it)
+FACTORED = "previous_albedo" in inspect.signature(SimulationUnit.with_pass).parameters
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 CONFIGS = [(4, False), (6, True)]  # (SH order, spectral)
@@ -91,10 +99,19 @@ def measure(order: int, rays: int, spectral: bool, repeats: int) -> dict:
     integrator = make_integrator(order, rays, 0)
     channels = 3 if spectral else 1
     vertices = sum(len(m.sets["vertex"].samples) for m in plan.members)
-    previous = np.random.default_rng(1).uniform(0, 0.3, (vertices, channels * order**2))
-    previous = previous.astype(np.float32)
-    bounce_units = [u.with_pass(2, previous) for u in units]
+    rng = np.random.default_rng(1)
+    # bounce 2's previous pass as a bake builds it: ρ_vc · t_vj (t the mono direct transfer)
+    transfer = rng.uniform(0, 0.3, (vertices, order**2)).astype(np.float32)
+    albedo = rng.uniform(0.2, 0.9, (vertices, channels)).astype(np.float32)
+    factored = spectral and FACTORED  # passes.stream_passes: C = 3 and no SSS member
+    if factored:
+        bounce_units = [u.with_pass(2, transfer, albedo) for u in units]
+    else:  # a mono pass, or the code before the factored gather: the products themselves
+        previous = albedo.astype(np.float64)[:, :, None] * transfer[:, None, :]
+        previous = previous.reshape(vertices, -1).astype(np.float32)
+        bounce_units = [u.with_pass(2, previous) for u in units]
     surface = bounce_surface(mscene, bounce_units[0])
+    gathered = surface.row_packets * surface.packet + (4 if factored else 0)
     total_rays = sum(len(u.positions) for u in units) * rays
 
     def packets(unit, stream):
@@ -152,7 +169,8 @@ def measure(order: int, rays: int, spectral: bool, repeats: int) -> dict:
         "rays_per_point": rays,
         "total_rays": total_rays,
         "triangles": sum(len(s.faces) for s in plan.shapes),
-        "gathered_floats_per_vertex": channels * order**2,
+        "factored": factored,
+        "gathered_floats_per_vertex": gathered,
         "median_seconds": seconds,
         "median_cpu_seconds": cpu_seconds,
         "bounce_over_direct": seconds["bounce"] / seconds["direct"],
