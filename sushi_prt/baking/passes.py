@@ -137,7 +137,8 @@ def stream_passes(
     back in plan order from :func:`run_here`; a farm's out of order wait until the earlier
     ones are in), so memory holds a few units' values, the float64 intermediates of one block
     (shadowed, ρ times it, what the output keeps), and with bounces the previous pass that the
-    next one gathers ``(ΣV, C·n²) float32``; an SSS receiver's set holds its pass whole. The
+    next one gathers ``(ΣV, C·n²) float32`` (bounce 2 without SSS: factored, t ``(ΣV, n²)``
+    and ρ ``(ΣV, C)`` float32); an SSS receiver's set holds its pass whole. The
     numbers are those of whole-array arithmetic: every step is elementwise per sample row."""
     executor = executor or run_here
     rays: dict[str, int] = {m.obj.name: 0 for m in plan.members}
