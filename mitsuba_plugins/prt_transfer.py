@@ -257,44 +257,11 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         """The boundary's index as an opaque variable (one kernel for every η)."""
         return dr.opaque(mi.Float, self.eta if self.eta > 0 else 1.0)
 
-    @dr.syntax
     def _launch(self, scene, position, normal, point_id, lift, n_rays, key, eta):
-        n2 = self.sh_order**2
-        fresnel = self.eta > 0
-        # ---- per-lane set-up: 16 lanes per point -------------------------------------------
+        """The direct-pass kernel over 16 lanes per point (:meth:`_launch_lanes`)."""
         uniform = self.sampling == "uniform"
         lanes = _Lanes(position, normal, point_id, lift, n_rays, key, uniform)
-        n_iter = (n_rays + (LANES_PER_POINT - 1)) // LANES_PER_POINT
-
-        # ---- loop state ---------------------------------------------------------------------
-        i = mi.UInt32(0)  # iteration; this lane traces ray k = 16 i + sub
-        acc = [mi.Float(0.0) for _ in range(n2)]  # Σ of block sums (Kahan sum)
-        comp = [mi.Float(0.0) for _ in range(n2)]  # its running compensation
-
-        while dr.hint(i < n_iter, label="prt_transfer"):
-            block_end = dr.minimum(i + SUM_BLOCK, n_iter)
-            part = [mi.Float(0.0) for _ in range(n2)]  # this block's plain float32 sum
-            while dr.hint(i < block_end, label="prt_transfer_block"):
-                ray, active = lanes.ray(i)
-                occluded = scene.ray_test(ray, active)
-                if dr.hint(uniform, mode="scalar"):  # baseline: visible rays, weight 2 cos θ
-                    cos_theta = dr.dot(ray.d, lanes.frame.n)
-                    weight = dr.select(active & ~occluded, 2.0 * cos_theta, 0.0)
-                else:
-                    weight = dr.select(occluded, 1.0, 0.0)
-                if dr.hint(fresnel, mode="scalar"):  # light enters through a smooth boundary
-                    weight *= 1.0 - mi.fresnel(dr.dot(ray.d, lanes.frame.n), eta)[0]
-                basis = _sh_basis(ray.d, self.sh_order)
-                for j in range(n2):
-                    part[j] = dr.fma(basis[j], weight, part[j])
-                i += 1
-            for j in range(n2):
-                acc[j], comp[j] = _kahan_add(acc[j], comp[j], part[j])
-
-        dr.eval(acc)  # evaluate every output of the loop at once (reading one re-runs the loop)
-        sums = [dr.block_sum(a, LANES_PER_POINT) for a in acc]
-        dr.eval(sums)
-        return sums
+        return self._launch_lanes(scene, lanes, eta, LANES_PER_POINT, uniform)
 
     def gather_bounce(
         self,
@@ -512,7 +479,11 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         return out
 
     @dr.syntax
-    def _launch_lanes(self, scene, lanes, eta, block: int):
+    def _launch_lanes(self, scene, lanes, eta, block: int, uniform: bool = False):
+        """The direct-pass kernel: each lane loops over the rays ``lanes.ray(i)`` gives (the
+        lattice of :class:`_Lanes`, or the scrambled nets of :class:`_SobolLanes`), sums the SH
+        of its occluded rays (``uniform``: of its visible rays, weight 2 cos θ) in blocks of
+        :data:`SUM_BLOCK` iterations, and returns one sum per ``block`` consecutive lanes."""
         n2 = self.sh_order**2
         fresnel = self.eta > 0
         n_iter = lanes.iterations()
@@ -522,13 +493,17 @@ class PrtTransferIntegrator(mi.SamplingIntegrator):
         acc = [mi.Float(0.0) for _ in range(n2)]  # Σ of block sums (Kahan sum)
         comp = [mi.Float(0.0) for _ in range(n2)]  # its running compensation
 
-        while dr.hint(i < n_iter, label="prt_transfer_adaptive"):
+        while dr.hint(i < n_iter, label="prt_transfer"):
             block_end = dr.minimum(i + SUM_BLOCK, n_iter)
             part = [mi.Float(0.0) for _ in range(n2)]  # this block's plain float32 sum
-            while dr.hint(i < block_end, label="prt_transfer_adaptive_block"):
+            while dr.hint(i < block_end, label="prt_transfer_block"):
                 ray, active = lanes.ray(i)
                 occluded = scene.ray_test(ray, active)
-                weight = dr.select(occluded, 1.0, 0.0)
+                if dr.hint(uniform, mode="scalar"):  # baseline: visible rays, weight 2 cos θ
+                    cos_theta = dr.dot(ray.d, lanes.frame.n)
+                    weight = dr.select(active & ~occluded, 2.0 * cos_theta, 0.0)
+                else:
+                    weight = dr.select(occluded, 1.0, 0.0)
                 if dr.hint(fresnel, mode="scalar"):  # light enters through a smooth boundary
                     weight *= 1.0 - mi.fresnel(dr.dot(ray.d, lanes.frame.n), eta)[0]
                 basis = _sh_basis(ray.d, self.sh_order)
