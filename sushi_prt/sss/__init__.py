@@ -5,5 +5,6 @@ pass, gives the exit transfer (:func:`~.subsurface.scatter`): Jensen et al.'s di
 (:mod:`~.dipole`: R_d, the area-integrated kernel, cut-off and exact scatter sums) over the
 receiver's own samples, summed by Jensen & Buhler's octree (:mod:`~.hierarchy`, a Dr.Jit
 kernel), with the medium resolved from the header, the scene and the measured table
-(:func:`~.subsurface.dipole_material`).
+(:func:`~.subsurface.dipole_material`). :mod:`~.profiles`: photon beam diffusion, a
+thick-object profile beside the dipole (not used by the bake yet).
 """
