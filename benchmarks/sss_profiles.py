@@ -12,7 +12,9 @@ classical dipole (:func:`sushi_prt.validate.volpath.dipole_slab_radiance`) and b
 :data:`DIPOLE_REL`), volpath = dipole / (1 + rel): that table was measured by
 ``benchmarks/sss_reference.py`` (16 384 spp, stderr <= 0.003, rel rounded to 0.1 %), so it is an
 independent reference, not an output of the new model. Its error: the stderr plus the rounding
-(±0.0005 of volpath relative).
+(±0.0005 of volpath relative). Confirmed 2026-12-18: ``benchmarks/sss_reference.py --spp 16384``
+(seed 0, all 12 materials, 2 min on the 2-core machine) reproduces every recovered value within
+0.05 % relative (the rounding), and skin1 at 4096 spp lies within 1σ of it.
 
 The figures: ``volpath`` the recovered reference radiance, ``dipole`` and ``pbd`` the models'
 model / volpath − 1, ``pass`` whether |pbd rel| <= 2 % (issue 13's goal), judged where volpath
