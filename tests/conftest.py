@@ -23,6 +23,27 @@ def mi():
     return mitsuba()
 
 
+def interrupt_after_saves(monkeypatch, units: int, run) -> None:
+    """Run ``run()`` (a bake into a folder) as if killed once it has saved ``units`` unit
+    files: the journal's next ``atomic_write`` raises ``KeyboardInterrupt`` (which the test
+    expects), and the real one is put back afterwards."""
+    from sushi_prt.baking import journal
+
+    real = journal.atomic_write
+    written = []
+
+    def write(path, writer, suffix=".tmp"):
+        if len(written) == units:
+            raise KeyboardInterrupt  # stands for the kill
+        real(path, writer, suffix)
+        written.append(path)
+
+    monkeypatch.setattr(journal, "atomic_write", write)
+    with pytest.raises(KeyboardInterrupt):
+        run()
+    monkeypatch.setattr(journal, "atomic_write", real)
+
+
 def sphere_samples(n: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
     """Fibonacci points (n, 3) on a sphere and equal areas (n,) = 4πR²/n."""
     i = np.arange(n) + 0.5

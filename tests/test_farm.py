@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 import ray
 import trimesh
-from conftest import grid_plane, icosphere
+from conftest import grid_plane, icosphere, interrupt_after_saves
 
 import sushi_prt
 from sushi_prt.baking import farm as farm_module
@@ -184,19 +184,7 @@ def test_a_stopped_farm_bake_resumes(scene_file, reference, farm, tmp_path, monk
     files, counts = reference
     out = tmp_path / "stopped"
     stop_after = counts["total"] // 2
-    real = journal_module.atomic_write
-    written = []
-
-    def write(path, writer, suffix=".tmp"):
-        if len(written) == stop_after:
-            raise KeyboardInterrupt  # stands for the kill
-        real(path, writer, suffix)
-        written.append(path)
-
-    monkeypatch.setattr(journal_module, "atomic_write", write)
-    with pytest.raises(KeyboardInterrupt):
-        _bake(scene_file, out, executor=farm)
-    monkeypatch.setattr(journal_module, "atomic_write", real)
+    interrupt_after_saves(monkeypatch, stop_after, lambda: _bake(scene_file, out, executor=farm))
     assert len(_unit_files(out)) == stop_after
     saved = _count_saves(monkeypatch)
     result = _bake(scene_file, out, executor=farm)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
-from conftest import grid_plane, icosphere
+from conftest import grid_plane, icosphere, interrupt_after_saves
 
 import sushi_prt
 from sushi_prt.baking import journal as journal_module
@@ -146,19 +146,7 @@ def test_killed_bakes_resume_many(scene_file, reference, tmp_path):
 
 def _partial_bake(scene_file, out: Path, monkeypatch, units: int) -> None:
     """A bake that stops (as if killed) after saving ``units`` units."""
-    real = journal_module.atomic_write
-    written = []
-
-    def write(path, writer, suffix=".tmp"):
-        if len(written) == units:
-            raise KeyboardInterrupt  # stands for the kill
-        real(path, writer, suffix)
-        written.append(path)
-
-    monkeypatch.setattr(journal_module, "atomic_write", write)
-    with pytest.raises(KeyboardInterrupt):
-        _bake(scene_file, out)
-    monkeypatch.setattr(journal_module, "atomic_write", real)
+    interrupt_after_saves(monkeypatch, units, lambda: _bake(scene_file, out))
 
 
 def test_damaged_unit_files_are_run_again(scene_file, reference, tmp_path, monkeypatch, caplog):
