@@ -318,6 +318,7 @@ def test_unreadable_file_is_a_header_error(tmp_path):
         "DiffuseCoef(VertexColor)",
         'DiffuseCoef("tBase")',
         "Rays(512) AdaptiveRays(1)",
+        "SSS(1) SSSMaterial(skin1) SSSModel(walk)",
     ],
 )
 def test_header_text_round_trips(options):
@@ -328,7 +329,7 @@ def test_header_text_round_trips(options):
 
 def test_option_names():
     assert OPTION_NAMES[:5] == ("SHOrder", "Rays", "Bounces", "SSS", "Spectral")
-    assert len(OPTION_NAMES) == 18
+    assert len(OPTION_NAMES) == 19
     assert "AbsorbtionCoef" not in OPTION_NAMES
     assert format_option(receiver("AbsorbtionCoef(1)"), "AbsorbtionCoef") == (
         "AbsorptionCoef(1.0, 1.0, 1.0)"
@@ -569,3 +570,19 @@ def test_sss_material_by_name():
         receiver("SSS(1) SSSMaterial(1.5)")
     with pytest.raises(HeaderError, match="receivers only"):
         parse_shader_text(shader("PrtBlocker0 SSSMaterial(marble)"))
+
+
+def test_sss_model_by_name():
+    assert receiver("SSS(1)").sss_model == "dipole"
+    assert receiver("SSS(1) SSSModel(Walk)").sss_model == "walk"
+    assert receiver('SSS(1) SSSModel("tabulated")').sss_model == "tabulated"
+    with pytest.raises(HeaderError) as info:
+        receiver("SSS(1) SSSModel(wlak)")
+    err = info.value
+    assert err.field == "SSSModel" and err.suggestion == "walk", err
+    assert "unknown subsurface model 'wlak'" in str(err) and err.line == HEADER_LINE
+    with pytest.raises(HeaderError, match="not a model name"):
+        receiver("SSS(1) SSSModel(2)")
+    assert ignored_options(receiver("SSSModel(walk)")) == [
+        'SSSModel("walk"): has no effect without SSS(1)'
+    ]

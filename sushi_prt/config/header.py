@@ -69,6 +69,7 @@ Refraction         number > 0, index of refraction               1.3          ``
 ScatteringCoef     RGB >= 0, reduced scattering                  unset        ``scattering_coef``
 AbsorptionCoef     RGB >= 0                                      unset        ``absorption_coef``
 SSSMaterial        a measured material by name, e.g. ``marble``  unset        ``sss_material``
+SSSModel           ``dipole``, ``tabulated``, ``walk``, ``auto``  ``dipole``   ``sss_model``
 BindFrame          integer >= 0 or string                        unset        ``bind_frame``
 AdaptiveRays       0 or 1, rays per sample from its own variance 0            ``adaptive_rays``
 =================  ===========================================  ===========  =================
@@ -83,7 +84,7 @@ in :class:`mitsuba_plugins.prt_transfer.PrtTransferIntegrator` ("Adaptive sampli
 Aliases: ``TextureTargets`` and ``TextureTarget`` for ``TexTargets``, ``AbsorbtionCoef`` (the
 talk's spelling) for ``AbsorptionCoef``. A blocker takes only ``BindFrame`` and ``DiffuseCoef``
 (its reflectance, which interreflection bounces of its index gather; default white). Refraction,
-ScatteringCoef, AbsorptionCoef and SSSMaterial are only used with ``SSS(1)``.
+ScatteringCoef, AbsorptionCoef, SSSMaterial and SSSModel are only used with ``SSS(1)``.
 
 Subsurface coefficients are per millimetre (the scene declares its length scale,
 ``mm_per_unit``). ``SSSMaterial(name)`` (quoted or bare, case-insensitive) takes σs', σa and η
@@ -93,6 +94,14 @@ ScatteringCoef, AbsorptionCoef and Refraction given beside it override its value
 ``SSS(1)`` receiver with neither (and no ``sss_material`` in the scene file) is an error at bake
 time, located at the material.
 
+``SSSModel(name)`` (quoted or bare, case-insensitive) chooses how an ``SSS(1)`` receiver's light
+travels through its medium (:data:`SSS_MODELS`): ``dipole`` (the default, D3DX's: Jensen et al.
+2001's dipole summed over the receiver's own samples), ``tabulated`` (a Monte Carlo profile of
+the semi-infinite medium with the same boundary, accurate for thick objects), ``walk``
+(volumetric random walks inside the receiver's closed mesh, as Mitsuba's ``volpath`` follows
+light: right for small and thin objects, and the most expensive) and ``auto`` (walks where the
+object is thin against its diffusion length, the tabulated profile where it is thick).
+
 Errors are :class:`~sushi_prt.base.errors.HeaderError` located by file, line and column (both
 from 1, counted in the whole file; a tab is one column), with ``field`` the canonical option
 name where there is one and ``suggestion`` the nearest valid name for a misspelt option or type.
@@ -101,7 +110,7 @@ Public names: :func:`parse_shader_file`, :func:`parse_shader_text`, :class:`Shad
 :class:`PrtMaterial`, :class:`DiffuseSource`, :func:`unsupported_features`,
 :func:`ignored_options`, :func:`check_supported`, :func:`format_option`, :func:`option_values`,
 :data:`OPTION_NAMES`,
-:data:`OPTION_ALIASES`, :data:`MAX_PRT_MATERIALS`.
+:data:`OPTION_ALIASES`, :data:`MAX_PRT_MATERIALS`, :data:`SSS_MODELS`.
 
 Reference: C. Oat, "Adding Spherical Harmonic Lighting to the Sushi Engine", ATI Research
 (``shared/seed/sushi-prt-talk.md``).
@@ -123,6 +132,7 @@ from ..base.errors import HeaderError, NotSupportedYetError
 
 __all__ = [
     "MAX_PRT_MATERIALS",
+    "SSS_MODELS",
     "OPTION_ALIASES",
     "OPTION_NAMES",
     "DiffuseSource",
@@ -138,6 +148,7 @@ __all__ = [
 ]
 
 MAX_PRT_MATERIALS = 16  # material indices are 0 .. MAX_PRT_MATERIALS - 1
+SSS_MODELS = ("dipole", "tabulated", "walk", "auto")  # SSSModel(name); module docstring
 
 RGB = tuple[float, float, float]
 DiffuseKind = Literal["literal", "variable", "vertex_color", "texture"]
@@ -223,6 +234,7 @@ class PrtMaterial:
     sss_material: str | None = None
     bind_frame: int | str | None = None
     adaptive_rays: bool = False
+    sss_model: str = "dipole"
     explicit: frozenset[str] = frozenset()
     line: int = field(default=0, compare=False)
     file: str = field(default="<string>", compare=False)
@@ -377,10 +389,20 @@ _NOT_SUPPORTED_YET: tuple[_Unsupported, ...] = (
         "adaptive sampling covers the direct pass only, not Bounces(n > 1) yet",
         lambda m: m.adaptive_rays and m.bounces > 1,
     ),
+    _Unsupported(
+        "SSSModel",
+        "the tabulated thick-object profile is not implemented yet",
+        lambda m: m.sss and m.sss_model == "tabulated",
+    ),
+    _Unsupported(
+        "SSSModel",
+        "random-walk subsurface transfer is not implemented yet",
+        lambda m: m.sss and m.sss_model in ("walk", "auto"),
+    ),
 )
 
 # Options that only subsurface scattering reads.
-_SSS_ONLY = ("Refraction", "ScatteringCoef", "AbsorptionCoef", "SSSMaterial")
+_SSS_ONLY = ("Refraction", "ScatteringCoef", "AbsorptionCoef", "SSSMaterial", "SSSModel")
 
 
 def unsupported_features(material: PrtMaterial) -> list[str]:
@@ -566,6 +588,20 @@ def _sss_material(args: list[_Arg], ctx: _Context) -> str:
     return name
 
 
+def _sss_model(args: list[_Arg], ctx: _Context) -> str:
+    expected = "a subsurface model: " + ", ".join(SSS_MODELS)
+    arg = _single(args, ctx, expected)
+    if arg.kind not in ("string", "word"):
+        raise _ArgError(f"{_describe(arg)} is not a model name", arg.pos, expected)
+    name = arg.text.strip().lower()
+    if name not in SSS_MODELS:
+        near = difflib.get_close_matches(name, list(SSS_MODELS), n=1)
+        raise _ArgError(
+            f"unknown subsurface model {arg.text!r}", arg.pos, expected, near[0] if near else None
+        )
+    return name
+
+
 def _bind_frame(args: list[_Arg], ctx: _Context) -> int | str:
     expected = "a frame number >= 0 or a quoted frame name"
     arg = _single(args, ctx, expected)
@@ -625,6 +661,7 @@ _OPTIONS: tuple[_Option, ...] = (
     _Option("SSSMaterial", "sss_material", _sss_material),
     _Option("BindFrame", "bind_frame", _bind_frame, receivers_only=False),
     _Option("AdaptiveRays", "adaptive_rays", _flag),
+    _Option("SSSModel", "sss_model", _sss_model),
 )
 
 OPTION_NAMES: tuple[str, ...] = tuple(o.name for o in _OPTIONS)
