@@ -200,6 +200,7 @@ def stream_passes(
             arriving,
             member.subsurface,
             plan.mm_per_unit,
+            model=member.material.sss_model,
             progress=None if progress is None else _increments(progress),
         )
         channels = rho.shape[1]

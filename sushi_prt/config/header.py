@@ -391,11 +391,6 @@ _NOT_SUPPORTED_YET: tuple[_Unsupported, ...] = (
     ),
     _Unsupported(
         "SSSModel",
-        "the tabulated thick-object profile is not implemented yet",
-        lambda m: m.sss and m.sss_model == "tabulated",
-    ),
-    _Unsupported(
-        "SSSModel",
         "random-walk subsurface transfer is not implemented yet",
         lambda m: m.sss and m.sss_model in ("walk", "auto"),
     ),

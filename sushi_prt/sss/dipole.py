@@ -49,8 +49,10 @@ from scipy.optimize import brentq
 from scipy.spatial import cKDTree
 
 from ..base.materials import DipoleMaterial
+from .tabulated import TabulatedProfile
 
 __all__ = [
+    "Profile",
     "area_kernel",
     "cutoff_radius",
     "disc_reflectance",
@@ -61,11 +63,16 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+#: The kernel of the scatter sums: the dipole of a material's coefficients, or its tabulated
+#: Monte Carlo profile (:mod:`sushi_prt.sss.tabulated`). Everything below takes either; what a
+#: sum needs of it is the tail ∫_r^∞ K 2πs ds, K itself and its total ∫K dA.
+Profile = DipoleMaterial | TabulatedProfile
+
 _BLOCK_PAIRS = 1 << 21  # (receiver, sample) pairs per dense block, bounds temporary memory
 _CELL_PER_CUTOFF = 0.5  # receivers are grouped in cubes of this many cut-off radii
 
 
-def rd(material: DipoleMaterial, r, mm_per_unit: float = 1.0) -> np.ndarray:
+def rd(material: Profile, r, mm_per_unit: float = 1.0) -> np.ndarray:
     """Dipole diffuse reflectance profile R_d(r) per channel (mm⁻²).
 
     ``r``: distances, shape (N,) (any shape S), in scene units times ``mm_per_unit`` (mm by
@@ -77,7 +84,7 @@ def rd(material: DipoleMaterial, r, mm_per_unit: float = 1.0) -> np.ndarray:
     return np.moveaxis(_rd_r2(material, r * r), 0, -1)
 
 
-def tail_reflectance(material: DipoleMaterial, r, mm_per_unit: float = 1.0) -> np.ndarray:
+def tail_reflectance(material: Profile, r, mm_per_unit: float = 1.0) -> np.ndarray:
     """The share of R_d,total that leaves beyond distance ``r``: ∫_r^∞ R_d(s) 2πs ds per channel.
 
     Closed form: with d dd = s ds each dipole term integrates to z e^{−σtr d} / d, so the tail is
@@ -90,9 +97,7 @@ def tail_reflectance(material: DipoleMaterial, r, mm_per_unit: float = 1.0) -> n
     return np.moveaxis(np.stack([_tail_channel(material, c, r * r) for c in range(3)]), 0, -1)
 
 
-def cutoff_radius(
-    material: DipoleMaterial, tolerance: float = 1e-3, criterion: str = "energy"
-) -> float:
+def cutoff_radius(material: Profile, tolerance: float = 1e-3, criterion: str = "energy") -> float:
     """Distance (mm) beyond which the dipole is negligible in every channel.
 
     ``criterion="energy"`` (default): the tail beyond r (:func:`tail_reflectance`) <
@@ -107,6 +112,10 @@ def cutoff_radius(
     tolerance = float(tolerance)
     if not (0.0 < tolerance < 1.0):
         raise ValueError(f"cutoff_radius: tolerance must be in (0, 1), got {tolerance}")
+    if criterion not in ("value", "energy"):
+        raise ValueError(f"cutoff_radius: criterion must be 'value' or 'energy', got {criterion!r}")
+    if isinstance(material, TabulatedProfile):
+        return material.cutoff_radius(tolerance, criterion)
     if criterion == "value":
         profile = _rd_channel
     elif criterion == "energy":
@@ -131,7 +140,7 @@ def scatter_sum(
     positions,
     areas,
     irradiance,
-    material: DipoleMaterial,
+    material: Profile,
     cutoff: float | None = None,
     exact: bool = False,
     *,
@@ -146,7 +155,8 @@ def scatter_sum(
     ``positions``    (N, 3)              irradiance sample points x_i (scene units)
     ``areas``        (N,)                surface area A_i each sample stands for (units²)
     ``irradiance``   (N, C, K)           irradiance transfer E(x_i), C = 3 channels, K coeffs
-    ``material``     DipoleMaterial      the medium (coefficients per mm)
+    ``material``     Profile             the kernel: a DipoleMaterial (the dipole's
+                                         coefficients per mm) or a TabulatedProfile
     ``cutoff``       float or None       sum only over |x_o − x_i| < cutoff (mm); default
                                          :func:`cutoff_radius` (tail < 1e-3 R_d,total)
     ``exact``        bool (False)        full O(N·M) sum in chunks, no cut-off
@@ -215,13 +225,13 @@ def scatter_sum(
     return out
 
 
-def disc_reflectance(material: DipoleMaterial, radius, mm_per_unit: float = 1.0) -> np.ndarray:
+def disc_reflectance(material: Profile, radius, mm_per_unit: float = 1.0) -> np.ndarray:
     """∫_0^ρ R_d(r) 2πr dr = R_d,total − tail(ρ): the light re-emerging within ``radius`` ρ of
     the entry point, per channel. ``radius`` shape S (mm after ``mm_per_unit``) gives S + (3,)."""
     return material.diffuse_reflectance() - tail_reflectance(material, radius, mm_per_unit)
 
 
-def area_kernel(material: DipoleMaterial, r, areas, mm_per_unit: float = 1.0) -> np.ndarray:
+def area_kernel(material: Profile, r, areas, mm_per_unit: float = 1.0) -> np.ndarray:
     """R_d integrated over the area A of a sample at distance r: the weight of one (exit point,
     sample) pair, per channel. This is the normalisation of :func:`scatter_sum`.
 
@@ -248,7 +258,7 @@ def area_kernel(material: DipoleMaterial, r, areas, mm_per_unit: float = 1.0) ->
     )
 
 
-def _kernel_channel(material: DipoleMaterial, c: int, r, rho):
+def _kernel_channel(material: Profile, c: int, r, rho):
     """:func:`area_kernel` of channel ``c`` at distances ``r`` (mm) for disc radii ``rho``."""
     far = r > rho
     inner = np.where(far, r - rho, 0.0)
@@ -315,7 +325,7 @@ def _neighbour_groups(
 
 
 def _sum_in_blocks(
-    material: DipoleMaterial,
+    material: Profile,
     out: np.ndarray,
     targets: np.ndarray,
     members: np.ndarray,
@@ -334,7 +344,7 @@ def _sum_in_blocks(
 
 
 def _block_sum(
-    material: DipoleMaterial,
+    material: Profile,
     targets: np.ndarray,
     points: np.ndarray,
     rho: np.ndarray,
@@ -365,7 +375,7 @@ def _block_distances(targets: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 def _block_kernel(
-    material: DipoleMaterial,
+    material: Profile,
     c: int,
     r: np.ndarray,
     rho: np.ndarray,
@@ -382,8 +392,10 @@ def _block_kernel(
     return kernel
 
 
-def _rd_channel(material: DipoleMaterial, c: int, r2):
+def _rd_channel(material: Profile, c: int, r2):
     """R_d of channel ``c`` at squared distances ``r2`` (mm²), same shape."""
+    if isinstance(material, TabulatedProfile):
+        return material.rd_channel(c, r2)
     r2 = np.asarray(r2, dtype=np.float64)
     shape = r2.shape
     r2 = r2.reshape(-1)  # in-place ufuncs need arrays, not 0-d scalars
@@ -409,8 +421,10 @@ def _rd_channel(material: DipoleMaterial, c: int, r2):
     return (material.alpha_prime[c] / (4.0 * np.pi) * total).reshape(shape)
 
 
-def _tail_channel(material: DipoleMaterial, c: int, r2):
+def _tail_channel(material: Profile, c: int, r2):
     """∫_r^∞ R_d 2πs ds of channel ``c`` at squared distances ``r2`` (mm²), same shape."""
+    if isinstance(material, TabulatedProfile):
+        return material.tail_channel(c, r2)
     sigma_tr = material.sigma_tr[c]
     z_r = material.z_r[c]
     z_v = material.z_v[c]
@@ -421,6 +435,6 @@ def _tail_channel(material: DipoleMaterial, c: int, r2):
     return 0.5 * material.alpha_prime[c] * (real + virtual)
 
 
-def _rd_r2(material: DipoleMaterial, r2: np.ndarray) -> np.ndarray:
+def _rd_r2(material: Profile, r2: np.ndarray) -> np.ndarray:
     """R_d for all channels at squared distances ``r2`` (mm²): shape (3,) + r2.shape."""
     return np.stack([_rd_channel(material, c, r2) for c in range(3)])

@@ -71,6 +71,7 @@ expansion (J. Barnes, P. Hut, Nature 324, 1986) of the radial kernel R_d.
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -80,7 +81,10 @@ import numpy as np
 
 from ..base.backend import array_namespace
 from ..base.materials import DipoleMaterial
+from ..sh.transfer import diffuse_transmittance
 from . import dipole
+from .dipole import Profile
+from .tabulated import TabulatedProfile
 
 __all__ = ["DEFAULT_EPSILON", "DEFAULT_NEGLIGIBLE", "hierarchical_scatter_sum"]
 
@@ -110,7 +114,7 @@ def hierarchical_scatter_sum(
     positions,
     areas,
     irradiance,
-    material: DipoleMaterial,
+    material: Profile,
     epsilon: float = DEFAULT_EPSILON,
     *,
     receivers=None,
@@ -127,7 +131,8 @@ def hierarchical_scatter_sum(
     ``positions``    (N, 3)              irradiance sample points x_i (scene units)
     ``areas``        (N,)                surface area A_i each sample stands for (units²)
     ``irradiance``   (N, 3, K)           irradiance transfer E(x_i), 3 channels, K coeffs
-    ``material``     DipoleMaterial      the medium (coefficients per mm)
+    ``material``     Profile             the kernel: a DipoleMaterial (the dipole) or a
+                                         TabulatedProfile (coefficients per mm)
     ``epsilon``      float (0.5)         a node is used whole when size / distance < ε;
                                          0 gives the exact all-pairs sum
     ``receivers``    (M, 3) or None      exit points x_o (scene units); default the samples
@@ -418,7 +423,7 @@ def _coefficient_chunks(k: int) -> list[tuple[int, int]]:
 
 @dr.syntax
 def _traverse(
-    material: DipoleMaterial,
+    material: Profile,
     items: _DeviceItems,
     values: Float64,
     quads: int,
@@ -436,7 +441,7 @@ def _traverse(
     reach_skip = dr.opaque(Float64, skip)
     count = dr.opaque(UInt32, items.count)
     tx, ty, tz = target
-    medium = _coefficients(material)
+    weigh = _kernel(material)
 
     # ---- loop state ------------------------------------------------------------------------
     i = dr.zeros(UInt32, dr.width(tx))  # the item this lane visits (0: the root)
@@ -465,7 +470,7 @@ def _traverse(
         ) / dr.select(far, d2, 1.0)
         trace = h1[2] + h1[3] + h2[0]
         # ---- weights per channel (float32) and accumulation (float64) -----------------------
-        weights = _weights(medium, Float32(d2), Float32(reach), far, Float32(along), Float32(trace))
+        weights = weigh(Float32(d2), Float32(reach), far, Float32(along), Float32(trace))
         weights = [Float64(w) for w in weights]
         for q in range(quads):
             value = dr.gather(Array4f64, values, i * quads + q, active)
@@ -478,6 +483,106 @@ def _traverse(
     dr.eval(acc)  # every output of the loop at once (reading one would re-run the loop)
     sums = np.stack([np.asarray(a) for a in acc[: 3 * width]])
     return sums.reshape(3, width, -1)
+
+
+def _kernel(profile: Profile) -> Callable[..., list[Float32]]:
+    """The Dr.Jit weights of ``profile``'s kernel, ``(d2, rho, far, along, trace) -> [w_R, w_G,
+    w_B]`` (:func:`_weights`' arguments): the dipole's closed form, or the tabulated profile's
+    lookups (:func:`_tabulated_weights`)."""
+    if isinstance(profile, TabulatedProfile):
+        tables = _TabulatedTables.upload(profile)
+        return functools.partial(_tabulated_weights, tables)
+    return functools.partial(_weights, _coefficients(profile))
+
+
+@dataclass
+class _TabulatedTables:
+    """A :class:`TabulatedProfile`'s tables on the device, float32, channel c's row at c · G:
+    ``tail`` ∫_r^∞ K 2πs ds, ``f``, ``f1``, ``f2`` K, K′/r, K″ (units of σt′) on the grid
+    u = log2(r σt′) = u0 + j / per_unit; ``sigma`` σt′, ``p_exit`` the tail at r = 0 (both per
+    channel, divided by 1 − F_dr,ext as the tables)."""
+
+    tail: Float32
+    f: Float32
+    f1: Float32
+    f2: Float32
+    size: int
+    u0: float
+    per_unit: float
+    first: float
+    sigma: tuple[float, float, float]
+    at_zero: tuple[float, float, float]
+
+    @classmethod
+    def upload(cls, profile: TabulatedProfile) -> _TabulatedTables:
+        u0, per_unit, nodes = profile.node_tables()
+        c_ext = diffuse_transmittance(profile.eta)
+        tail = np.stack([t.tail for t in profile.tables]) / c_ext
+        return cls(
+            tail=Float32(tail.astype(np.float32).ravel()),
+            f=Float32(nodes[:, 0].astype(np.float32).ravel()),
+            f1=Float32(nodes[:, 1].astype(np.float32).ravel()),
+            f2=Float32(nodes[:, 2].astype(np.float32).ravel()),
+            size=tail.shape[1],
+            u0=u0,
+            per_unit=per_unit,
+            first=float(2.0**u0),
+            sigma=tuple(float(s) for s in profile.sigma_t),
+            at_zero=tuple(float(t.p_exit / c_ext) for t in profile.tables),
+        )
+
+
+def _lookup(table: Float32, c: int, tables: _TabulatedTables, x: Float32) -> Float32:
+    """Channel ``c``'s row of ``table`` at radii ``x`` (mean free paths), linear in the grid's
+    u = log2 x, clamped to the first value below the grid, 0 beyond it."""
+    u = dr.log2(dr.maximum(x, tables.first))
+    t = (u - tables.u0) * tables.per_unit
+    j = UInt32(dr.clip(dr.floor(t), 0.0, tables.size - 2))
+    frac = dr.clip(t - Float32(j), 0.0, 1.0)
+    base = j + c * tables.size
+    a = dr.gather(Float32, table, base)
+    b = dr.gather(Float32, table, base + 1)
+    return dr.select(t > tables.size - 1, 0.0, dr.fma(frac, b - a, a))
+
+
+def _tabulated_weights(
+    tables: _TabulatedTables,
+    d2: Float32,
+    rho: Float32,
+    far: Bool,
+    along: Float32,
+    trace: Float32,
+) -> list[Float32]:
+    """:func:`_weights` for a :class:`TabulatedProfile`: the node expansion from the tables'
+    K, K′/r, K″ and a sample's area kernel from the tail (the same formulas), in float32."""
+    r = dr.sqrt(d2)
+    inside = r <= rho
+    inner = dr.select(far, r, dr.select(inside, 0.0, r - rho))
+    outer = r + rho
+    outer2 = outer * outer
+    has_area = outer > 0.0
+    across = trace - along
+    out = []
+    for c in range(3):
+        sigma = tables.sigma[c]
+        xi, xo = inner * sigma, outer * sigma
+        # tail: the table, linear in r from its value at 0 below the grid's first radius
+        first = tables.first
+        ti = _lookup(tables.tail, c, tables, xi)
+        ti = dr.select(xi < first, tables.at_zero[c] + (ti - tables.at_zero[c]) * xi / first, ti)
+        to = _lookup(tables.tail, c, tables, xo)
+        to = dr.select(xo < first, tables.at_zero[c] + (to - tables.at_zero[c]) * xo / first, to)
+        ring = ti - to
+        annulus = rho * ring / (4.0 * dr.select(inside, 1.0, r))
+        disc = rho * rho * ring / dr.select(has_area, outer2, 1.0)
+        sample = dr.select(has_area, dr.select(inside, disc, annulus), 0.0)
+        s2, s4 = sigma * sigma, sigma**4
+        f = _lookup(tables.f, c, tables, xi) * s2
+        f1 = _lookup(tables.f1, c, tables, xi) * s4
+        f2 = _lookup(tables.f2, c, tables, xi) * s4
+        node = f + 0.5 * (f2 * along + f1 * across)
+        out.append(dr.select(far, node, sample))
+    return out
 
 
 def _coefficients(material: DipoleMaterial) -> tuple[tuple[float, float, float, float], ...]:

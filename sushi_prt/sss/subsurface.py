@@ -15,10 +15,14 @@ scene objects and surface samples:
   into exit transfer ``(N, 3, n²)``: T = Σ K(|x_o − x_i|, A_i) t_E(x_i) over the member's own
   samples (light does not scatter from one object into another), in millimetres via the scene's
   ``mm_per_unit``, by the hierarchical sum (:mod:`sushi_prt.sss.hierarchy`, Jensen & Buhler's
-  octree; the cut-off and exact sums of :mod:`sushi_prt.sss.dipole` on request).
+  octree; the cut-off and exact sums of :mod:`sushi_prt.sss.dipole` on request);
+- :func:`kernel_profile` is the kernel K those sums use, by the receiver's ``SSSModel``: the
+  classical dipole of the coefficients (``dipole``, the default) or the Monte Carlo profile of
+  the semi-infinite medium (``tabulated``, :mod:`sushi_prt.sss.tabulated`), one
+  :data:`sushi_prt.sss.dipole.Profile` either way.
 
-Public names: :data:`SCATTER_METHODS`, :func:`dipole_material`, :func:`media`,
-:func:`sample_areas`, :func:`scatter`.
+Public names: :data:`SCATTER_METHODS`, :data:`PROFILE_MODELS`, :func:`dipole_material`,
+:func:`kernel_profile`, :func:`media`, :func:`sample_areas`, :func:`scatter`.
 """
 
 from __future__ import annotations
@@ -34,11 +38,20 @@ from ..base.mesh import transform_points
 from ..config.header import PrtMaterial
 from ..config.scene import Scene, SceneObject
 from ..surface.samples import SurfaceSamples
-from . import dipole, hierarchy
+from . import dipole, hierarchy, tabulated
 
-__all__ = ["SCATTER_METHODS", "dipole_material", "media", "sample_areas", "scatter"]
+__all__ = [
+    "PROFILE_MODELS",
+    "SCATTER_METHODS",
+    "dipole_material",
+    "kernel_profile",
+    "media",
+    "sample_areas",
+    "scatter",
+]
 
 SCATTER_METHODS = ("hierarchical", "cutoff", "exact")  # scatter(method=...)
+PROFILE_MODELS = ("dipole", "tabulated")  # SSSModel values summed by a profile (kernel_profile)
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +94,20 @@ def dipole_material(obj: SceneObject, material: PrtMaterial) -> materials.Dipole
             field="ScatteringCoef",
         )
     return materials.DipoleMaterial(np.array(sigma_s), np.array(sigma_a), eta)
+
+
+def kernel_profile(material: materials.DipoleMaterial, model: str = "dipole") -> dipole.Profile:
+    """The SS pass's kernel of a medium for ``SSSModel(model)``: ``material`` itself (the
+    dipole) or its :func:`sushi_prt.sss.tabulated.thick_object_profile` (``tabulated``; its
+    walk tables are computed on first use, or read from the on-disk cache). Raises
+    ``ValueError`` for another model (``walk`` is not a profile)."""
+    if model == "dipole":
+        return material
+    if model == "tabulated":
+        return tabulated.thick_object_profile(material)
+    raise ValueError(
+        f"kernel_profile: model must be one of {', '.join(PROFILE_MODELS)}, got {model!r}"
+    )
 
 
 def media(scene: Scene, index: int) -> dict[str, materials.DipoleMaterial]:
@@ -128,6 +155,7 @@ def scatter(
     mm_per_unit: float,
     *,
     method: str = "hierarchical",
+    model: str = "dipole",
     progress: Callable[[int, int], None] | None = None,
 ) -> np.ndarray:
     """Exit transfer ``(N, 3, n²)`` of irradiance transfer ``(N, n²)`` (the same for every
@@ -137,6 +165,7 @@ def scatter(
     :func:`sushi_prt.sss.hierarchy.hierarchical_scatter_sum`, relative RMS error ≲ 1e-3
     against the exact sum), ``"cutoff"`` (:func:`sushi_prt.sss.dipole.scatter_sum` with its
     energy cut-off) or ``"exact"`` (the all-pairs sum, O(N²): references and tests).
+    ``model`` the kernel (:func:`kernel_profile`: ``"dipole"`` or ``"tabulated"``).
     ``progress(done, total)`` is called as samples are done (``total`` = N). Raises
     ``ValueError`` for another ``method`` or non-finite irradiance (naming ``obj``)."""
     if method not in SCATTER_METHODS:
@@ -150,11 +179,12 @@ def scatter(
         values = np.broadcast_to(values, (len(values), 3, values.shape[2]))
     if not np.all(np.isfinite(values)):
         raise ValueError(f"object {obj.name!r}: non-finite irradiance transfer before the SS pass")
+    profile = kernel_profile(material, model)
     areas = sample_areas(obj, samples)
     valid = np.linalg.norm(samples.normals, axis=1) > 0.5  # undefined samples take no part
     out = np.zeros((len(values), 3, values.shape[2]))
     total, skipped = len(values), int(len(values) - valid.sum())
-    args = (samples.positions[valid], areas[valid], values[valid], material)
+    args = (samples.positions[valid], areas[valid], values[valid], profile)
     if method == "hierarchical":
         report = None if progress is None else lambda done, _: progress(skipped + done, total)
         out[valid] = hierarchy.hierarchical_scatter_sum(
@@ -163,16 +193,17 @@ def scatter(
         detail = f"hierarchy ε {hierarchy.DEFAULT_EPSILON}"
     else:
         exact = method == "exact"
-        cutoff = None if exact else dipole.cutoff_radius(material)
+        cutoff = None if exact else dipole.cutoff_radius(profile)
         out[valid] = dipole.scatter_sum(*args, cutoff, exact, mm_per_unit=mm_per_unit)
         detail = "exact all-pairs" if exact else f"cut-off {cutoff:.3g} mm"
         if progress is not None:
             progress(total, total)
     spacing = float(np.sqrt(np.median(areas[valid]))) * mm_per_unit if valid.any() else 0.0
     log.info(
-        "%s: subsurface scattering over %d %s samples (spacing ~%.3g mm, diffusion length "
-        "%s mm, %s)",
+        "%s: subsurface scattering (%s) over %d %s samples (spacing ~%.3g mm, diffusion "
+        "length %s mm, %s)",
         obj.name,
+        model,
         int(valid.sum()),
         samples.kind,
         spacing,
