@@ -161,8 +161,8 @@ def main() -> None:
                 "goal_relative": GOAL,
                 "judged_where_volpath_at_least": JUDGED,
                 "walks": args.walks,
-                "passed": passed,
-                "judged": judged,
+                "passed": int(passed),
+                "judged": int(judged),
                 "time_s": seconds,
                 "loadavg": Path("/proc/loadavg").read_text().split()[:3]
                 if Path("/proc/loadavg").exists()

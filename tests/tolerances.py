@@ -103,7 +103,8 @@ STRESS = {
     # float32: max abs of Y(R d)·(M c) − Y(d)·c with those float32 coefficients: ≤ ‖Y‖₂ ‖δ‖₂,
     # ‖Y‖₂ = n / √(4π) (addition theorem), ‖δ‖₂ ≤ u √(Σ_l (2l+1)(2l+2)²): 6.6e-4 at n = 30;
     # measured 4.0e-8 (float32 M), 4.8e-15 (float64 M)
-    "sh_rotate_contract": 30 / math.sqrt(4 * math.pi)
+    "sh_rotate_contract": 30
+    / math.sqrt(4 * math.pi)
     * math.sqrt(sum((2 * l + 1) * (2 * l + 2) ** 2 for l in range(30)))
     * U32,
     # noise (same rays, other scale), k = 5: torus over a floor at 256 rays, max over entries of
@@ -714,4 +715,33 @@ SSS_HIERARCHY = {
     # divides the error of its second-order expansion by >= 2³ (third order; a symmetric
     # cluster gives 2⁴, measured 15-25), the monopole's by about 2² (measured 3.7-4.0)
     "third_order_ratio": 8.0,
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# The tabulated thick-object profile (sushi_prt.sss.tabulated; tests/test_tabulated.py)
+# ---------------------------------------------------------------------------------------------
+
+TABULATED = {
+    # Monte Carlo: a table's p_exit vs the exact value, in its own standard errors (4σ: a false
+    # failure once in ~16 000 runs) ...
+    "sigmas": 4.0,
+    # ... plus float32 rounding of the weights over a walk (~1e-7 per interaction, a few
+    # hundred interactions at ω = 0.99)
+    "float32": 2e-5,
+    # closed form: K (a cubic spline of ln K through quarter-octave densities) integrated by
+    # quadrature vs the table's cumulative: the spline's bias from placing each bin's mean
+    # density at its geometric centre, (1/4)² of ~6 % for K ~ 1/r (0.5 % measured at 2^18
+    # walks), and the bins' noise at 2^16 walks
+    "density_integral": 0.01,
+    # closed form: the area kernel on a uniformly lit slab vs the disc's total, any spacing
+    # (the dipole's bound, TOL DIPOLE["area_kernel_slab"]; measured within 1.8 % on skin1)
+    "area_kernel_slab": 0.02,
+    # float32 + expansion: the hierarchy vs the exact sum (uniform [0, 1] irradiance on a
+    # 10 mm skin1 sphere; measured 8.6e-4 at 2^18 walks, the node expansion's K″ from the
+    # spline is the part beyond the dipole's 1e-4)
+    "hierarchy": 3e-3,
+    # closed form: a baked slab at 1 mm spacing vs the table's slab radiance (the area
+    # kernel's quadrature, as SUBSURFACE["slab"])
+    "slab_bake": 0.02,
 }

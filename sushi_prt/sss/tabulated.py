@@ -301,26 +301,27 @@ def tabulated_profile(
     material: DipoleMaterial,
     *,
     start: str = DEFAULT_START,
-    walks: int = DEFAULT_WALKS,
+    walks: int | None = None,
     seed: int = 0,
     progress: Progress | None = None,
 ) -> TabulatedProfile:
     """The :class:`TabulatedProfile` of ``material`` (its three channels' :func:`walk_table`,
     computed once per (α′, η, start, walks, seed) in this process; ``progress(done, total)``
-    over the walks of the tables still to compute)."""
-    keys = [
-        (float(a), float(material.eta), start, int(walks), int(seed)) for a in material.alpha_prime
-    ]
+    over the walks of the tables still to compute). ``walks`` defaults to
+    :data:`DEFAULT_WALKS` (read at the call)."""
+    walks = DEFAULT_WALKS if walks is None else int(walks)
+    if start not in STARTS:
+        raise ValueError(
+            f"tabulated_profile: start must be one of {', '.join(STARTS)}, got {start!r}"
+        )
+    keys = [(float(a), float(material.eta), start, walks, int(seed)) for a in material.alpha_prime]
     missing = [k for k in dict.fromkeys(keys) if k not in _TABLES]
-    total = len(missing) * int(walks)
+    total = len(missing) * walks
     for j, key in enumerate(missing):
         report = None
         if progress is not None:
-            report = lambda done, _all, j=j: progress(j * int(walks) + done, total)  # noqa: E731
-        log.info("tabulated profile: walks for alpha' %.6g, eta %.4g (%s start)", *key[:3])
-        _TABLES[key] = walk_table(
-            key[0], key[1], start=start, walks=walks, seed=seed, progress=report
-        )
+            report = lambda done, _all, j=j: progress(j * walks + done, total)  # noqa: E731
+        _TABLES[key] = _cached_table(key, report)
     return TabulatedProfile(material, tuple(_TABLES[k] for k in keys))
 
 
