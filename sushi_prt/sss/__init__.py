@@ -5,6 +5,8 @@ pass, gives the exit transfer (:func:`~.subsurface.scatter`): Jensen et al.'s di
 (:mod:`~.dipole`: R_d, the area-integrated kernel, cut-off and exact scatter sums) over the
 receiver's own samples, summed by Jensen & Buhler's octree (:mod:`~.hierarchy`, a Dr.Jit
 kernel), with the medium resolved from the header, the scene and the measured table
-(:func:`~.subsurface.dipole_material`). :mod:`~.profiles`: photon beam diffusion, a
-thick-object profile beside the dipole (not used by the bake yet).
+(:func:`~.subsurface.dipole_material`). :mod:`~.tabulated`: the Monte Carlo profile of the
+semi-infinite medium, ``SSSModel(tabulated)``'s kernel, summed by the same code
+(:data:`~.dipole.Profile`, :func:`~.subsurface.kernel_profile`). :mod:`~.profiles`: photon
+beam diffusion, an analytic thick-object profile (measured, not used by the bake).
 """

@@ -24,7 +24,9 @@ boundary going inward:
   :data:`_ROULETTE`, then carry :data:`_ROULETTE`) ends the walk;
 * walks still inside after ``max_steps`` interactions are truncated: their weight, an upper
   bound on the exit weight lost, is the table's ``truncated`` (only α′ ≈ 1 leaves any: at the
-  default 2¹⁶ interactions and α′ = 1 it is ~3e-3 of the exit weight, spectralon).
+  default 2¹⁶ interactions and α′ = 1 (spectralon) it is 9.7e-3 of the walks' weight, so the
+  exact total lies in [p_exit, p_exit + truncated]; cream red, α′ = 0.99997, 1.6e-3; none of
+  the other measured channels leaves any).
 
 Where a walk leaves, at radius r from its start, is where (by reciprocity) the light it stands
 for entered. The exit weights give the table: ``p_exit`` = E[weight of the walks that leave]
@@ -44,6 +46,11 @@ and a thick slab's bake gives F_t(η, 1) p_exit L along the normal: exact for th
 table; the "cosine" table gives the view-averaged exitance instead (by reciprocity, B = π L c
 p_exit("cosine")), so its value along the normal differs by the slab's departure from a
 Fresnel-shaped exit distribution (measured in ``benchmarks/sss_profiles.py``).
+
+Measured (``benchmarks/sss_profiles.py``, 2^20 walks per channel): every channel of the 12
+measured materials' thick slabs within 1 % of ``volpath`` (spectralon −1.0 %, its truncation),
+p_exit's standard error 1e-4 to 4e-4. The tables take 0.3 s (ketchup) to 17 s (wholemilk,
+cream: α′ → 1) per channel on 2 loaded cores and are cached on disk (:func:`_cached_table`).
 
 Public names: :data:`STARTS`, :data:`DEFAULT_WALKS`, :class:`WalkTable`, :func:`walk_table`,
 :class:`TabulatedProfile`, :func:`tabulated_profile`, :func:`thick_object_profile`,
