@@ -92,7 +92,8 @@ log = logging.getLogger(__name__)
 
 # Dr.Jit array types of sushi-prt's variant (drjit.llvm.ad by default, drjit.cuda.ad on a GPU)
 _arrays = array_namespace()
-Array4f64, Bool, Float32, Float64, UInt32 = (
+Array4f, Array4f64, Bool, Float32, Float64, UInt32 = (
+    _arrays.Array4f,
     _arrays.Array4f64,
     _arrays.Bool,
     _arrays.Float32,
@@ -497,15 +498,12 @@ def _kernel(profile: Profile) -> Callable[..., list[Float32]]:
 
 @dataclass
 class _TabulatedTables:
-    """A :class:`TabulatedProfile`'s tables on the device, float32, channel c's row at c · G:
-    ``tail`` ∫_r^∞ K 2πs ds, ``f``, ``f1``, ``f2`` K, K′/r, K″ (units of σt′) on the grid
-    u = log2(r σt′) = u0 + j / per_unit; ``sigma`` σt′, ``p_exit`` the tail at r = 0 (both per
-    channel, divided by 1 − F_dr,ext as the tables)."""
+    """A :class:`TabulatedProfile`'s tables on the device: rows of 4 float32 (tail ∫_r^∞ K 2πs
+    ds, K, K′/r, K″, in units of σt′, the tail divided by 1 − F_dr,ext as the kernel), channel
+    c's grid point j in row c · size + j, on the grid u = log2(r σt′) = u0 + j / per_unit;
+    ``sigma`` σt′ and ``at_zero`` the tail at r = 0, per channel."""
 
-    tail: Float32
-    f: Float32
-    f1: Float32
-    f2: Float32
+    rows: Float32
     size: int
     u0: float
     per_unit: float
@@ -515,14 +513,13 @@ class _TabulatedTables:
 
     @classmethod
     def upload(cls, profile: TabulatedProfile) -> _TabulatedTables:
-        u0, per_unit, nodes = profile.node_tables()
+        u0, per_unit, nodes = profile.node_tables()  # (3, 3, G)
         c_ext = diffuse_transmittance(profile.eta)
-        tail = np.stack([t.tail for t in profile.tables]) / c_ext
+        tail = np.stack([t.tail for t in profile.tables]) / c_ext  # (3, G)
+        rows = np.concatenate([tail[:, None, :], nodes], axis=1)  # (3, 4, G)
+        rows = np.moveaxis(rows, 1, 2).astype(np.float32)  # (3, G, 4)
         return cls(
-            tail=Float32(tail.astype(np.float32).ravel()),
-            f=Float32(nodes[:, 0].astype(np.float32).ravel()),
-            f1=Float32(nodes[:, 1].astype(np.float32).ravel()),
-            f2=Float32(nodes[:, 2].astype(np.float32).ravel()),
+            rows=Float32(np.ascontiguousarray(rows).ravel()),
             size=tail.shape[1],
             u0=u0,
             per_unit=per_unit,
@@ -532,17 +529,21 @@ class _TabulatedTables:
         )
 
 
-def _lookup(table: Float32, c: int, tables: _TabulatedTables, x: Float32) -> Float32:
-    """Channel ``c``'s row of ``table`` at radii ``x`` (mean free paths), linear in the grid's
-    u = log2 x, clamped to the first value below the grid, 0 beyond it."""
+def _lookup(tables: _TabulatedTables, c: int, x: Float32) -> Array4f:
+    """Channel ``c``'s (tail, K, K′/r, K″) at radii ``x`` (mean free paths), linear in the
+    grid's u = log2 x; below the grid the tail is linear in x from its value at 0 and the
+    others are the first row's; beyond it all are 0."""
     u = dr.log2(dr.maximum(x, tables.first))
     t = (u - tables.u0) * tables.per_unit
     j = UInt32(dr.clip(dr.floor(t), 0.0, tables.size - 2))
     frac = dr.clip(t - Float32(j), 0.0, 1.0)
-    base = j + c * tables.size
-    a = dr.gather(Float32, table, base)
-    b = dr.gather(Float32, table, base + 1)
-    return dr.select(t > tables.size - 1, 0.0, dr.fma(frac, b - a, a))
+    row = j + c * tables.size
+    a = dr.gather(Array4f, tables.rows, row)
+    b = dr.gather(Array4f, tables.rows, row + 1)
+    out = dr.select(t > tables.size - 1, 0.0, dr.fma(frac, b - a, a))
+    zero = tables.at_zero[c]
+    out[0] = dr.select(x < tables.first, zero + (out[0] - zero) * x / tables.first, out[0])
+    return out
 
 
 def _tabulated_weights(
@@ -565,22 +566,14 @@ def _tabulated_weights(
     out = []
     for c in range(3):
         sigma = tables.sigma[c]
-        xi, xo = inner * sigma, outer * sigma
-        # tail: the table, linear in r from its value at 0 below the grid's first radius
-        first = tables.first
-        ti = _lookup(tables.tail, c, tables, xi)
-        ti = dr.select(xi < first, tables.at_zero[c] + (ti - tables.at_zero[c]) * xi / first, ti)
-        to = _lookup(tables.tail, c, tables, xo)
-        to = dr.select(xo < first, tables.at_zero[c] + (to - tables.at_zero[c]) * xo / first, to)
-        ring = ti - to
+        at_inner = _lookup(tables, c, inner * sigma)
+        tail_out = _lookup(tables, c, outer * sigma)[0]
+        ring = at_inner[0] - tail_out
         annulus = rho * ring / (4.0 * dr.select(inside, 1.0, r))
         disc = rho * rho * ring / dr.select(has_area, outer2, 1.0)
         sample = dr.select(has_area, dr.select(inside, disc, annulus), 0.0)
         s2, s4 = sigma * sigma, sigma**4
-        f = _lookup(tables.f, c, tables, xi) * s2
-        f1 = _lookup(tables.f1, c, tables, xi) * s4
-        f2 = _lookup(tables.f2, c, tables, xi) * s4
-        node = f + 0.5 * (f2 * along + f1 * across)
+        node = at_inner[1] * s2 + 0.5 * s4 * (at_inner[3] * along + at_inner[2] * across)
         out.append(dr.select(far, node, sample))
     return out
 
