@@ -56,11 +56,14 @@ def test_no_absorption_every_walk_leaves_or_is_truncated():
     assert 0.0 < table.truncated < 0.1  # C / √(cap), C ≈ 2.5 (measured 0.010 at 2^16)
 
 
-def test_tables_are_deterministic_and_the_tail_is_a_cumulative():
+def test_tables_are_deterministic_and_the_tail_is_a_cumulative(monkeypatch):
     a = tabulated.walk_table(0.8, 1.3, walks=5000, seed=3)
+    monkeypatch.setattr(tabulated, "_LAUNCH", 1024)  # other launches and rounds: the same walks
+    monkeypatch.setattr(tabulated, "_ROUND", 7)
     b = tabulated.walk_table(0.8, 1.3, walks=5000, seed=3)
     c = tabulated.walk_table(0.8, 1.3, walks=5000, seed=4)
     np.testing.assert_array_equal(a.tail, b.tail)
+    assert a.p_exit == b.p_exit and a.mean_steps == b.mean_steps
     assert a.p_exit != c.p_exit
     assert np.all(np.diff(a.tail) <= 0) and a.tail[-1] == 0.0
     assert a.tail[0] <= a.p_exit and a.p_exit - a.tail[0] < 0.01

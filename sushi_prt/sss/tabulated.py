@@ -111,7 +111,7 @@ DEFAULT_START = "normal"
 DEFAULT_MAX_STEPS = 1 << 16  # interactions before a walk is truncated (module docstring)
 _ROULETTE = 1e-3  # weight below which the walk plays Russian roulette
 _PCG_STATE = 0x853C49E6748FEA9B  # PCG32's default state; the seed is added to it
-_LAUNCH = 1 << 20  # walks per kernel launch (progress is reported per launch)
+_LAUNCH = 1 << 18  # walks per kernel launch (progress is reported per launch)
 #: Radii of the cumulative table, mean free paths: 2^-14 … 2^14 at 32 per octave.
 _GRID = np.exp2(np.arange(-14 * 32, 14 * 32 + 1) / 32.0)
 
@@ -350,7 +350,7 @@ def tabulated_slab_radiance(profile: TabulatedProfile, radiance: float = 1.0) ->
 _TABLES: dict[tuple, WalkTable] = {}  # the tables of this process, by (α′, η, start, walks, seed)
 #: Version of the walks' estimator: part of the on-disk cache's key (bump when walk_table's
 #: numbers change).
-TABLE_VERSION = 1
+TABLE_VERSION = 2
 _LOG_GRID = np.log2(_GRID)
 
 
@@ -401,7 +401,17 @@ def _cached_table(key: tuple, progress: Progress | None) -> WalkTable:
             log.warning("tabulated profile: ignoring unreadable cache %s (%s)", path, exc)
     log.info("tabulated profile: %d walks for alpha' %.6g, eta %.4g (%s start)", walks, *key[:3])
     began = time.perf_counter()
-    table = walk_table(alpha, eta, start=start, walks=walks, seed=seed, progress=progress)
+
+    def report(done: int, total: int) -> None:
+        elapsed = time.perf_counter() - began
+        eta_s = elapsed * (total - done) / max(done, 1)
+        log.info(
+            "tabulated profile: alpha' %.6g, %d/%d walks, ETA %.0f s", alpha, done, total, eta_s
+        )
+        if progress is not None:
+            progress(done, total)
+
+    table = walk_table(alpha, eta, start=start, walks=walks, seed=seed, progress=report)
     log.info(
         "tabulated profile: alpha' %.6g done in %.1f s (p_exit %.5f ± %.1e, truncated %.1e)",
         alpha,
@@ -492,8 +502,7 @@ def _walks(
     α′ ≈ 1 and a SIMD packet runs as long as its longest walk, so packing saves most of the
     work there. Each walk's random stream goes with it, so the result does not depend on the
     rounds."""
-    index = np.arange(offset, offset + n, dtype=np.uint64)
-    rng = PCG32(size=n, initstate=_PCG_STATE + seed, initseq=UInt64(index))
+    rng = _streams(offset, n, seed)
     state = _start(rng, start, eta, n)
     radius = np.zeros(n)
     exit_weight = np.zeros(n)
@@ -523,6 +532,21 @@ def _walks(
         if alive.size:
             state = _pack(state, keep)
     return radius, exit_weight, left, steps
+
+
+def _streams(offset: int, n: int, seed: int):
+    """PCG32 streams of walks ``offset`` … ``offset + n − 1``: walk i's stream is O'Neill's
+    pcg32 seeded with (state ``_PCG_STATE + seed``, sequence i), whatever the launch it is in
+    (Dr.Jit's own seeding mixes in the lane, so it is done here)."""
+    multiplier = UInt64(0x5851F42D4C957F2D)
+    index = UInt64(np.arange(offset, offset + n, dtype=np.uint64))
+    inc = (index << 1) | 1
+    state = inc  # pcg32_srandom: state = 0, step, += initstate, step
+    state = state + UInt64((_PCG_STATE + seed) % (1 << 64))
+    state = state * multiplier + inc
+    rng = PCG32(n)
+    rng.state, rng.inc = state, inc
+    return rng
 
 
 _ROUND = 256  # flights per launch of _advance (the walks still going are then packed)
