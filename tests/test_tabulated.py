@@ -49,6 +49,24 @@ def test_index_matched_total_against_chandrasekhar():
         assert table.truncated == 0.0
 
 
+def test_strong_absorption_is_single_scattering_through_the_fresnel_boundary():
+    """η = 1.3 and 1.5, α′ small: the light scattered once is photon beam diffusion's exact
+    single-scattering total ρ_ss = (α′/2) ∫ F_t(1/η, μ) μ/(1 + μ) dμ (closed form by quadrature);
+    what is scattered twice or more carries at most α′² of the entered power. So p_exit lies in
+    [ρ_ss, ρ_ss + α′²], to the walks' 4σ (this checks the boundary's Fresnel handling)."""
+    for albedo, eta in ((0.02, 1.3), (0.05, 1.5)):
+        table = tabulated.walk_table(albedo, eta, walks=1 << 16)
+        m = materials.DipoleMaterial(np.full(3, albedo), np.full(3, 1.0 - albedo), eta)
+        _, single = profiles.total_reflectance(m, parts=True)
+        lo, hi = float(single[0]), float(single[0]) + albedo**2
+        slack = TOL["sigmas"] * table.stderr + TOL["float32"]
+        print(
+            f"alpha {albedo}, eta {eta}: walks {table.p_exit:.6f} ± {table.stderr:.1e}, "
+            f"single scattering {lo:.6f}, + alpha^2 {hi:.6f}"
+        )
+        assert lo - slack <= table.p_exit <= hi + slack, (table.p_exit, lo, hi, slack)
+
+
 def test_no_absorption_every_walk_leaves_or_is_truncated():
     """α′ = 1: every walk ends with weight 1, leaving or at the cap: p_exit + truncated = 1."""
     table = tabulated.walk_table(1.0, 1.3, walks=1 << 12, max_steps=1 << 12)
@@ -168,6 +186,9 @@ def test_slab_bake_gives_the_tables_slab_radiance():
     want = tabulated.tabulated_slab_radiance(profile) * (1.0 - 1e-3)  # the cut-off's share
     print(f"slab centre {got} vs table {want}")
     np.testing.assert_allclose(got, want, rtol=TOL["slab_bake"])
+    settings = result.sets[("slab", 0)].meta["settings"]["subsurface"]
+    assert settings["model"] == "tabulated", settings
+    assert settings["tables"] == tabulated.table_settings(), settings
 
 
 def test_header_key_and_models():

@@ -50,6 +50,7 @@ from ..sh.transfer import (
     albedo_at_runtime,
     to_channels,
 )
+from ..sss import tabulated
 from . import journal, store
 from .passes import Executor, stream_passes
 from .plan import DEFAULT_CHUNK_POINTS, MemberPlan, SimulationPlan, plan_resolved
@@ -560,6 +561,10 @@ def _settings(member: MemberPlan, mm_per_unit: float) -> dict:
             "material": member.obj.sss_material or material.sss_material,
             "exit_fresnel": "applied at shading: F_t(eta, n.w_o)",
         }
+        if material.sss_model != "dipole":  # dipole bakes' settings are as before the models
+            subsurface["model"] = material.sss_model
+        if material.sss_model == "tabulated":
+            subsurface["tables"] = tabulated.table_settings()
     return {
         "sh_order": material.sh_order,
         "rays": material.rays,

@@ -63,6 +63,7 @@ from ..base.errors import InputError, NotSupportedYetError
 from ..base.materials import DipoleMaterial
 from ..config.header import PrtMaterial, check_supported, ignored_options, option_values
 from ..config.scene import Scene, SceneObject
+from ..sss import tabulated
 from ..sss.subsurface import dipole_material
 from ..surface import texel
 from ..surface.samples import Albedo, SampleKind, SurfaceInputs, surface_inputs
@@ -414,9 +415,12 @@ def _normal_map_content(surface: SurfaceInputs) -> dict | None:
 
 
 def _medium_content(medium: DipoleMaterial, member: ResolvedMember) -> dict:
-    return {
+    content = {
         "sigma_s_prime": medium.sigma_s_prime.tolist(),
         "sigma_a": medium.sigma_a.tolist(),
         "eta": float(medium.eta),
         "material": member.obj.sss_material or member.material.sss_material,
     }
+    if member.material.sss_model == "tabulated":  # the walk tables' settings (dipole: none)
+        content["tables"] = tabulated.table_settings()
+    return content

@@ -54,7 +54,7 @@ cream: α′ → 1) per channel on 2 loaded cores and are cached on disk (:func:
 
 Public names: :data:`STARTS`, :data:`DEFAULT_WALKS`, :class:`WalkTable`, :func:`walk_table`,
 :class:`TabulatedProfile`, :func:`tabulated_profile`, :func:`thick_object_profile`,
-:func:`tabulated_slab_radiance`.
+:func:`table_settings`, :func:`tabulated_slab_radiance`.
 
 References: S. Chandrasekhar, "Radiative Transfer" (1950), ch. V (the index-matched check,
 ``tests/test_tabulated.py``); M. Pharr, W. Jakob, G. Humphreys, "Physically Based Rendering",
@@ -88,6 +88,7 @@ __all__ = [
     "TabulatedProfile",
     "WalkTable",
     "tabulated_profile",
+    "table_settings",
     "tabulated_slab_radiance",
     "thick_object_profile",
     "walk_table",
@@ -336,6 +337,18 @@ def thick_object_profile(material: DipoleMaterial, **kwargs) -> TabulatedProfile
     """The thick-object kernel of ``material``: its :class:`TabulatedProfile` with the
     defaults (``SSSModel(tabulated)``; what ``auto`` uses where an object is thick)."""
     return tabulated_profile(material, **kwargs)
+
+
+def table_settings() -> dict:
+    """What the tables of a bake depend on besides the medium (JSON values): walks, seed,
+    start, step cap and :data:`TABLE_VERSION`. Part of a tabulated bake's key and settings."""
+    return {
+        "walks": DEFAULT_WALKS,
+        "seed": 0,
+        "start": DEFAULT_START,
+        "max_steps": DEFAULT_MAX_STEPS,
+        "table_version": TABLE_VERSION,
+    }
 
 
 def tabulated_slab_radiance(profile: TabulatedProfile, radiance: float = 1.0) -> np.ndarray:
