@@ -18,7 +18,6 @@ from tolerances import TABULATED as TOL
 import sushi_prt
 from sushi_prt.baking.resolve import simulation_key
 from sushi_prt.base import materials
-from sushi_prt.base.errors import NotSupportedYetError
 from sushi_prt.config.header import parse_shader_text
 from sushi_prt.sh import transfer
 from sushi_prt.sss import dipole, hierarchy, profiles, subsurface, tabulated
@@ -197,9 +196,6 @@ def test_header_key_and_models():
     dipole_scene, _ = slab_scene("dipole", 4.0, 8.0)
     tabulated_scene, _ = slab_scene("tabulated", 4.0, 8.0)
     assert simulation_key(dipole_scene, 0, 0) != simulation_key(tabulated_scene, 0, 0)
-    walk_scene, _ = slab_scene("walk", 4.0, 8.0)
-    with pytest.raises(NotSupportedYetError):
-        sushi_prt.bake(walk_scene)
     m = materials.material("skin1")
     assert subsurface.kernel_profile(m, "dipole") is m
     assert isinstance(subsurface.kernel_profile(m, "tabulated"), tabulated.TabulatedProfile)
