@@ -70,7 +70,7 @@ import logging
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import drjit as dr
@@ -232,6 +232,7 @@ class TabulatedProfile:
 
     material: DipoleMaterial
     tables: tuple[WalkTable, WalkTable, WalkTable]
+    _splines: dict = field(default_factory=dict, repr=False)  # channel -> (K, K′/r, K″)
 
     def diffuse_reflectance(self) -> np.ndarray:
         """∫ K dA = p_exit / (1 − F_dr,ext) per channel, ``(3,)``."""
@@ -302,7 +303,10 @@ class TabulatedProfile:
         )
 
     def _spline_values(self, c: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return _spline_values(self.tables[c], diffuse_transmittance(self.material.eta))
+        if c not in self._splines:
+            c_ext = diffuse_transmittance(self.material.eta)
+            self._splines[c] = _spline_values(self.tables[c], c_ext)
+        return self._splines[c]
 
 
 def tabulated_profile(
@@ -455,9 +459,6 @@ def _spline_values(table: WalkTable, c_ext: float) -> tuple[np.ndarray, np.ndarr
     """(K, K′/r, K″) on the grid (units of σt′), from ln K on the grid's octaves (cubic
     spline of u = ln r; K = e^φ: K′ = K φ′/r, K″ = K (φ″ + φ′² − φ′)/r²); 0 beyond the last
     octave with exits."""
-    cached = getattr(table, "_spline", None)
-    if cached is not None and cached[0] == c_ext:
-        return cached[1]
     step = 8  # grid points per bin: a quarter octave
     edges = table.radii[::step]
     mass = -np.diff(table.tail[::step])  # weight leaving in each octave
@@ -486,12 +487,10 @@ def _spline_values(table: WalkTable, c_ext: float) -> tuple[np.ndarray, np.ndarr
         f[inside] = np.exp(phi)
         f1[inside] = f[inside] * d1 / rr**2
         f2[inside] = f[inside] * (d2 + d1 * d1 - d1) / rr**2
-    values = (f, f1, f2)
-    object.__setattr__(table, "_spline", (c_ext, values))
-    return values
+    return f, f1, f2
 
 
-def _fresnel_out(cos_i: Float32, eta: float) -> Float32:
+def _fresnel_out(cos_i: Float32, eta) -> Float32:
     """Unpolarised F_t leaving the medium of relative index ``eta`` at inside cosine ``cos_i``
     (> 0): :func:`sushi_prt.base.materials.fresnel_transmittance` ``(cos_i, 1/eta)`` in Dr.Jit."""
     rel = 1.0 / eta  # outside / inside
@@ -617,10 +616,12 @@ def _advance(state: dict, alpha: float, eta: float, max_steps: int) -> dict:
     dx, dy, dz = state["dx"], state["dy"], state["dz"]
     weight, exit_weight, radius = state["weight"], state["exit_weight"], state["radius"]
     steps, going = state["steps"], state["going"]
+    # the medium as opaque values: one compiled kernel for every (α′, η, cap)
+    alpha, eta = dr.opaque(Float32, alpha), dr.opaque(Float32, eta)
+    cap = dr.opaque(UInt32, max_steps)
     # ---- loop state ------------------------------------------------------------------------
     flights = dr.zeros(UInt32, dr.width(x))  # flights in this round
     one = Float32(1.0)
-    cap = UInt32(max_steps)
     active = Bool(going)
 
     while dr.hint(active, max_iterations=-1, label="sss_walk_table"):
