@@ -97,7 +97,9 @@ time, located at the material.
 ``SSSModel(name)`` (quoted or bare, case-insensitive) chooses how an ``SSS(1)`` receiver's light
 travels through its medium (:data:`SSS_MODELS`): ``dipole`` (the default, D3DX's: Jensen et al.
 2001's dipole summed over the receiver's own samples), ``tabulated`` (a Monte Carlo profile of
-the semi-infinite medium with the same boundary, accurate for thick objects), ``walk``
+the semi-infinite medium with the same boundary, accurate for thick objects, summed the same
+way; its tables are computed at bake time, seconds per channel, and cached on disk:
+:mod:`sushi_prt.sss.tabulated`), ``walk``
 (volumetric random walks inside the receiver's closed mesh, as Mitsuba's ``volpath`` follows
 light: right for small and thin objects, and the most expensive) and ``auto`` (walks where the
 object is thin against its diffusion length, the tabulated profile where it is thick).
