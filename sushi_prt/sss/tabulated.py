@@ -24,7 +24,7 @@ boundary going inward:
   :data:`_ROULETTE`, then carry :data:`_ROULETTE`) ends the walk;
 * walks still inside after ``max_steps`` interactions are truncated: their weight, an upper
   bound on the exit weight lost, is the table's ``truncated`` (only α′ ≈ 1 leaves any: at the
-  default 2¹⁶ interactions and α′ = 1 (spectralon) it is 9.7e-3 of the walks' weight, so the
+  default 2¹⁶ interactions and α′ = 1 (spectralon) it is 9.6e-3 of the walks' weight, so the
   exact total lies in [p_exit, p_exit + truncated]; cream red, α′ = 0.99997, 1.6e-3; none of
   the other measured channels leaves any).
 
@@ -48,9 +48,9 @@ p_exit("cosine")), so its value along the normal differs by the slab's departure
 Fresnel-shaped exit distribution (measured in ``benchmarks/sss_profiles.py``).
 
 Measured (``benchmarks/sss_profiles.py``, 2^20 walks per channel): every channel of the 12
-measured materials' thick slabs within 1 % of ``volpath`` (spectralon −1.0 %, its truncation),
-p_exit's standard error 1e-4 to 4e-4. The tables take 0.3 s (ketchup) to 17 s (wholemilk,
-cream: α′ → 1) per channel on 2 loaded cores and are cached on disk (:func:`_cached_table`).
+measured materials' thick slabs within 0.95 % of ``volpath`` (spectralon −0.9 %, its truncation),
+p_exit's standard error 1e-4 to 4e-4. A table takes 1.3 s (ketchup red) to 15 s (marble red,
+α′ = 0.999) per channel on 2 shared cores and is cached on disk (:func:`_cached_table`).
 
 Public names: :data:`STARTS`, :data:`DEFAULT_WALKS`, :class:`WalkTable`, :func:`walk_table`,
 :class:`TabulatedProfile`, :func:`tabulated_profile`, :func:`thick_object_profile`,
