@@ -47,9 +47,10 @@ table; the "cosine" table gives the view-averaged exitance instead (by reciproci
 p_exit("cosine")), so its value along the normal differs by the slab's departure from a
 Fresnel-shaped exit distribution (measured in ``benchmarks/sss_profiles.py``).
 
-Measured (``benchmarks/sss_profiles.py``, 2^20 walks per channel): every channel of the 12
-measured materials' thick slabs within 0.95 % of ``volpath`` (spectralon −0.9 %, its truncation),
-p_exit's standard error 1e-4 to 4e-4. A table takes 1.3 s (ketchup red) to 15 s (marble red,
+Measured (``benchmarks/sss_profiles.py``, 2^20 walks per channel): on the 12 measured
+materials' thick slabs every channel with ``volpath`` >= 0.1 within 0.95 % of it (spectralon
+−0.9 %, its truncation), the three below within 0.0006 absolute; p_exit's standard error 1e-4 to
+4e-4. A table takes 1.3 s (ketchup red) to 15 s (marble red,
 α′ = 0.999) per channel on 2 shared cores and is cached on disk (:func:`_cached_table`).
 
 Public names: :data:`STARTS`, :data:`DEFAULT_WALKS`, :class:`WalkTable`, :func:`walk_table`,
