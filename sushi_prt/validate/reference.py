@@ -35,8 +35,11 @@ __all__ = [
     "ReferenceRadiance",
     "SHSky",
     "albedo_map_bsdf",
+    "image_stop",
     "off_surface_points",
     "path_traced_image",
+    "pixel_rays",
+    "pixels_image",
     "path_traced_radiance",
     "trace_radiance",
     "traceable_sky",
@@ -128,12 +131,18 @@ def trace_radiance(
     batch: int = 1 << 20,
     jitter: float = 0.0,
     progress: Callable[[int, int], None] | None = None,
+    stop: Callable[[np.ndarray, np.ndarray, int], bool] | None = None,
 ):
     """Mean and standard error ``(N, 3)`` of the scene integrator's radiance along rays.
 
     The ``spp`` samples are traced in batches of at most ``batch`` rays, each with its own
     sampler seed (``seed`` + the samples done before it); ``progress(done, spp)`` is called
     after each batch (it does not change the batches, so results are the same with or without).
+    ``stop(mean, stderr, done)`` (``(N, 3)`` so far), when given, is asked after each batch and
+    ends the sampling early when it returns True (``spp`` is then a cap; the estimates are
+    those of the ``done`` samples, and ``progress`` jumps to ``spp``). A rule that looks at
+    the noise the samples themselves show biases nothing when it looks at many rays at once
+    (the mean over an image's pixels), which is how the report uses it.
 
     ``jitter`` > 0 moves each sample's origin by up to that much across its ray and tilts it by
     up to 1e-3 rad, so a query aimed exactly at a mesh vertex or edge, or exactly along an axis
@@ -152,7 +161,8 @@ def trace_radiance(
     per_batch = max(1, batch // max(count, 1))
     done = 0
     sampler = mi.load_dict({"type": "independent"})
-    while done < spp:
+    finished = False
+    while done < spp and not finished:
         n = min(per_batch, spp - done)
         # sample-major: neighbouring lanes hold different points, so no 16-ray packet is made
         # of near-identical rays (Embree's coherent traversal was seen missing such packets)
@@ -175,11 +185,18 @@ def trace_radiance(
         total += rgb.sum(axis=0)
         square += (rgb.astype(np.float64) ** 2).sum(axis=0)
         done += n
+        if stop is not None:
+            finished = bool(stop(*_moments(total, square, done), done))
         if progress is not None:
-            progress(done, spp)
-    mean = total / spp
-    variance = np.maximum(square / spp - mean**2, 0.0)
-    return mean, np.sqrt(variance / spp)
+            progress(spp if finished else done, spp)
+    return _moments(total, square, done)
+
+
+def _moments(total: np.ndarray, square: np.ndarray, count: int):
+    """Mean and standard error of the mean from sums of ``count`` samples and their squares."""
+    mean = total / count
+    variance = np.maximum(square / count - mean**2, 0.0)
+    return mean, np.sqrt(variance / count)
 
 
 def off_surface_points(mi, mscene, points, normals, lift: float) -> np.ndarray:
@@ -248,22 +265,76 @@ def path_traced_image(
     seed: int = 0,
     smooth: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    stop: Callable[[np.ndarray, np.ndarray, int, list[int]], bool] | None = None,
+    pixels: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Path-traced radiance through the centre of every pixel of ``camera``: ``(H, W, 3)`` mean
     and standard error. The rays are those of :func:`sushi_prt.validate.pixels.render_pixels`
     (the same Mitsuba sensor at pixel centres, no pixel filter), so the images line up pixel for
     pixel. ``smooth`` shades with PRT's interpolated vertex normals (as per-pixel PRT does)
-    instead of the flat faces. ``progress(done_spp, spp)`` as in :func:`trace_radiance`."""
+    instead of the flat faces. ``progress(done_spp, spp)`` as in :func:`trace_radiance`;
+    ``stop(mean, stderr, done, channels)`` as there with ``(H, W, 3)`` images and
+    ``channels = [0, 1, 2]`` (the signature of :func:`~sushi_prt.validate.volpath.volpath_image`'s,
+    whose passes may give one channel each); ``pixels`` ``(H, W)`` bool traces only those
+    pixels (the others 0)."""
     from ..base.backend import mitsuba
 
     mi = mitsuba()
     import drjit as dr
 
     mscene, _ = _reference_scene(mi, scene, prt_index, environment, max_depth, smooth)
+    origins, directions, chosen = pixel_rays(mi, camera, pixels)
+    shape = (camera.resolution[1], camera.resolution[0])
+    asked = None if stop is None else image_stop(stop, shape, [0, 1, 2], chosen)
+    mean, stderr = trace_radiance(
+        mi, dr, mscene, origins, directions, spp, seed, progress=progress, stop=asked
+    )
+    return pixels_image(mean, chosen, shape), pixels_image(stderr, chosen, shape)
+
+
+def image_stop(stop, shape: tuple[int, int], channels: list[int], pixels=None):
+    """:func:`trace_radiance`'s ``stop(mean (N, 3), stderr, done)`` from an image rule
+    ``stop(mean (H, W, 3), stderr, done, channels)`` (``shape`` = (H, W)); with ``pixels``
+    (flat indices of the N traced pixels) the others are 0 in the images it is given."""
+    height, width = shape
+
+    def image(values):
+        if pixels is None:
+            return values.reshape(height, width, 3)
+        full = np.zeros((height * width, 3))
+        full[pixels] = values
+        return full.reshape(height, width, 3)
+
+    def asked(mean, stderr, done):
+        return stop(image(mean), image(stderr), done, channels)
+
+    return asked
+
+
+def pixel_rays(mi, camera: Camera, pixels=None):
+    """The camera's pixel-centre rays (scene space), only those of ``pixels`` ``(H, W)`` bool
+    when given; returns origins, directions ``(N, 3)`` and their flat pixel indices (None:
+    all)."""
     origins, directions = camera_rays(mi, camera)
-    mean, stderr = trace_radiance(mi, dr, mscene, origins, directions, spp, seed, progress=progress)
+    if pixels is None:
+        return origins, directions, None
     width, height = camera.resolution
-    return mean.reshape(height, width, 3), stderr.reshape(height, width, 3)
+    pixels = np.asarray(pixels, dtype=bool)
+    if pixels.shape != (height, width):
+        raise ValueError(f"pixels must be (H, W) = {(height, width)} bool, got {pixels.shape}")
+    chosen = np.flatnonzero(pixels)
+    return origins[chosen], directions[chosen], chosen
+
+
+def pixels_image(values: np.ndarray, chosen, shape: tuple[int, int]) -> np.ndarray:
+    """``(H, W, 3)`` of per-ray ``values (N, 3)`` at the flat pixel indices ``chosen`` (None:
+    every pixel), 0 elsewhere."""
+    height, width = shape
+    if chosen is None:
+        return values.reshape(height, width, 3)
+    image = np.zeros((height * width, 3))
+    image[chosen] = values
+    return image.reshape(height, width, 3)
 
 
 def albedo_map_bsdf(mi, texture):

@@ -80,7 +80,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..base.materials import DipoleMaterial, fresnel_transmittance
-from ..base.mitsuba_scene import camera_rays, mitsuba_mesh
+from ..base.mitsuba_scene import mitsuba_mesh
 from ..config.scene import Camera, Scene, SceneObject, world_shape
 from ..sh.transfer import diffuse_transmittance
 from ..surface.samples import albedo_of, albedo_texture
@@ -88,12 +88,17 @@ from .reference import (
     ReferenceRadiance,
     SHSky,
     albedo_map_bsdf,
+    image_stop,
     off_surface_points,
+    pixel_rays,
+    pixels_image,
     trace_radiance,
 )
 
 __all__ = [
     "dipole_slab_radiance",
+    "environment_max",
+    "truncation_deficit",
     "volpath_image",
     "volpath_radiance",
 ]
@@ -211,6 +216,8 @@ def volpath_image(
     split_channels: bool = True,
     batch: int = _BATCH,
     progress: Callable[[int, int], None] | None = None,
+    stop: Callable[[np.ndarray, np.ndarray, int, list[int]], bool] | None = None,
+    pixels: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Volumetric path-traced radiance through the centre of every pixel of ``camera``:
     ``(H, W, 3)`` mean and standard error. The rays are those of
@@ -220,7 +227,13 @@ def volpath_image(
     The camera must be outside every translucent object. Arguments as in
     :func:`volpath_radiance`; members are flat-shaded. ``progress(done, total)`` is called after
     each batch of samples, in samples of all passes (``total`` = passes × ``spp``: three with
-    ``split_channels``); it does not change the batches or seeds."""
+    ``split_channels``); it does not change the batches or seeds. ``stop(mean, stderr, done,
+    channels)``, when given, is asked after each batch of each pass with the ``(H, W, 3)``
+    estimates so far and the output channels that pass gives (one channel of a split pass, or
+    all three), and ends that pass early when it returns True (``spp`` is then a cap, per
+    pass: each channel stops on its own noise). ``pixels`` ``(H, W)`` bool, when given, traces
+    only those pixels (the others are 0, mean and error): the report traces only the pixels
+    its metrics look at."""
     from ..base.backend import mitsuba
 
     mi = mitsuba()
@@ -238,13 +251,107 @@ def volpath_image(
         rr_depth,
         split_channels,
     )
-    origins, directions = camera_rays(mi, camera)
-    origins = build.to_work(origins)
+    width, height = camera.resolution
+    origins, directions, chosen = pixel_rays(mi, camera, pixels)
     mean, stderr = _trace_passes(
-        mi, dr, build.passes, origins, directions, spp, seed, batch, progress
+        mi,
+        dr,
+        build.passes,
+        build.to_work(origins),
+        directions,
+        spp,
+        seed,
+        batch,
+        progress,
+        stop,
+        (height, width),
+        chosen,
+    )
+    return pixels_image(mean, chosen, (height, width)), pixels_image(
+        stderr, chosen, (height, width)
+    )
+
+
+def truncation_deficit(
+    scene: Scene,
+    prt_index: int,
+    camera: Camera,
+    *,
+    subsurface: Mapping[str, DipoleMaterial],
+    max_depth: int,
+    mm_per_unit: float | None = None,
+    spp: int = 4,
+    seed: int = 0,
+    batch: int = _BATCH,
+    progress: Callable[[int, int], None] | None = None,
+    pixels: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The light a ``volpath`` image of ``max_depth`` may miss, per pixel of ``camera``, as a
+    share of the brightest radiance of its environment: ``(H, W, 3)`` mean and standard error.
+
+    Without Russian roulette the only bias of :func:`volpath_image` is the paths cut at
+    ``max_depth``: what they would still have collected, their throughput at the cut times
+    the radiance arriving there, which is at most the environment's largest radiance L_max
+    (every BSDF and medium conserves energy, so no radiance in the scene exceeds its
+    sources'). This renders the same members and boundaries, with the same extinction σt'
+    per channel, as a furnace: every albedo (diffuse and single-scattering) 1 and a constant
+    environment 1, where the radiance is exactly 1 everywhere and an image cut at depth
+    d sends 1 − D, D the share of throughput still alive past d. The paths are sampled as in
+    the real scene (distances by σt', Fresnel choices, cosine-weighted bounces) and the real
+    scene's weights are the furnace's times albedos ≤ 1, so the real image's truncated
+    radiance is ≤ L_max · D per channel. D is measured at ``max_depth − 1``, one interaction
+    shorter, so that the paths cut at exactly ``max_depth`` (where the last vertex's emitter
+    sample is split by MIS) are counted as missing in full. Returns D (≥ 0 in expectation;
+    a finite sample may dip below 0 where nothing is cut); ``pixels`` as in
+    :func:`volpath_image` (D = 0 elsewhere)."""
+    from ..base.backend import mitsuba
+
+    mi = mitsuba()
+    import drjit as dr
+
+    if isinstance(max_depth, bool) or not isinstance(max_depth, (int, np.integer)):
+        raise ValueError(f"volpath: max_depth must be an integer, got {max_depth!r}")
+    if max_depth < 2:
+        raise ValueError(
+            f"truncation_deficit: max_depth must be >= 2 (the furnace runs at max_depth - 1), "
+            f"got {max_depth}"
+        )
+    build = _volpath_scenes(
+        mi,
+        scene,
+        prt_index,
+        subsurface,
+        mm_per_unit,
+        1.0,
+        spp,
+        int(max_depth) - 1,
+        None,
+        True,
+        furnace=True,
     )
     width, height = camera.resolution
-    return mean.reshape(height, width, 3), stderr.reshape(height, width, 3)
+    origins, directions, chosen = pixel_rays(mi, camera, pixels)
+    mean, stderr = _trace_passes(
+        mi, dr, build.passes, build.to_work(origins), directions, spp, seed, batch, progress
+    )
+    shape = (height, width)
+    return pixels_image(1.0 - mean, chosen, shape), pixels_image(stderr, chosen, shape)
+
+
+def environment_max(environment: float | np.ndarray | SHSky) -> np.ndarray:
+    """The largest radiance per channel ``(3,)`` of a distant environment as
+    :func:`volpath_image` takes it: a constant, a lat-long image ``(H, W, 3)`` (its largest
+    texel; Mitsuba's ``envmap`` interpolates between texels, so never exceeds it) or an
+    :class:`~sushi_prt.validate.reference.SHSky` (the maximum of its reconstruction over the
+    sphere, :func:`sushi_prt.sh.min_reconstruction` of the negated signal)."""
+    if isinstance(environment, SHSky):
+        from ..sh import min_reconstruction
+
+        return -np.asarray(min_reconstruction(-np.asarray(environment.coeffs)), dtype=np.float64)
+    if np.isscalar(environment):
+        return np.full(3, float(environment))
+    image = np.asarray(environment, dtype=np.float64)
+    return image[..., :3].reshape(-1, 3).max(axis=0)
 
 
 def dipole_slab_radiance(material: DipoleMaterial, radiance: float = 1.0) -> np.ndarray:
@@ -289,8 +396,10 @@ def _volpath_scenes(
     max_depth,
     rr_depth,
     split_channels: bool,
+    furnace: bool = False,
 ) -> _Build:
-    """Check the options and build the Mitsuba scenes to trace."""
+    """Check the options and build the Mitsuba scenes to trace; with ``furnace`` every albedo
+    is 1 and the environment must be the constant 1 (:func:`truncation_deficit`)."""
     receivers, blockers = scene.members(prt_index)
     members = receivers + blockers
     if not members:
@@ -337,8 +446,11 @@ def _volpath_scenes(
         for k, (obj, shape, vertices) in enumerate(zip(members, shapes, work, strict=True)):
             if obj.name in materials:
                 material = materials[obj.name]
-                medium = _medium_dict(material, _WORK_MM, channel)
+                medium = _medium_dict(material, _WORK_MM, channel, furnace)
                 mesh = _translucent_mesh(mi, obj.name, vertices, shape.faces, material, medium)
+            elif furnace:
+                white = mi.load_dict({"type": "diffuse", "reflectance": 1.0})
+                mesh = mitsuba_mesh(mi, obj.name, vertices, shape.faces, bsdf=white)
             else:
                 mesh = _diffuse_mesh(mi, obj, vertices, shape.faces, prt_index)
             scene_dict[f"shape{k}"] = mesh
@@ -354,9 +466,24 @@ def _volpath_scenes(
     return _Build(passes, centre, factor, extent)
 
 
-def _trace_passes(mi, dr, passes, origins, directions, spp, seed, batch, progress=None):
+def _trace_passes(
+    mi,
+    dr,
+    passes,
+    origins,
+    directions,
+    spp,
+    seed,
+    batch,
+    progress=None,
+    stop=None,
+    shape=None,
+    chosen=None,
+):
     """Mean and standard error ``(N, 3)`` along the rays, each channel from its pass;
-    ``progress(done, len(passes) * spp)`` after each batch of each pass."""
+    ``progress(done, len(passes) * spp)`` after each batch of each pass; ``stop`` as in
+    :func:`volpath_image` with the rays as the pixels ``chosen`` (flat indices, None: all) of an
+    image of ``shape`` (H, W)."""
     mean = np.zeros((len(origins), 3))
     stderr = np.zeros((len(origins), 3))
     total = len(passes) * int(spp)
@@ -364,10 +491,20 @@ def _trace_passes(mi, dr, passes, origins, directions, spp, seed, batch, progres
         advance = None
         if progress is not None:
             advance = lambda done, _, k=k: progress(k * int(spp) + done, total)  # noqa: E731
+        asked = None if stop is None else image_stop(stop, shape, channels, chosen)
         # the same seed in every pass: paths that never enter a medium are identical across
         # the passes, so the diffuse parts of an image have no chroma noise
         m, e = trace_radiance(
-            mi, dr, mscene, origins, directions, int(spp), int(seed), int(batch), progress=advance
+            mi,
+            dr,
+            mscene,
+            origins,
+            directions,
+            int(spp),
+            int(seed),
+            int(batch),
+            progress=advance,
+            stop=asked,
         )
         mean[:, channels] = m[:, channels]
         stderr[:, channels] = e[:, channels]
@@ -415,11 +552,14 @@ def _signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
 
 
-def _medium_dict(material: DipoleMaterial, mm_per_unit: float, channel: int | None) -> dict:
+def _medium_dict(
+    material: DipoleMaterial, mm_per_unit: float, channel: int | None, furnace: bool = False
+) -> dict:
     """``homogeneous`` medium of ``material`` in units of ``mm_per_unit`` mm: RGB, or grey with
-    the coefficients of ``channel``; sigma_t normalised to max 1 with the maximum as ``scale``."""
+    the coefficients of ``channel``; sigma_t normalised to max 1 with the maximum as ``scale``;
+    with ``furnace`` the same extinction at albedo 1."""
     sigma_t = material.sigma_t_prime * mm_per_unit  # per unit, (3,)
-    albedo = material.alpha_prime
+    albedo = np.ones(3) if furnace else material.alpha_prime
     if channel is not None:
         sigma_t = np.full(3, sigma_t[channel])
         albedo = np.full(3, albedo[channel])
