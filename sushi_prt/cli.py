@@ -55,10 +55,12 @@ from pathlib import Path
 
 from . import BakeResult, Camera, Scene, bake
 from .base.errors import InputError, NotSupportedYetError, SushiPrtError
+from .validate.report import ReferenceSettings
 
 DEFAULT_SCENE = Path(__file__).resolve().parents[1] / "scenes" / "default" / "hall.toml"
 
 log = logging.getLogger("sushi_prt")
+_LINE_SECONDS = 15.0  # progress lines (not a terminal): at least one per this many seconds
 
 
 def _progress_bar(enabled: bool):
@@ -80,7 +82,8 @@ def _stage_progress(enabled: bool):
     """``(progress, close)`` for the library's ``progress(stage, done, total)`` callbacks
     (:data:`sushi_prt.validate.report.StageProgress`): on a terminal a bar per stage with its
     ETA on stderr; otherwise (a pipe, a CI log) lines on stderr — a stage's start, each
-    quarter with its ETA, its end with the seconds it took. Disabled: ``(None, no-op)``."""
+    quarter with its ETA (and at least every ``_LINE_SECONDS`` of a long stage), its end with
+    the seconds it took. Disabled: ``(None, no-op)``."""
     if not enabled:
         return None, lambda: None
     if sys.stderr.isatty():
@@ -100,7 +103,7 @@ def _stage_progress(enabled: bool):
 
         return update, bar.close
 
-    state = {"stage": None, "start": 0.0, "quarter": 0}
+    state = {"stage": None, "start": 0.0, "quarter": 0, "last": 0.0}
 
     def line(text: str) -> None:
         print(f"sushi-prt: {text}", file=sys.stderr, flush=True)
@@ -109,6 +112,7 @@ def _stage_progress(enabled: bool):
         now = time.perf_counter()
         if stage != state["stage"]:  # its first call may come after some work
             state.update(stage=stage, start=now, quarter=4 * done // total if total > 0 else 0)
+            state["last"] = now
             line(f"{stage}: {done}/{total}")
         elapsed = now - state["start"]
         if total > 0 and done >= total:
@@ -117,8 +121,10 @@ def _stage_progress(enabled: bool):
             state["quarter"] = 4
             return
         quarter = 4 * done // total if total > 0 else 0
-        if 0 < done and quarter > state["quarter"]:
-            state["quarter"] = quarter
+        due = now - state["last"] >= _LINE_SECONDS  # a long stage is never silent
+        if 0 < done and (quarter > state["quarter"] or due):
+            state["quarter"] = max(quarter, state["quarter"])
+            state["last"] = now
             eta = elapsed * (total - done) / done
             line(f"{stage}: {done}/{total}, ETA {eta:.0f} s")
 
@@ -198,6 +204,7 @@ def _report(
     rays: int | None,
     seed: int,
     progress: bool = False,
+    reference: ReferenceSettings | None = None,
 ) -> None:
     from .validate.report import make_report
 
@@ -206,7 +213,14 @@ def _report(
     update, close = _stage_progress(progress)
     try:
         summary = make_report(
-            scene, out, result=result, spp=spp, rays=rays, seed=seed, progress=update
+            scene,
+            out,
+            result=result,
+            spp=spp,
+            rays=rays,
+            seed=seed,
+            progress=update,
+            reference=reference,
         )
     finally:
         close()
@@ -375,9 +389,7 @@ def _view(args) -> None:
     state["time"] = args.time or 0.0  # relight's default: the tracks at 0 s
     if camera is not None:
         state["camera"] = camera_state(camera)
-    shot = snapshot(
-        args.folder, args.snapshot, args.width or width, args.height or height, state
-    )
+    shot = snapshot(args.folder, args.snapshot, args.width or width, args.height or height, state)
     print(
         f"snapshot {shot['width']} × {shot['height']} ({shot['covered_pixels']} covered "
         f"pixels) -> {shot['png']} and {shot['exr']}"
@@ -458,6 +470,29 @@ def main(argv: list[str] | None = None) -> int:
         help="rays per pixel of the per-pixel PRT image (default: the largest receiver's Rays)",
     )
     p_report.add_argument("--seed", type=int, default=0)
+    p_report.add_argument(
+        "--noise-floor",
+        type=float,
+        default=ReferenceSettings.noise_floor,
+        help="stop a reference once its relative noise is at most this (0: run to --spp)",
+    )
+    p_report.add_argument(
+        "--noise-fraction",
+        type=float,
+        default=ReferenceSettings.noise_fraction,
+        help="... or at most this fraction of the PRT error beyond it (0: the floor alone)",
+    )
+    p_report.add_argument(
+        "--sss-max-depth",
+        type=int,
+        default=ReferenceSettings.sss_max_depth,
+        help="volpath's max_depth for SSS indices (-1: unbounded); the cut light is bounded",
+    )
+    p_report.add_argument(
+        "--trace-all-pixels",
+        action="store_true",
+        help="trace every pixel of the references, not only those that see a receiver",
+    )
     p_report.add_argument("--no-progress", action="store_true")
 
     p_fit = sub.add_parser("fit", help="fit an SSS receiver's coefficients to a target image")
@@ -545,6 +580,12 @@ def main(argv: list[str] | None = None) -> int:
                 args.rays,
                 args.seed,
                 progress=not args.no_progress,
+                reference=ReferenceSettings(
+                    noise_floor=args.noise_floor,
+                    noise_fraction=args.noise_fraction,
+                    sss_max_depth=args.sss_max_depth,
+                    traced_pixels="all" if args.trace_all_pixels else "receivers",
+                ),
             )
         elif args.command == "fit":
             _fit(args)

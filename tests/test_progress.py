@@ -53,21 +53,20 @@ def test_report_progress_reaches_every_total_and_changes_nothing(tmp_path):
     )
     stages = _check_stages(calls)
     assert stages == [
+        "PRT 0 per-pixel PRT",  # first: the references' noise rule compares with it
         "PRT 0 reference (path) 1/2",
         "PRT 0 reference (path) 2/2",
-        "PRT 0 per-pixel PRT",
         "PRT 0 metrics and images",
     ], stages
-    assert calls[0][2] == 8  # the references count samples per pixel
+    references = [c for c in calls if c[0].startswith("PRT 0 reference")]
+    assert references[0][2] == 8  # the references count samples per pixel
     assert quiet["indices"] == heard["indices"]  # same numbers with progress as without
 
 
 def test_report_without_a_bake_reports_the_bake(tmp_path):
     scene, camera = small_scene()
     calls: list[tuple[str, int, int]] = []
-    make_report(
-        scene, tmp_path, camera=camera, spp=2, rays=8, progress=lambda *c: calls.append(c)
-    )
+    make_report(scene, tmp_path, camera=camera, spp=2, rays=8, progress=lambda *c: calls.append(c))
     assert _check_stages(calls)[0] == "bake"
 
 

@@ -31,6 +31,7 @@ Public names: :func:`make_report`, :func:`image_metrics`.
 
 from __future__ import annotations
 
+import dataclasses
 import html
 import json
 import logging
@@ -50,9 +51,9 @@ from ..runtime.relight import light_group_signals
 from ..sss.subsurface import media
 from .pixels import PixelImage, primary_hits, render_pixels
 from .reference import path_traced_image, traceable_sky
-from .volpath import volpath_image
+from .volpath import environment_max, truncation_deficit, volpath_image
 
-__all__ = ["StageProgress", "image_metrics", "make_report"]
+__all__ = ["NoiseRule", "ReferenceSettings", "StageProgress", "image_metrics", "make_report"]
 
 StageProgress = Callable[[str, int, int], None]
 """``progress(stage, done, total)``: ``stage`` names the work (``"PRT 3 reference (volpath)
@@ -60,6 +61,103 @@ StageProgress = Callable[[str, int, int], None]
 points, steps), and stages follow one another."""
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ReferenceSettings:
+    """How the report's references are sampled (module docstring, "Cost").
+
+    ====================  ===================================================================
+    Field                 Meaning
+    ====================  ===================================================================
+    ``noise_floor``       stop a reference once the relative noise of the mean of its two
+                          renders (RMS standard error / RMS radiance over the receivers'
+                          pixels, per channel pass) is at most this, >= 0 (default 0.02)
+    ``noise_fraction``    ... or at most this fraction of the compared image's error beyond
+                          the reference noise, >= 0 (default 0.5; 0: the floor alone)
+    ``min_spp``           samples per pixel before the rule may stop, >= 1 (default 16)
+    ``sss_max_depth``     ``volpath``'s max_depth for SSS indices, >= 2 or -1 (unbounded);
+                          default 4096 (benchmarks/sss_reference.py ``--depths``)
+    ``bound_spp``         samples per pixel of the furnace that bounds the truncated light
+                          (:func:`~sushi_prt.validate.volpath.truncation_deficit`), >= 1
+    ``traced_pixels``     "receivers": trace only the pixels the metrics use (the others
+                          black), or "all"
+    ====================  ===================================================================
+
+    ``spp`` (the report's argument) caps each render; ``noise_floor = 0`` with
+    ``noise_fraction = 0`` traces exactly ``spp`` (the rule never stops early)."""
+
+    noise_floor: float = 0.02
+    noise_fraction: float = 0.5
+    min_spp: int = 16
+    sss_max_depth: int = 4096
+    bound_spp: int = 2
+    traced_pixels: str = "receivers"
+
+    def __post_init__(self):
+        for name in ("noise_floor", "noise_fraction"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise ValueError(f"ReferenceSettings.{name} must be finite and >= 0, got {value!r}")
+        for name in ("min_spp", "bound_spp"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"ReferenceSettings.{name} must be an integer >= 1, got {value!r}")
+        depth = self.sss_max_depth
+        if isinstance(depth, bool) or not isinstance(depth, int) or not (depth == -1 or depth >= 2):
+            raise ValueError(
+                f"ReferenceSettings.sss_max_depth must be -1 (unbounded) or >= 2, got {depth!r}"
+            )
+        if self.traced_pixels not in ("receivers", "all"):
+            raise ValueError(
+                "ReferenceSettings.traced_pixels must be 'receivers' or 'all', got "
+                f"{self.traced_pixels!r}"
+            )
+
+
+class NoiseRule:
+    """The report's stopping rule for one render of a reference (a ``stop`` callback of
+    :func:`~sushi_prt.validate.volpath.volpath_image` and
+    :func:`~sushi_prt.validate.reference.path_traced_image`).
+
+    Over the pixels of ``mask (H, W)`` and the channels of the pass, with s the RMS radiance
+    of the render so far: the noise of the mean of ``copies`` such renders is
+    n = RMS(standard error) / (s √copies); the error of ``test (H, W, 3)`` (the PRT image, None:
+    none) beyond the render's noise is e = √max(RMS(test − render)² / s² − copies · n², 0). It
+    stops (returns True) once ``done`` >= ``min_spp`` and n <= max(``floor``, ``fraction`` · e).
+    The report removes the reference's noise from its errors in quadrature, so a reference
+    whose noise is a fraction of the error it measures is enough; a PRT image that is exact
+    needs the floor. ``spp`` (per channel) and ``noise`` (n, per channel) keep the last values
+    seen."""
+
+    def __init__(self, mask, test, floor: float, fraction: float, min_spp: int, copies: int = 2):
+        self.mask = np.asarray(mask, dtype=bool)
+        self.test = None if test is None else np.asarray(test, dtype=np.float64)
+        self.floor, self.fraction, self.min_spp, self.copies = floor, fraction, min_spp, copies
+        self.spp: dict[int, int] = {}
+        self.noise: dict[int, float] = {}
+
+    def __call__(self, mean, stderr, done: int, channels: list[int]) -> bool:
+        m = np.asarray(mean)[self.mask][:, channels]
+        e = np.asarray(stderr)[self.mask][:, channels]
+        scale = float(np.sqrt(np.mean(m**2))) if m.size else 0.0
+        noise = float(np.sqrt(np.mean(e**2))) / (scale * np.sqrt(self.copies)) if scale else 0.0
+        for c in channels:
+            self.spp[c], self.noise[c] = int(done), noise
+        if done < self.min_spp:
+            return False
+        target = self.floor
+        if self.test is not None and self.fraction > 0 and scale:
+            error2 = float(np.mean((self.test[self.mask][:, channels] - m) ** 2)) / scale**2
+            excess = np.sqrt(max(error2 - self.copies * noise**2, 0.0))
+            target = max(target, self.fraction * excess)
+        return noise <= target
+
+    def record(self) -> dict:
+        return {
+            "spp": [self.spp.get(c) for c in range(3)],
+            "noise": [self.noise.get(c) for c in range(3)],
+        }
 
 
 def image_metrics(test: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> dict:
@@ -112,6 +210,7 @@ class _Renders:
     prt: PixelImage  # per-pixel PRT (for SSS indices: the baked result as pixels)
     baked: np.ndarray  # baked per-vertex / per-texel result at the same hits
     translucent: dict  # object name -> DipoleMaterial of the index's SSS receivers
+    sampling: dict  # how the references were sampled: spp, noise, depth, truncation bound
 
     @property
     def reference(self) -> np.ndarray:
@@ -129,8 +228,12 @@ def make_report(
     rays: int | None = None,
     seed: int = 0,
     progress: StageProgress | None = None,
+    reference: ReferenceSettings | None = None,
 ) -> dict:
     """Render and compare (module docstring); returns the summary written to ``summary.json``.
+    ``spp`` caps each reference render; ``reference`` (:class:`ReferenceSettings`, default
+    its defaults) says when a render stops earlier, how deep ``volpath`` goes and which
+    pixels are traced.
 
     Per PRT index: render (:func:`_render`), measure (:func:`_metrics`), write the images and
     the histogram (:func:`_write_images`, :func:`_histogram`), then the summary and the page.
@@ -141,6 +244,7 @@ def make_report(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     camera = camera or scene.camera or Camera()
+    reference = reference or ReferenceSettings()
     result = result or bake(scene, seed=seed, progress=report("bake"))
     groups = {i: g for g in scene.light_groups for i in g.prt_indices}
     indices = indices if indices is not None else [i for i in scene.prt_indices() if i in groups]
@@ -149,6 +253,7 @@ def make_report(
         "versions": versions(),
         "seed": seed,
         "spp": spp,
+        "reference_settings": dataclasses.asdict(reference),
         "camera": {
             "origin": camera.origin,
             "target": camera.target,
@@ -166,7 +271,9 @@ def make_report(
         # both sides must see the same lighting: a reconstruction that goes negative cannot be
         # path traced, so it is deringed (the weakest sinc window that keeps it >= 0)
         sky, negative, cutoff = traceable_sky(light_group_signals(groups[index], order))
-        renders = _render(scene, result, index, sky, bounces, camera, spp, rays, seed, report)
+        renders = _render(
+            scene, result, index, sky, bounces, camera, spp, rays, seed, report, reference
+        )
         images = report(f"PRT {index} metrics and images")
         if images is not None:
             images(0, 1)
@@ -189,6 +296,7 @@ def make_report(
             "bounces": bounces,
             "sh_order": order,
             "light_group": groups[index].name,
+            "reference_sampling": renders.sampling,
             "metrics": metrics,
             "files": files,
         }
@@ -214,35 +322,21 @@ def _stage_reporter(progress: StageProgress | None):
     return report
 
 
-def _render(scene, result, index, sky, bounces, camera, spp, rays, seed, report) -> _Renders:
-    """The reference (twice, independent seeds), per-pixel PRT and the baked result of
-    ``index`` under ``sky`` (module docstring: ``volpath`` and the baked image for SSS);
-    ``report`` as :func:`_stage_reporter`'s."""
+def _render(
+    scene, result, index, sky, bounces, camera, spp, rays, seed, report, settings
+) -> _Renders:
+    """The PRT images of ``index`` under ``sky`` first, then the reference twice (independent
+    seeds), each render stopped by its :class:`NoiseRule` against the PRT image (module
+    docstring: ``volpath`` and the baked image for SSS, with a finite depth whose missing
+    light is bounded by a furnace); ``report`` as :func:`_stage_reporter`'s, ``settings`` a
+    :class:`ReferenceSettings`."""
     signal = sky.coeffs
     translucent = media(scene, index)
     hits = primary_hits(scene, index, camera)  # traced once, shared below
     baked = _baked_image(scene, result, index, signal, camera, hits)
     if translucent:
-        common = {"environment": sky, "spp": spp, "subsurface": translucent}
-        common["mm_per_unit"] = scene.mm_per_unit
-        stage = f"PRT {index} reference (volpath)"
-        ref_a, _ = volpath_image(
-            scene, index, camera, seed=seed, progress=report(f"{stage} 1/2"), **common
-        )
-        ref_b, _ = volpath_image(
-            scene, index, camera, seed=seed + 7919, progress=report(f"{stage} 2/2"), **common
-        )
         prt = _baked_as_pixels(scene, index, camera, hits, baked)
     else:
-        # smooth: the reference shades with the vertex normals per-pixel PRT interpolates
-        common = {"environment": sky, "max_depth": bounces + 1, "spp": spp, "smooth": True}
-        stage = f"PRT {index} reference (path)"
-        ref_a, _ = path_traced_image(
-            scene, index, camera, seed=seed, progress=report(f"{stage} 1/2"), **common
-        )
-        ref_b, _ = path_traced_image(
-            scene, index, camera, seed=seed + 7919, progress=report(f"{stage} 2/2"), **common
-        )
         prt = render_pixels(
             scene,
             index,
@@ -252,7 +346,99 @@ def _render(scene, result, index, sky, bounces, camera, spp, rays, seed, report)
             seed=seed,
             progress=report(f"PRT {index} per-pixel PRT"),
         )
-    return _Renders(ref_a, ref_b, prt, baked, translucent)
+    pixels = prt.valid if settings.traced_pixels == "receivers" else None
+    rules = [
+        NoiseRule(
+            prt.valid,
+            prt.radiance,
+            settings.noise_floor,
+            settings.noise_fraction,
+            settings.min_spp,
+        )
+        for _ in range(2)
+    ]
+    sampling: dict = {"traced_pixels": settings.traced_pixels, "spp_cap": spp}
+    if translucent:
+        depth = settings.sss_max_depth
+        common = {"environment": sky, "spp": spp, "subsurface": translucent, "pixels": pixels}
+        common.update(mm_per_unit=scene.mm_per_unit, max_depth=depth)
+        stage = f"PRT {index} reference (volpath)"
+        ref_a, _ = volpath_image(
+            scene,
+            index,
+            camera,
+            seed=seed,
+            progress=report(f"{stage} 1/2"),
+            stop=rules[0],
+            **common,
+        )
+        ref_b, _ = volpath_image(
+            scene,
+            index,
+            camera,
+            seed=seed + 7919,
+            progress=report(f"{stage} 2/2"),
+            stop=rules[1],
+            **common,
+        )
+        sampling["max_depth"] = depth
+        if depth != -1:
+            sampling["truncation"] = _truncation(
+                scene, index, camera, sky, translucent, depth, settings, seed, prt, report,
+                0.5 * (ref_a + ref_b),
+            )  # fmt: skip
+    else:
+        # smooth: the reference shades with the vertex normals per-pixel PRT interpolates
+        common = {"environment": sky, "max_depth": bounces + 1, "spp": spp, "smooth": True}
+        common["pixels"] = pixels
+        stage = f"PRT {index} reference (path)"
+        ref_a, _ = path_traced_image(
+            scene, index, camera, seed=seed, progress=report(f"{stage} 1/2"), stop=rules[0],
+            **common,
+        )  # fmt: skip
+        ref_b, _ = path_traced_image(
+            scene, index, camera, seed=seed + 7919, progress=report(f"{stage} 2/2"),
+            stop=rules[1], **common,
+        )  # fmt: skip
+        sampling["max_depth"] = bounces + 1
+    sampling["renders"] = [rule.record() for rule in rules]
+    return _Renders(ref_a, ref_b, prt, baked, translucent, sampling)
+
+
+def _truncation(
+    scene, index, camera, sky, translucent, depth, settings, seed, prt, report, reference
+) -> dict:
+    """The light ``volpath`` at ``depth`` may miss over the receivers' pixels, from the
+    furnace of :func:`~sushi_prt.validate.volpath.truncation_deficit`: per channel, bound =
+    L_max · (mean D + 3 standard errors of that mean), also relative to the reference's mean
+    radiance there."""
+    mask = prt.valid
+    deficit, error = truncation_deficit(
+        scene,
+        index,
+        camera,
+        subsurface=translucent,
+        max_depth=depth,
+        mm_per_unit=scene.mm_per_unit,
+        spp=settings.bound_spp,
+        seed=seed + 15485863,
+        progress=report(f"PRT {index} truncation bound (furnace)"),
+        pixels=mask,
+    )
+    count = max(int(mask.sum()), 1)
+    mean = deficit[mask].mean(axis=0) if mask.any() else np.zeros(3)
+    spread = np.sqrt((error[mask] ** 2).sum(axis=0)) / count
+    lmax = environment_max(sky)
+    bound = lmax * np.maximum(mean + 3.0 * spread, 0.0)
+    signal = reference[mask].mean(axis=0) if mask.any() else np.ones(3)
+    return {
+        "furnace_spp": settings.bound_spp,
+        "deficit_mean": mean.tolist(),
+        "deficit_stderr": spread.tolist(),
+        "environment_max": lmax.tolist(),
+        "bound": bound.tolist(),
+        "bound_relative": (bound / np.maximum(signal, 1e-12)).tolist(),
+    }
 
 
 def _metrics(scene: Scene, renders: _Renders) -> dict:
@@ -445,6 +631,7 @@ def _section(index: int, entry: dict, limit: float) -> str:
 <h2>PRT material {index} — light group {html.escape(entry["light_group"])}</h2>
 <p>Receivers: {html.escape(", ".join(entry["receivers"]))}; SH order {entry["sh_order"]},
 {entry["bounces"]} bounce(s). Settings:<br><code>{settings}</code></p>
+<p>{_sampling_text(entry["reference_sampling"])}</p>
 <p>Reference noise (relative RMSE of the mean of two renders):
 {m["reference_noise_relative_rmse"]:.4f}. Lowest radiance of the SH sky: {m["sky_min_radiance"]:.4f}
 {window}.
@@ -455,6 +642,37 @@ Error maps scale: black 0, white ≥ {limit:.4g}.</p>
 """
 
 
+def _rule_text(summary: dict) -> str:
+    r = summary["reference_settings"]
+    return (
+        f"(noise of the mean ≤ max({r['noise_floor']:g}, {r['noise_fraction']:g} × the error "
+        f"beyond it), from {r['min_spp']} spp"
+    ) + ")"
+
+
+def _sampling_text(sampling: dict) -> str:
+    """One HTML sentence: the references' samples per pixel (per channel, both renders), depth
+    and truncation bound."""
+    spp = " and ".join(
+        "/".join("–" if n is None else str(n) for n in render["spp"])
+        for render in sampling["renders"]
+    )
+    depth = "unbounded" if sampling["max_depth"] == -1 else str(sampling["max_depth"])
+    text = (
+        f"Reference samples per pixel (R/G/B, first and second render): {spp} (cap "
+        f"{sampling['spp_cap']}); max_depth {depth}; traced pixels: "
+        f"{html.escape(sampling['traced_pixels'])}."
+    )
+    truncation = sampling.get("truncation")
+    if truncation:
+        bound = ", ".join(f"{b:.3g}" for b in truncation["bound_relative"])
+        text += (
+            f" Light cut off at max_depth ≤ {bound} (R, G, B) of the reference's mean radiance "
+            f"(furnace bound, {truncation['furnace_spp']} spp, 3σ)."
+        )
+    return text
+
+
 def _page(name: str, summary: dict, sections: list[str]) -> str:
     versions_text = ", ".join(f"{k} {v}" for k, v in summary["versions"].items())
     return f"""<!doctype html>
@@ -463,7 +681,8 @@ def _page(name: str, summary: dict, sections: list[str]) -> str:
 img{{image-rendering:pixelated;width:320px}} table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:2px 6px;text-align:right}}</style></head><body>
 <h1>sushi-prt report: {html.escape(name)}</h1>
-<p>{html.escape(versions_text)}; seed {summary["seed"]}; reference {summary["spp"]} spp × 2.</p>
+<p>{html.escape(versions_text)}; seed {summary["seed"]}; reference two renders of at most
+{summary["spp"]} spp each, stopped by the noise rule {html.escape(_rule_text(summary))}.</p>
 <p>To turn the lighting and see the PRT result move, export the bake
 (<code>sushi-prt export SCENE BAKE</code>) and run <code>sushi-prt view BAKE</code>: it serves the
 WebGL viewer of the runtime scene over local HTTP and prints its URL (a page opened from
