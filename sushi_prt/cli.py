@@ -232,7 +232,8 @@ def _report(
         print(
             f"  PRT {index} ({m['reference']}): relative RMSE per-pixel {per_pixel}, "
             f"baked {m['baked'].get('relative_rmse', 0):.4f}; "
-            f"reference noise {m['reference_noise_relative_rmse']:.4f}"
+            f"reference noise {m['reference_noise_relative_rmse']:.4f}; "
+            f"baked beyond the noise {m['baked_beyond_noise'] or 0:.4f}"
         )
     print(f"report -> {out / 'report.html'}")
 

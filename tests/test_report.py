@@ -10,7 +10,7 @@ from tolerances import REPORT as TOL
 
 import sushi_prt
 from sushi_prt.config.scene import Camera
-from sushi_prt.validate.report import image_metrics, make_report
+from sushi_prt.validate.report import ReferenceSettings, image_metrics, make_report
 
 
 def small_scene() -> tuple[sushi_prt.Scene, Camera]:
@@ -37,7 +37,8 @@ def small_scene() -> tuple[sushi_prt.Scene, Camera]:
 
 def test_report_on_a_small_scene(tmp_path):
     scene, camera = small_scene()
-    summary = make_report(scene, tmp_path, camera=camera, spp=128)
+    exact = ReferenceSettings(noise_floor=0.0, noise_fraction=0.0)  # 128 spp, as measured
+    summary = make_report(scene, tmp_path, camera=camera, spp=128, reference=exact)
     assert (tmp_path / "report.html").read_text().count("<img") == 6
     saved = json.loads((tmp_path / "summary.json").read_text())
     metrics = saved["indices"]["0"]["metrics"]

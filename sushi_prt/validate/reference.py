@@ -139,7 +139,8 @@ def trace_radiance(
     sampler seed (``seed`` + the samples done before it); ``progress(done, spp)`` is called
     after each batch (it does not change the batches, so results are the same with or without).
     ``stop(mean, stderr, done)`` (``(N, 3)`` so far), when given, is asked after each batch and
-    ends the sampling early when it returns True (``spp`` is then a cap; the estimates are
+    ends the sampling early when it returns True (batches then grow by half the samples done,
+    from 4, so it is asked often early and rarely late; ``spp`` is then a cap; the estimates are
     those of the ``done`` samples, and ``progress`` jumps to ``spp``). A rule that looks at
     the noise the samples themselves show biases nothing when it looks at many rays at once
     (the mean over an image's pixels), which is how the report uses it.
@@ -164,6 +165,8 @@ def trace_radiance(
     finished = False
     while done < spp and not finished:
         n = min(per_batch, spp - done)
+        if stop is not None:  # ask at 4, 6, 9, 13, ... samples: ends at most 1.5x late
+            n = min(n, max(4, done // 2))
         # sample-major: neighbouring lanes hold different points, so no 16-ray packet is made
         # of near-identical rays (Embree's coherent traversal was seen missing such packets)
         origin = np.tile(origins, (n, 1))

@@ -72,9 +72,9 @@ class ReferenceSettings:
     ====================  ===================================================================
     ``noise_floor``       stop a reference once the relative noise of the mean of its two
                           renders (RMS standard error / RMS radiance over the receivers'
-                          pixels, per channel pass) is at most this, >= 0 (default 0.02)
+                          pixels, per channel pass) is at most this, >= 0 (default 0.05)
     ``noise_fraction``    ... or at most this fraction of the compared image's error beyond
-                          the reference noise, >= 0 (default 0.5; 0: the floor alone)
+                          the reference noise, >= 0 (default 1; 0: the floor alone)
     ``min_spp``           samples per pixel before the rule may stop, >= 1 (default 16)
     ``sss_max_depth``     ``volpath``'s max_depth for SSS indices, >= 2 or -1 (unbounded);
                           default 4096 (benchmarks/sss_reference.py ``--depths``)
@@ -87,8 +87,8 @@ class ReferenceSettings:
     ``spp`` (the report's argument) caps each render; ``noise_floor = 0`` with
     ``noise_fraction = 0`` traces exactly ``spp`` (the rule never stops early)."""
 
-    noise_floor: float = 0.02
-    noise_fraction: float = 0.5
+    noise_floor: float = 0.05
+    noise_fraction: float = 1.0
     min_spp: int = 16
     sss_max_depth: int = 4096
     bound_spp: int = 2
@@ -456,6 +456,13 @@ def _metrics(scene: Scene, renders: _Renders) -> dict:
         "reference_noise_relative_rmse": noise.get("relative_rmse", 0.0) / 2.0,
         "per_object": {},
     }
+    # the errors with the reference's noise removed in quadrature: what the PRT images miss
+    reference_noise = metrics["reference_noise_relative_rmse"]
+    for tag in ("per_pixel", "baked"):
+        value = (metrics[tag] or {}).get("relative_rmse")
+        metrics[f"{tag}_beyond_noise"] = (
+            None if value is None else float(np.sqrt(max(value**2 - reference_noise**2, 0.0)))
+        )
     names = list(scene.objects)
     for k in np.unique(prt.object_index[mask]):
         sel = mask & (prt.object_index == k)
@@ -633,13 +640,18 @@ def _section(index: int, entry: dict, limit: float) -> str:
 {entry["bounces"]} bounce(s). Settings:<br><code>{settings}</code></p>
 <p>{_sampling_text(entry["reference_sampling"])}</p>
 <p>Reference noise (relative RMSE of the mean of two renders):
-{m["reference_noise_relative_rmse"]:.4f}. Lowest radiance of the SH sky: {m["sky_min_radiance"]:.4f}
+{m["reference_noise_relative_rmse"]:.4f}; relative RMSE with it removed in quadrature:
+per-pixel PRT {_maybe(m["per_pixel_beyond_noise"])}, baked {_maybe(m["baked_beyond_noise"])}. Lowest radiance of the SH sky: {m["sky_min_radiance"]:.4f}
 {window}.
 Error maps scale: black 0, white ≥ {limit:.4g}.</p>
 <div class="row">{images}</div>
 <table><tr><th></th><th>relative RMSE</th><th>mean relative error</th><th>max |error|</th>
 <th>ΔE2000 mean</th><th>ΔE2000 max</th></tr>{"".join(rows)}</table>
 """
+
+
+def _maybe(value) -> str:
+    return "n/a" if value is None else f"{value:.4f}"
 
 
 def _rule_text(summary: dict) -> str:
