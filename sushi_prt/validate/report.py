@@ -641,7 +641,8 @@ def _section(index: int, entry: dict, limit: float) -> str:
 <p>{_sampling_text(entry["reference_sampling"])}</p>
 <p>Reference noise (relative RMSE of the mean of two renders):
 {m["reference_noise_relative_rmse"]:.4f}; relative RMSE with it removed in quadrature:
-per-pixel PRT {_maybe(m["per_pixel_beyond_noise"])}, baked {_maybe(m["baked_beyond_noise"])}. Lowest radiance of the SH sky: {m["sky_min_radiance"]:.4f}
+per-pixel PRT {_maybe(m["per_pixel_beyond_noise"])}, baked {_maybe(m["baked_beyond_noise"])}.
+Lowest radiance of the SH sky: {m["sky_min_radiance"]:.4f}
 {window}.
 Error maps scale: black 0, white ≥ {limit:.4g}.</p>
 <div class="row">{images}</div>
