@@ -75,20 +75,19 @@ def test_the_report_stops_each_reference_at_its_noise_floor(tmp_path):
 
 
 def test_the_truncation_bound_holds_against_an_unbounded_render():
-    # a 20 mm translucent cube of albedo 0.99 (40 mean free paths across) under a sky of 1:
-    # at max_depth 24 a good part of its light is cut off
+    # a grey 20 mm translucent cube of albedo 0.99 (40 mean free paths across; grey: one pass)
+    # under a sky of 1: at max_depth 24 a good part of its light is cut off
     scene = sushi_prt.Scene()
     header = "PrtReceiver0 SHOrder(3) Rays(64) Spectral(1)"
     scene.add_object("cube", mesh=box_mesh((20.0, 20.0, 20.0)), shader=header)
-    medium = {
-        "cube": materials.DipoleMaterial(np.array([2.0, 2.0, 3.0]), np.array([0.02] * 3), 1.5)
-    }
+    grey = materials.DipoleMaterial(np.full(3, 2.0), np.full(3, 0.02), 1.5)
+    medium = {"cube": grey}
     camera = Camera(origin=(30.0, 25.0, 40.0), target=(0.0, 0.0, 0.0), fov=30.0, resolution=(12, 9))
-    common = {"subsurface": medium, "environment": 1.0, "spp": 256, "seed": 3}
+    common = {"subsurface": medium, "environment": 1.0, "spp": 128, "seed": 3}
     cut, cut_err = volpath_image(scene, 0, camera, max_depth=24, **common)
     full, full_err = volpath_image(scene, 0, camera, max_depth=-1, **common)
     deficit, deficit_err = truncation_deficit(
-        scene, 0, camera, subsurface=medium, max_depth=24, spp=256, seed=5
+        scene, 0, camera, subsurface=medium, max_depth=24, spp=128, seed=5
     )
     inside = full.mean(axis=2) < 0.999  # pixels on the cube (the sky is exactly 1)
     assert inside.sum() > 20, inside.sum()

@@ -77,7 +77,7 @@ class ReferenceSettings:
                           the reference noise, >= 0 (default 1; 0: the floor alone)
     ``min_spp``           samples per pixel before the rule may stop, >= 1 (default 16)
     ``sss_max_depth``     ``volpath``'s max_depth for SSS indices, >= 2 or -1 (unbounded);
-                          default 4096 (benchmarks/sss_reference.py ``--depths``)
+                          default 4096 (``benchmarks/report_reference.py``)
     ``bound_spp``         samples per pixel of the furnace that bounds the truncated light
                           (:func:`~sushi_prt.validate.volpath.truncation_deficit`), >= 1
     ``traced_pixels``     "receivers": trace only the pixels the metrics use (the others
