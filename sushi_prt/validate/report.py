@@ -21,6 +21,22 @@ reflection of the SH sky, F_r(η, n·ω_o) L(reflect(ω_o)) (unshadowed), which 
 reference contains. The dipole's own error (thin parts, edges, absorbing channels) shows as
 measured;
 
+Cost (:class:`ReferenceSettings`). The PRT images come first; then each of the two reference
+renders is sampled in growing batches and stopped by its :class:`NoiseRule` once its noise,
+as the mean of the two, is at most max(``noise_floor``, ``noise_fraction`` × the PRT image's
+error beyond that noise) over the receivers' pixels (``spp`` is the cap); the page and
+``summary.json`` give the errors with the reference's noise removed in quadrature as well, so
+a reference needs no more samples than it takes to measure that error. Only the pixels that
+see a receiver are traced (the others are black in the reference image, as in the PRT ones).
+``volpath`` stops at ``sss_max_depth`` interactions (default 4096: in the default scene's
+1.5 m marble statue an unbounded path can wander hundreds of thousands of events, and the
+paths cut at 4096 have lost their light to absorption: the statue's mean radiance is the same
+to 1e-4 as unbounded, ``benchmarks/report_reference.py``), and the light it may cut off is
+bounded by a furnace render (:func:`~sushi_prt.validate.volpath.truncation_deficit`) and
+stated per channel, relative to the reference's mean radiance. Each index's summary has
+``reference_sampling``: the samples per pixel each render and channel took, its noise, the
+depth and the bound.
+
 and writes ``<out>/report.html`` (side-by-side tonemapped images, false-colour error maps,
 metrics, the bake settings, versions and seeds, plots), the images as EXR, and
 ``<out>/summary.json``. Metrics over the pixels that see a receiver: relative RMSE, mean relative

@@ -53,7 +53,14 @@ non-absorbing object under L ≡ 1 sends out exactly 1 everywhere) and the slabs
   reaches a light (the boundary is delta-refractive), so it only costs time.
 
 ``max_depth`` counts every interaction (surface and medium) and the camera segment, as in
-Mitsuba; -1 is unbounded.
+Mitsuba; -1 is unbounded. Without Russian roulette a finite depth is the estimator's only
+bias, and :func:`truncation_deficit` bounds it from a measurement: the same scene as a furnace
+(every albedo 1, a constant sky of 1: radiance exactly 1) cut one interaction earlier sends
+1 − D, D the share of throughput still alive past the cut, and the real image misses at most
+L_max · D of light (:func:`environment_max`: the environment's largest radiance). In a
+large object of high albedo the bound is loose (the furnace does not absorb, the marble
+loses 0.1–0.2 % per event), but it is a guarantee; ``benchmarks/report_reference.py`` shows
+both the bound and the light actually cut against an unbounded render.
 
 Comparison with the dipole. For a flat semi-infinite slab under a uniform sky of radiance L the
 dipole predicts, along the normal, L_o = F_t(η, 1) (1 − F_dr,ext) R_d,total L
@@ -63,7 +70,8 @@ dipole predicts, along the normal, L_o = F_t(η, 1) (1 − F_dr,ext) R_d,total L
 single scattering, which the dipole's diffusion profile does not separate out.
 ``benchmarks/sss_reference.py`` tabulates the two for :data:`~sushi_prt.base.materials.MATERIALS`.
 
-Public names: :func:`volpath_radiance`, :func:`volpath_image`, :func:`dipole_slab_radiance`.
+Public names: :func:`volpath_radiance`, :func:`volpath_image`, :func:`truncation_deficit`,
+:func:`environment_max`, :func:`dipole_slab_radiance`.
 
 References: H. W. Jensen, S. R. Marschner, M. Levoy, P. Hanrahan, "A Practical Model for
 Subsurface Light Transport", SIGGRAPH 2001; Mitsuba 3 plugin documentation (``volpath``,
