@@ -5,7 +5,8 @@ full-scale marble statue and its pedestal against ``volpath``), four columns: th
 (the mean of its two renders), the PRT image (per-pixel PRT, or for an SSS index the baked
 result, which is what it compares), the baked result interpolated at the same pixels, and
 |PRT − reference| (black 0, white ≥ 10 % of the reference's RMS radiance). Each tile is the
-report's PNG averaged 2 × 2 (640 × 400 → 320 × 200). Run from the repository root::
+report's PNG (320 × 200 at the report's default ``max_pixels``), averaged over k × k blocks
+where it is wider than 320 pixels. Run from the repository root::
 
     .venv/bin/python scripts/render_readme_report.py [REPORT_DIR] [--indices 0 2]
         [--out docs/images/report_default_scene.png]
@@ -50,11 +51,16 @@ class StageLog:
             log(f"  {time.perf_counter() - self.start:7.1f} s  {stage}: {done}/{total}")
 
 
+TILE_WIDTH = 320
+
+
 def tile(path: Path) -> np.ndarray:
-    """The PNG at ``path`` in linear light, averaged over 2 × 2 pixel blocks."""
+    """The PNG at ``path`` in linear light, averaged over k × k pixel blocks, k the smallest
+    integer that makes it at most ``TILE_WIDTH`` wide."""
     image = read_png_linear(path)[..., :3]
-    height, width = (image.shape[0] // 2) * 2, (image.shape[1] // 2) * 2
-    blocks = image[:height, :width].reshape(height // 2, 2, width // 2, 2, 3)
+    k = -(-image.shape[1] // TILE_WIDTH)
+    height, width = (image.shape[0] // k) * k, (image.shape[1] // k) * k
+    blocks = image[:height, :width].reshape(height // k, k, width // k, k, 3)
     return blocks.mean(axis=(1, 3))
 
 

@@ -205,6 +205,7 @@ def _report(
     seed: int,
     progress: bool = False,
     reference: ReferenceSettings | None = None,
+    max_pixels: int | None = 64_000,
 ) -> None:
     from .validate.report import make_report
 
@@ -221,6 +222,7 @@ def _report(
             seed=seed,
             progress=update,
             reference=reference,
+            max_pixels=max_pixels,
         )
     finally:
         close()
@@ -490,6 +492,13 @@ def main(argv: list[str] | None = None) -> int:
         help="volpath's max_depth for SSS indices (-1: unbounded); the cut light is bounded",
     )
     p_report.add_argument(
+        "--max-pixels",
+        type=int,
+        default=64_000,
+        help="render at the camera's resolution divided by the smallest integer that gives at "
+        "most this many pixels (0: the camera's resolution)",
+    )
+    p_report.add_argument(
         "--trace-all-pixels",
         action="store_true",
         help="trace every pixel of the references, not only those that see a receiver",
@@ -587,6 +596,7 @@ def main(argv: list[str] | None = None) -> int:
                     sss_max_depth=args.sss_max_depth,
                     traced_pixels="all" if args.trace_all_pixels else "receivers",
                 ),
+                max_pixels=args.max_pixels or None,
             )
         elif args.command == "fit":
             _fit(args)

@@ -90,8 +90,10 @@ class ReferenceSettings:
                           renders (RMS standard error / RMS radiance over the receivers'
                           pixels, per channel pass) is at most this, >= 0 (default 0.05)
     ``noise_fraction``    ... or at most this fraction of the compared image's error beyond
-                          the reference noise, >= 0 (default 1; 0: the floor alone)
-    ``min_spp``           samples per pixel before the rule may stop, >= 1 (default 16)
+                          the reference noise, >= 0 (default 0.5: the error measured before
+                          the noise is removed is then at most √1.25 = 1.12 × the error
+                          beyond it; 0: the floor alone)
+    ``min_spp``           samples per pixel before the rule may stop, >= 1 (default 4)
     ``sss_max_depth``     ``volpath``'s max_depth for SSS indices, >= 2 or -1 (unbounded);
                           default 4096 (``benchmarks/report_reference.py``)
     ``bound_spp``         samples per pixel of the furnace that bounds the truncated light
@@ -104,8 +106,8 @@ class ReferenceSettings:
     ``noise_fraction = 0`` traces exactly ``spp`` (the rule never stops early)."""
 
     noise_floor: float = 0.05
-    noise_fraction: float = 1.0
-    min_spp: int = 16
+    noise_fraction: float = 0.5
+    min_spp: int = 4
     sss_max_depth: int = 4096
     bound_spp: int = 2
     traced_pixels: str = "receivers"
@@ -245,11 +247,15 @@ def make_report(
     seed: int = 0,
     progress: StageProgress | None = None,
     reference: ReferenceSettings | None = None,
+    max_pixels: int | None = 64_000,
 ) -> dict:
     """Render and compare (module docstring); returns the summary written to ``summary.json``.
     ``spp`` caps each reference render; ``reference`` (:class:`ReferenceSettings`, default
     its defaults) says when a render stops earlier, how deep ``volpath`` goes and which
-    pixels are traced.
+    pixels are traced. A camera of more than ``max_pixels`` pixels (None: no limit) is
+    rendered at its resolution divided by the smallest integer that brings it within
+    (the default scene's 640 × 400 at 320 × 200); the summary's ``camera`` gives the
+    resolution used and the camera's own.
 
     Per PRT index: render (:func:`_render`), measure (:func:`_metrics`), write the images and
     the histogram (:func:`_write_images`, :func:`_histogram`), then the summary and the page.
@@ -260,6 +266,8 @@ def make_report(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     camera = camera or scene.camera or Camera()
+    full_resolution = tuple(camera.resolution)
+    camera = _within(camera, max_pixels)
     reference = reference or ReferenceSettings()
     result = result or bake(scene, seed=seed, progress=report("bake"))
     groups = {i: g for g in scene.light_groups for i in g.prt_indices}
@@ -275,6 +283,7 @@ def make_report(
             "target": camera.target,
             "fov": camera.fov,
             "resolution": camera.resolution,
+            "camera_resolution": full_resolution,
         },
         "indices": {},
     }
@@ -324,6 +333,22 @@ def make_report(
     page = _page(scene.name, summary, sections)
     atomic_write(out / "report.html", lambda tmp: Path(tmp).write_text(page))
     return summary
+
+
+def _within(camera: Camera, max_pixels: int | None) -> Camera:
+    """``camera`` at its resolution divided by the smallest integer k that makes it at most
+    ``max_pixels`` pixels (unchanged when it is, or when ``max_pixels`` is None)."""
+    if max_pixels is None:
+        return camera
+    if isinstance(max_pixels, bool) or not isinstance(max_pixels, int) or max_pixels < 1:
+        raise ValueError(f"make_report: max_pixels must be an integer >= 1, got {max_pixels!r}")
+    width, height = camera.resolution
+    k = 1
+    while (width // k) * (height // k) > max_pixels:
+        k += 1
+    if k == 1:
+        return camera
+    return dataclasses.replace(camera, resolution=(max(width // k, 1), max(height // k, 1)))
 
 
 def _stage_reporter(progress: StageProgress | None):
