@@ -6,7 +6,10 @@ full-scale marble statue and its pedestal against ``volpath``), four columns: th
 result, which is what it compares), the baked result interpolated at the same pixels, and
 |PRT − reference| (black 0, white ≥ 10 % of the reference's RMS radiance). Each tile is the
 report's PNG (320 × 200 at the report's default ``max_pixels``), averaged over k × k blocks
-where it is wider than 320 pixels. Run from the repository root::
+where it is wider than 320 pixels; each row is cropped to the box around the pixels its
+receivers cover (the reference's non-black pixels; only those are traced), widened to the
+tiles' aspect ratio and enlarged back to the tile size by pixel repetition, so that a small
+object (the statue) is seen. Run from the repository root::
 
     .venv/bin/python scripts/render_readme_report.py [REPORT_DIR] [--indices 0 2]
         [--out docs/images/report_default_scene.png]
@@ -64,6 +67,31 @@ def tile(path: Path) -> np.ndarray:
     return blocks.mean(axis=(1, 3))
 
 
+def crop_box(covered: np.ndarray) -> tuple[int, int, int, int]:
+    """``(top, left, height, width)``: the box around ``covered (H, W)``, widened to the
+    image's aspect ratio, shifted inside it, and at most the whole image."""
+    height, width = covered.shape
+    rows, cols = np.flatnonzero(covered.any(axis=1)), np.flatnonzero(covered.any(axis=0))
+    if len(rows) == 0:
+        return 0, 0, height, width
+    top, bottom, left, right = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    # the smallest integer enlargement k whose (H/k, W/k) window holds the box
+    k = max(1, min(height // max(bottom - top, 1), width // max(right - left, 1)))
+    box_h, box_w = height // k, width // k
+    y = int(np.clip((top + bottom - box_h) // 2, 0, height - box_h))
+    x = int(np.clip((left + right - box_w) // 2, 0, width - box_w))
+    return y, x, box_h, box_w
+
+
+def enlarge(image: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+    """The ``box`` of ``image`` enlarged back to the image's size (nearest pixels)."""
+    y, x, box_h, box_w = box
+    height, width = image.shape[:2]
+    rows = y + np.arange(height) * box_h // height
+    cols = x + np.arange(width) * box_w // width
+    return image[rows][:, cols]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("report", nargs="?", type=Path, help="a report folder of the default scene")
@@ -90,7 +118,9 @@ def main(argv: list[str] | None = None) -> int:
         missing = [t for t in COLUMNS if not (folder / f"prt{index}_{t}.png").is_file()]
         if missing:
             raise SystemExit(f"{folder} has no PRT {index} images {missing}: is it a report?")
-        rows.append(np.concatenate([tile(folder / f"prt{index}_{t}.png") for t in COLUMNS], axis=1))
+        tiles = [tile(folder / f"prt{index}_{t}.png") for t in COLUMNS]
+        box = crop_box(tiles[0].max(axis=2) > 0)
+        rows.append(np.concatenate([enlarge(t, box) for t in tiles], axis=1))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_png(args.out, np.concatenate(rows, axis=0))
     log(f"{args.out}: PRT {', '.join(map(str, args.indices))} from {folder}")

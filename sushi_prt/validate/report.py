@@ -29,9 +29,10 @@ error beyond that noise) over the receivers' pixels (``spp`` is the cap); the pa
 a reference needs no more samples than it takes to measure that error. Only the pixels that
 see a receiver are traced (the others are black in the reference image, as in the PRT ones).
 ``volpath`` stops at ``sss_max_depth`` interactions (default 4096: in the default scene's
-1.5 m marble statue an unbounded path can wander hundreds of thousands of events, and the
-paths cut at 4096 have lost their light to absorption: the statue's mean radiance is the same
-to 1e-4 as unbounded, ``benchmarks/report_reference.py``), and the light it may cut off is
+1.5 m marble statue a path that enters wanders thousands of events before it leaves, and the
+paths cut at 4096 have lost their light to absorption: under the indoor light the statue's
+mean radiance is within 1e-4 (of 0.42, red) of the unbounded render's at 0.46× its CPU time,
+``benchmarks/report_reference.py``), and the light it may cut off is
 bounded by a furnace render (:func:`~sushi_prt.validate.volpath.truncation_deficit`) and
 stated per channel, relative to the reference's mean radiance. Each index's summary has
 ``reference_sampling``: the samples per pixel each render and channel took, its noise, the
