@@ -559,6 +559,18 @@ def main(argv: list[str] | None = None) -> int:
     p_view.add_argument("--exposure", type=float, default=1.0, help="PNG scale before sRGB")
 
     args = parser.parse_args(argv)
+    if args.command == "report":  # checked before any work: a bad value exits 2 with its name
+        if args.max_pixels < 0:
+            parser.error(f"--max-pixels must be >= 0 (0: no limit), got {args.max_pixels}")
+        try:
+            reference = ReferenceSettings(
+                noise_floor=args.noise_floor,
+                noise_fraction=args.noise_fraction,
+                sss_max_depth=args.sss_max_depth,
+                traced_pixels="all" if args.trace_all_pixels else "receivers",
+            )
+        except ValueError as exc:
+            parser.error(str(exc))
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(levelname)s %(name)s: %(message)s",
@@ -590,12 +602,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.rays,
                 args.seed,
                 progress=not args.no_progress,
-                reference=ReferenceSettings(
-                    noise_floor=args.noise_floor,
-                    noise_fraction=args.noise_fraction,
-                    sss_max_depth=args.sss_max_depth,
-                    traced_pixels="all" if args.trace_all_pixels else "receivers",
-                ),
+                reference=reference,
                 max_pixels=args.max_pixels or None,
             )
         elif args.command == "fit":

@@ -57,6 +57,29 @@ def test_bad_reference_settings_raise():
             ReferenceSettings(**{field: value})
 
 
+def test_a_large_camera_is_rendered_within_max_pixels():
+    from sushi_prt.validate.report import _within
+
+    camera = Camera(resolution=(640, 400))
+    assert _within(camera, 64_000).resolution == (320, 200)  # k = 2: 64 000 pixels
+    assert _within(camera, 63_999).resolution == (213, 133)  # k = 3
+    assert _within(camera, None) is camera and _within(camera, 256_000) is camera
+    with pytest.raises(ValueError, match="max_pixels"):
+        _within(camera, 0)
+
+
+def test_the_cli_refuses_bad_reference_settings_before_any_work(capsys):
+    from sushi_prt import cli
+
+    for option in (["--noise-floor", "-1"], ["--sss-max-depth", "1"], ["--max-pixels", "-2"]):
+        with pytest.raises(SystemExit) as stopped:
+            cli.main(["report", "no-such-scene.toml", "--out", "unused", *option])
+        assert stopped.value.code == 2, option
+        assert option[0].lstrip("-").replace("-", "_") in capsys.readouterr().err.replace(
+            "-", "_"
+        ), option
+
+
 def test_the_report_stops_each_reference_at_its_noise_floor(tmp_path):
     scene, camera = small_scene()
     floor, cap = 0.03, 4096
