@@ -43,7 +43,8 @@ metrics, the bake settings, versions and seeds, plots), the images as EXR, and
 ``<out>/summary.json``. Metrics over the pixels that see a receiver: relative RMSE, mean relative
 error, max error, ΔE2000 (colour-science, on display-referred sRGB), per object.
 
-Public names: :func:`make_report`, :func:`image_metrics`.
+Public names: :func:`make_report`, :func:`image_metrics`, :class:`ReferenceSettings`,
+:class:`NoiseRule`.
 """
 
 from __future__ import annotations
