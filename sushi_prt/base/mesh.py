@@ -19,7 +19,8 @@ a zero normal, and zero transfer (:func:`sushi_prt.sh.transfer.unoccluded_transf
 
 Public names: :class:`MeshData`, :func:`load_mesh`, :func:`vertex_normals`,
 :func:`degenerate_faces`, :func:`transform_points`, :func:`transform_normals`,
-:func:`is_self_occlusion_free`, :func:`can_occlude`.
+:func:`is_self_occlusion_free`, :func:`can_occlude`, :func:`signed_volume`,
+:func:`closed_mesh_problem` (what a medium's boundary must be: closed, facing outward).
 """
 
 from __future__ import annotations
@@ -38,10 +39,12 @@ from .errors import InputError
 __all__ = [
     "MeshData",
     "can_occlude",
+    "closed_mesh_problem",
     "degenerate_faces",
     "is_self_occlusion_free",
     "load_mesh",
     "mean_edge_length",
+    "signed_volume",
     "transform_normals",
     "transform_points",
     "vertex_normals",
@@ -228,6 +231,45 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
         angle = np.arccos(np.clip(cos, -1.0, 1.0))
         np.add.at(normals, faces[:, k], fn * angle[:, None])
     return _normalised(normals)
+
+
+def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Σ v0 · (v1 × v2) / 6 about the vertices' mean: the enclosed volume of a closed mesh,
+    positive when its triangles face outward."""
+    v = np.asarray(vertices, dtype=np.float64)
+    v = (v - v.mean(axis=0))[np.asarray(faces)]
+    return float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
+
+
+def closed_mesh_problem(vertices: np.ndarray, faces: np.ndarray) -> str | None:
+    """Why the mesh cannot bound a medium, or None: every edge must be shared by exactly two
+    triangles that traverse it in opposite directions (closed, consistently wound), and the
+    signed volume (:func:`signed_volume`) must be > 0 (triangles facing outward)."""
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) == 0:
+        return "it has no triangles"
+    directed = np.concatenate([faces[:, [k, (k + 1) % 3]] for k in range(3)])
+    count = int(faces.max()) + 1
+    code = directed[:, 0] * count + directed[:, 1]
+    reverse = directed[:, 1] * count + directed[:, 0]
+    unique, uses = np.unique(code, return_counts=True)
+    if np.any(uses > 1):
+        a, b = divmod(int(unique[np.argmax(uses > 1)]), count)
+        return (
+            f"edge ({a}, {b}) is traversed in the same direction by {int(uses.max())} "
+            "triangles (inconsistent winding, or more than two triangles on an edge)"
+        )
+    missing = ~np.isin(reverse, unique)
+    if np.any(missing):
+        a, b = directed[np.argmax(missing)]
+        return (
+            f"it is not closed: {int(missing.sum())} edges have a triangle on one side only "
+            f"(first: vertices {int(a)}, {int(b)})"
+        )
+    volume = signed_volume(vertices, faces)
+    if not volume > 0:
+        return f"it is inside out (its signed volume is {volume:.4g}; triangles must face outward)"
+    return None
 
 
 def mean_edge_length(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -80,6 +80,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..base.materials import DipoleMaterial, fresnel_transmittance
+from ..base.mesh import signed_volume
 from ..base.mitsuba_scene import camera_rays, mitsuba_mesh
 from ..config.scene import Camera, Scene, SceneObject, world_shape
 from ..sh.transfer import diffuse_transmittance
@@ -399,7 +400,7 @@ def _checked_subsurface(
                 f"{type(material).__name__}"
             )
         shape = world_shape(scene.objects[name])
-        volume = _signed_volume(shape.vertices - shape.vertices.mean(axis=0), shape.faces)
+        volume = signed_volume(shape.vertices, shape.faces)
         if not volume > 0:
             raise ValueError(
                 f"volpath: subsurface object {name!r} must be a closed mesh with outward-facing "
@@ -407,12 +408,6 @@ def _checked_subsurface(
             )
         out[name] = material
     return out
-
-
-def _signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Σ v0 · (v1 × v2) / 6: the enclosed volume, positive when the triangles face outward."""
-    v = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
-    return float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
 
 
 def _medium_dict(material: DipoleMaterial, mm_per_unit: float, channel: int | None) -> dict:
