@@ -715,3 +715,26 @@ SSS_HIERARCHY = {
     # cluster gives 2⁴, measured 15-25), the monopole's by about 2² (measured 3.7-4.0)
     "third_order_ratio": 8.0,
 }
+
+
+# ---------------------------------------------------------------------------------------------
+# tests/test_walk.py (random-walk subsurface transfer)
+# ---------------------------------------------------------------------------------------------
+
+WALK = {
+    # float32: in a non-absorbing medium every walk leaves with weight exactly 1 (α' = 1.0, no
+    # Russian roulette), so L·T = √(4π) · fl32(Y_00) summed in float64: <= 2u of 1 (u = 6e-8);
+    # measured 5.2e-8 (icosphere, skin1-like σs', both start modes)
+    "furnace": 4 * U32,
+    # stderr, k = 4: a dozen entries (points × channels × coefficients) against a closed form or
+    # volpath, in standard errors of the difference computed in the test (the closed form's
+    # exact variance; volpath's stderr and the walks' spread over seeded replicates). Measured
+    # on the volpath comparison at 4x the test's samples: |z| <= 1.0; at the test's: <= 2.0
+    "sigma": 4.0,
+    # float32: SH of the exit direction and the refracted direction in float32 (~20 operations:
+    # |ΔY| <= 20 u |Y|max = 1e-6 · 0.5), per entry of the Beer–Lambert slab
+    "float32": 1e-6,
+    # replicate walks (independent seeds) whose spread estimates the walk's standard error:
+    # 8 replicates give a standard deviation to ~27 % (hence k = 4 above, not 3)
+    "replicates": 8,
+}
