@@ -4,8 +4,11 @@ The direct pass estimates the occluded part of each traced sample's transfer and
 from the analytic unoccluded transfer (:mod:`sushi_prt.sh.transfer`); each bounce gathers the
 previous pass at the hits of cosine-weighted rays. SSS(1) receivers weight their rays by the
 boundary's Fresnel transmittance and follow every pass with the dipole's SS pass
-(:mod:`sushi_prt.sss.subsurface`). Each pass multiplies the receiving point's ρ in — the light
-it sends on to the next bounce — and the output of a receiver whose ρ is applied at run time
+(:mod:`sushi_prt.sss.subsurface`); ``SSSModel(walk)`` receivers' units are random walks
+(:mod:`sushi_prt.sss.walk`) that give the exit transfer of each pass directly, per colour
+channel, finished block by block like opaque sets (no whole-set sum), their statistics
+logged. Each pass multiplies the receiving point's ρ in — the light it sends on to the next
+bounce — and the output of a receiver whose ρ is applied at run time
 (:func:`sushi_prt.sh.transfer.albedo_at_runtime`) keeps the light arriving instead. Units run
 through an *executor* (default: this machine, :func:`run_here`; a Ray cluster:
 :mod:`sushi_prt.baking.farm`), a pass's units as one batch, so a farm changes only the
@@ -165,11 +168,15 @@ def stream_passes(
                 units.append(unit if bounce == 1 else unit.with_pass(bounce, *previous))
                 places.append((w, j))
 
+        walked: dict[str, np.ndarray] = {}  # random-walk statistics per member (the log)
+
         def record(k: int, result: UnitResult) -> None:
             w, j = places[k]
             member = work[w][0]
             owner = units[k].receiver if member is None else member.obj.name
             rays[owner] = rays.get(owner, 0) + result.rays_traced
+            if result.walk_statistics is not None:
+                walked[owner] = walked.get(owner, 0.0) + _walk_sums(result.walk_statistics)
             feeds[w].put(j, result.values)
             if progress is not None:
                 progress(len(units[k].point_ids))
@@ -186,6 +193,20 @@ def stream_passes(
             if journal is not None:
                 journal.save(units[k], result)
             record(k, result)
+        for owner, sums in walked.items():
+            walks, events, exits, truncated, lost = sums
+            log.info(
+                "%s / PRT %d pass %d: %d random walks, %.1f events per walk, %.1f %% left "
+                "through the boundary, truncated weight %.2g (max_events), %d rays re-traced",
+                owner,
+                plan.prt_index,
+                bounce,
+                int(walks),
+                events / max(walks, 1),
+                100.0 * exits / max(walks, 1),
+                truncated / max(walks, 1),
+                int(lost),
+            )
 
     def finish(member: MemberPlan | None, sample_plan: SamplePlan, arriving, rho, rows):
         """A pass's output at sample ``rows`` from the light ``arriving`` there (rows, C or 1,
@@ -194,6 +215,9 @@ def stream_passes(
         if member is None or member.subsurface is None:
             return rho[rows][:, :, None] * arriving
         samples = sample_plan.samples
+        if member.walks:  # the walks gave the exit transfer (rows, 3, n²): tint it by ρ
+            tint = albedo_channels(samples.albedo, 3)[rows][:, :, None]
+            return to_channels(tint * arriving, rho.shape[1])
         exit_transfer = sss.scatter(
             member.obj,
             samples,
@@ -219,7 +243,9 @@ def stream_passes(
         where not traced), ``rho`` the set's :func:`albedo_channels`: into ``following`` (the
         previous pass of the next bounce and its factored albedo, if any) and the sink."""
         member, kind, sample_plan = work[w]
-        if bounce == 1:
+        if member is not None and member.walks:  # exit transfer per colour channel
+            arriving = values.reshape(len(values), 3, -1).astype(np.float64)
+        elif bounce == 1:
             arriving = _shadowed(member, sample_plan, order(member), values, rows)[:, None, :]
         else:
             arriving = values.reshape(len(values), plan.channels, -1).astype(np.float64)
@@ -260,7 +286,10 @@ def stream_passes(
                 channels = plan.channels_of(member)
             rho = albedo_channels(sample_plan.samples.albedo, channels)
             width = order(member) ** 2 * (1 if bounce == 1 else plan.channels)
-            whole = member is not None and member.subsurface is not None
+            walks = member is not None and member.walks
+            if walks:  # the walks' exit transfer, per colour channel
+                width = order(member) ** 2 * 3
+            whole = member is not None and member.subsurface is not None and not walks
             done = functools.partial(finished, w, bounce, rho, following)
             feeds.append(_SetFeed(sample_plan, width, whole, done))
         run_pass(bounce, previous, feeds)
@@ -343,6 +372,12 @@ def _shadowed(
     (``occluded`` holds those rows), ``(rows, order**2)``."""
     eta = None if member is None or member.subsurface is None else member.subsurface.eta
     return shadowed_transfer(sample_plan.samples.normals[rows], occluded, order, eta)
+
+
+def _walk_sums(statistics: np.ndarray) -> np.ndarray:
+    """A unit's walk statistics as sums: (walks, events, exits, truncated weight, lost)."""
+    walks, events, exits, truncated, lost = (float(x) for x in statistics)
+    return np.array([walks, events, exits, truncated * walks, lost])
 
 
 def _leaving(member: MemberPlan, transfer: np.ndarray) -> np.ndarray:

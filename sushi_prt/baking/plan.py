@@ -11,7 +11,8 @@ first.
 
 Work a scene doesn't need is skipped before any ray is traced: a sample none of whose possible
 occluders reaches above its tangent plane (and whose own mesh cannot shadow itself, e.g. a
-convex receiver) gets the exact analytic transfer.
+convex receiver) gets the exact analytic transfer; an ``SSSModel(walk)`` receiver's samples
+are all traced (random-walk units, :mod:`sushi_prt.sss.walk`: no analytic part).
 
 A unit covers at most ``chunk_points`` samples (:data:`DEFAULT_CHUNK_POINTS`) and
 :data:`UNIT_RAYS` rays; how samples are cut into units changes no number.
@@ -33,6 +34,7 @@ from ..base.mesh import can_occlude, is_self_occlusion_free
 from ..base.mitsuba_scene import Shape
 from ..config.header import PrtMaterial
 from ..config.scene import Scene, SceneObject, world_shape
+from ..sss.walk import medium_coefficients
 from ..surface.samples import SurfaceSamples, texel_samples, vertex_samples
 from .resolve import ResolvedMember, ResolvedSimulation, resolve_simulation
 from .units import SimulationUnit
@@ -92,6 +94,12 @@ class MemberPlan:
     def subsurface(self) -> DipoleMaterial | None:
         """SSS(1) receivers: the medium's coefficients."""
         return self.resolved.medium
+
+    @property
+    def walks(self) -> bool:
+        """An SSS(1) receiver whose light is followed by random walks (``SSSModel(walk)``, or
+        ``auto`` resolved to it): its units give the exit transfer in every pass."""
+        return self.resolved.sss_model == "walk"
 
     @property
     def is_receiver(self) -> bool:
@@ -183,7 +191,15 @@ def plan_resolved(
     for k, member in enumerate(simulation.members):
         obj, material, medium = member.obj, member.material, member.medium
         kinds = member.kinds
-        self_free = bool(kinds) and is_self_occlusion_free(shapes[k].vertices, shapes[k].faces)
+        walk = None  # a random-walk receiver: (its shape, σs' and σa per scene unit)
+        if member.sss_model == "walk":
+            walk = (k, *medium_coefficients(medium, simulation.mm_per_unit))
+        # a walk's exit transfer has no analytic part: every sample is traced
+        self_free = (
+            bool(kinds)
+            and walk is None
+            and is_self_occlusion_free(shapes[k].vertices, shapes[k].faces)
+        )
         others = np.delete(boxes, k, axis=0)
         sets = {}
         for kind in kinds:
@@ -206,6 +222,7 @@ def plan_resolved(
                 chunk_points,
                 0.0 if medium is None else medium.eta,
                 material.is_receiver and material.adaptive_rays,
+                walk,
             )
         plans.append(MemberPlan(member, sets))
     plan = SimulationPlan(
@@ -252,6 +269,7 @@ def _sample_plan(
     chunk_points,
     eta=0.0,
     adaptive=False,
+    walk=None,
 ):
     """A :class:`SamplePlan` of ``samples`` with direct-pass units for the ``traced`` ones.
 
@@ -279,6 +297,15 @@ def _sample_plan(
                 seed=seed,
                 eta=eta,
                 adaptive=adaptive,
+                **_walk_fields(walk),
             )
         )
     return plan
+
+
+def _walk_fields(walk) -> dict:
+    """A random-walk unit's fields (:class:`SimulationUnit`) from ``(shape, σs', σa)``, or none."""
+    if walk is None:
+        return {}
+    medium, sigma_s, sigma_a = walk
+    return {"walk_medium": medium, "walk_sigma_s": sigma_s, "walk_sigma_a": sigma_a}

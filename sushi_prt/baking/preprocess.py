@@ -485,6 +485,10 @@ def _built_sets(
             "rays_traced": rays[obj.name],
             "bounces": material.bounces,
         }
+        if member.subsurface is not None and material.sss_model != "dipole":
+            stats["sss_model"] = member.resolved.sss_model  # auto: what it chose, and why
+            if member.resolved.model_reason is not None:
+                stats["sss_model_reason"] = member.resolved.model_reason
         meta = {
             "schema_version": store.SCHEMA_VERSION,
             "estimator_version": ESTIMATOR_VERSION,

@@ -23,7 +23,9 @@ located at the option at fault (file, line, field):
   samples, ``PCAClusters`` without ``PCAWeightVectors``;
 - albedo sources, textures, normal maps and UV layouts
   (:func:`sushi_prt.surface.samples.surface_inputs`);
-- subsurface coefficients (:func:`sushi_prt.sss.subsurface.dipole_material`);
+- subsurface coefficients (:func:`sushi_prt.sss.subsurface.dipole_material`) and model:
+  ``SSSModel(auto)`` resolved per object (:func:`sushi_prt.sss.walk.choose_model`, logged), a
+  walk receiver's mesh closed and facing outward (:func:`sushi_prt.sss.walk.check_medium`);
 - ``AdaptiveRays(1)`` with fewer ``Rays`` than adaptive sampling's cap needs
   (:data:`mitsuba_plugins.prt_transfer.ADAPTIVE_MIN_RAYS`);
 - the seed.
@@ -40,9 +42,10 @@ colours, UVs) and its world transform; and for a member with sample sets (every 
 blockers where bounces gather from them) every option's effective value (but the CPCA
 options, which only export reads), its sample sets, its resolved albedo (the RGB value, or
 the albedo map's content digest), its normal map (content digest and encoding), its texel
-resolution and UV source, and its medium (σs', σa, η). A bake reuses a saved set only when its
-key is the same, so an edit that can change a number changes the key (editing ``float3 cBase``
-in the shader changes the albedo value, not the header line), and an edit that cannot does not
+resolution and UV source, and its medium (σs', σa, η; with ``SSSModel(auto)`` the model it
+resolved to). A bake reuses a saved set only when its key is the same, so an edit that can
+change a number changes the key (editing ``float3 cBase`` in the shader changes the albedo
+value, not the header line), and an edit that cannot does not
 (whitespace, comments, a moved shader file, the ``DiffuseCoef`` of a blocker no bounce reads,
 the CPCA options).
 
@@ -113,6 +116,8 @@ class ResolvedMember:
     kinds: tuple[SampleKind, ...]
     surface: SurfaceInputs | None
     medium: DipoleMaterial | None  # SSS(1) receivers: σs', σa (per mm) and η
+    sss_model: str | None = None  # SSS(1) receivers: "dipole", "walk" (auto resolved)
+    model_reason: str | None = None  # SSSModel(auto): why (sushi_prt.sss.walk.choose_model)
 
     @property
     def name(self) -> str:
@@ -216,7 +221,7 @@ def resolve_simulation(scene: Scene, prt_index: int, seed: int = 0) -> ResolvedS
         posed_object(obj, material)  # bind frames in range, before any member is resolved
     settings = _simulation_settings([m for m in materials if m.is_receiver])
     members = tuple(
-        _resolve_member(obj, material, settings[0])
+        _resolve_member(obj, material, settings[0], scene.mm_per_unit)
         for obj, material in zip(receivers + blockers, materials, strict=True)
     )
     return ResolvedSimulation(prt_index, seed, members, *settings, scene.mm_per_unit)
@@ -374,7 +379,9 @@ def posed_object(obj: SceneObject, material: PrtMaterial) -> SceneObject:
     return dataclasses.replace(obj, mesh=animation.pose(frame))
 
 
-def _resolve_member(obj: SceneObject, material: PrtMaterial, bounces: int) -> ResolvedMember:
+def _resolve_member(
+    obj: SceneObject, material: PrtMaterial, bounces: int, scale: float
+) -> ResolvedMember:
     obj = posed_object(obj, material)
     kinds: list[SampleKind] = []
     if bounces > 1 or (material.is_receiver and not material.tex_targets):
@@ -383,7 +390,37 @@ def _resolve_member(obj: SceneObject, material: PrtMaterial, bounces: int) -> Re
         kinds.append("texel")
     surface = surface_inputs(obj, material, kinds) if kinds else None
     medium = dipole_material(obj, material) if material.is_receiver and material.sss else None
-    return ResolvedMember(obj, material, tuple(kinds), surface, medium)
+    model, reason = (None, None) if medium is None else _sss_model(obj, material, medium, scale)
+    return ResolvedMember(obj, material, tuple(kinds), surface, medium, model, reason)
+
+
+def _sss_model(
+    obj: SceneObject, material: PrtMaterial, medium: DipoleMaterial, mm_per_unit: float
+) -> tuple[str, str | None]:
+    """The subsurface model of an SSS(1) receiver: its ``SSSModel``, ``auto`` resolved per object
+    (:func:`sushi_prt.sss.walk.choose_model`, logged); a walk receiver's mesh must bound a medium
+    (closed, outward), an :class:`InputError` at the option otherwise."""
+    from ..config.scene import world_shape
+    from ..sss import walk
+
+    model, reason = material.sss_model, None
+    if model == "auto":
+        choice = walk.choose_model(world_shape(obj), medium, mm_per_unit)
+        model, reason = choice.model, choice.reason
+        log.info("object %r: SSSModel(auto): %s", obj.name, reason)
+    if model == "walk":
+        shape = world_shape(obj)
+        try:
+            walk.check_medium(obj.name, shape, *walk.medium_coefficients(medium, mm_per_unit))
+        except InputError as exc:
+            raise InputError(
+                exc.message,
+                file=material.file,
+                line=material.line,
+                field="SSSModel",
+                expected="a closed mesh with outward-facing triangles, or SSSModel(dipole)",
+            ) from exc
+    return model, reason
 
 
 def _simulation_settings(receivers: list[PrtMaterial]) -> tuple[int, int, int, int]:
@@ -414,9 +451,12 @@ def _normal_map_content(surface: SurfaceInputs) -> dict | None:
 
 
 def _medium_content(medium: DipoleMaterial, member: ResolvedMember) -> dict:
-    return {
+    content = {
         "sigma_s_prime": medium.sigma_s_prime.tolist(),
         "sigma_a": medium.sigma_a.tolist(),
         "eta": float(medium.eta),
         "material": member.obj.sss_material or member.material.sss_material,
     }
+    if member.material.sss_model == "auto":  # what auto chose (the option alone says "auto")
+        content["model"] = member.sss_model
+    return content

@@ -1,9 +1,10 @@
 """Running simulation units on this machine.
 
 A :class:`~sushi_prt.baking.units.SimulationUnit` is self-contained (shapes, points, SH order,
-rays, seed and, for a bounce, the previous pass); :func:`run_unit` loads the ``prt_transfer``
-integrator (:mod:`mitsuba_plugins.prt_transfer`; its adaptive estimator for a direct-pass unit
-with ``adaptive``) and traces it on the variant chosen in
+rays, seed and, for a bounce, the previous pass); :func:`run_unit` runs a random-walk unit's
+walks (:mod:`sushi_prt.sss.walk`) or loads the ``prt_transfer`` integrator
+(:mod:`mitsuba_plugins.prt_transfer`; its adaptive estimator for a direct-pass unit with
+``adaptive``) and traces it on the variant chosen in
 :mod:`sushi_prt.base.backend`. Chunks of one simulation share one Mitsuba scene
 (:func:`sushi_prt.base.mitsuba_scene.mitsuba_scene` caches it) and, for bounces, one set of
 device buffers of the previous pass (cached here, matched by identity).
@@ -43,6 +44,8 @@ def make_integrator(
 
 def run_unit(unit: SimulationUnit) -> UnitResult:
     """Trace one unit on this machine."""
+    if unit.walk_medium >= 0:
+        return _run_walk(unit)
     integrator = make_integrator(unit.sh_order, unit.rays, unit.seed, eta=unit.eta)
     scene = mitsuba_scene(unit.shapes)
     args = (scene, unit.positions, unit.normals, unit.point_ids, unit.offsets, unit.stream)
@@ -54,6 +57,37 @@ def run_unit(unit: SimulationUnit) -> UnitResult:
     else:
         values = integrator.gather_bounce(*args, bounce_surface(scene, unit))
     return UnitResult(values, integrator.rays_traced)
+
+
+def _run_walk(unit: SimulationUnit) -> UnitResult:
+    """A random-walk unit (:func:`sushi_prt.sss.walk.walk_transfer`): ``(P, 3·n²) float32``;
+    its rays are the walks' events and exit rays. The medium was checked when the bake was
+    resolved."""
+    from ..sss.walk import walk_transfer
+
+    result = walk_transfer(
+        unit.shapes,
+        unit.walk_medium,
+        unit.positions,
+        unit.normals,
+        sigma_s=unit.walk_sigma_s,
+        sigma_a=unit.walk_sigma_a,
+        eta=unit.eta,
+        sh_order=unit.sh_order,
+        walks=unit.rays,
+        seed=unit.seed,
+        previous=unit.previous if unit.bounce > 1 else None,
+        point_ids=unit.point_ids,
+        stream=unit.stream,
+        offsets=unit.offsets,
+        check=False,
+    )
+    stats = result.statistics
+    values = result.transfer.reshape(len(unit.positions), -1).astype(np.float32)
+    summary = np.array(
+        [stats.walks, stats.events, stats.exits, stats.truncated_weight, stats.lost], np.float64
+    )
+    return UnitResult(values, stats.events + stats.exits, summary)
 
 
 _SURFACE_CACHE: list = []  # [(scene, previous, previous_albedo, surface)]: the last pass's

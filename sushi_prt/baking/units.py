@@ -32,6 +32,12 @@ class SimulationUnit:
     ``(ΣV, n²)`` float32 and the pass is ``previous_albedo[v, c] · previous[v, j]`` at column
     ``c·n² + j`` (bounce 2 of a simulation without SSS: ρ times the mono direct transfer),
     gathered as n² + 4 floats per vertex; the output is ``(P, channels·n²)`` as well.
+
+    A *random-walk* unit (``walk_medium`` >= 0: an ``SSSModel(walk)`` receiver,
+    :func:`sushi_prt.sss.walk.walk_transfer`) runs ``rays`` walks per point and colour channel
+    inside ``shapes[walk_medium]`` with ``walk_sigma_s``, ``walk_sigma_a`` (per scene unit, (3,))
+    and ``eta``, giving the exit transfer ``(P, 3·n²)`` in every pass (a bounce's exit rays
+    gather ``previous``).
     """
 
     prt_index: int
@@ -49,6 +55,9 @@ class SimulationUnit:
     previous_albedo: np.ndarray | None = None  # (ΣV, C): ``previous`` is factored (above)
     eta: float = 0.0  # > 0: rays are weighted by the Fresnel transmittance (SSS receivers)
     adaptive: bool = False  # direct pass: rays per point from its variance, ``rays`` the cap
+    walk_medium: int = -1  # >= 0: a random-walk unit in this shape's medium (class docstring)
+    walk_sigma_s: np.ndarray | None = None  # (3,) σs' per scene unit (walk units)
+    walk_sigma_a: np.ndarray | None = None  # (3,) σa per scene unit (walk units)
 
     @property
     def stream(self) -> int:
@@ -73,6 +82,10 @@ class SimulationUnit:
             arrays["previous"] = self.previous
         if self.previous_albedo is not None:
             arrays["previous_albedo"] = self.previous_albedo
+        if self.walk_medium >= 0:
+            arrays["walk_medium"] = np.array(self.walk_medium, dtype=np.int64)
+            arrays["walk_sigma_s"] = np.asarray(self.walk_sigma_s, dtype=np.float64)
+            arrays["walk_sigma_a"] = np.asarray(self.walk_sigma_a, dtype=np.float64)
         for k, shape in enumerate(self.shapes):
             arrays[f"shape{k}_name"] = np.array(shape.name)
             arrays[f"shape{k}_vertices"] = shape.vertices
@@ -106,6 +119,9 @@ class SimulationUnit:
             arrays["previous_albedo"] if "previous_albedo" in arrays else None,
             float(arrays["eta"]),
             bool(arrays["adaptive"]) if "adaptive" in arrays else False,
+            int(arrays["walk_medium"]) if "walk_medium" in arrays else -1,
+            arrays["walk_sigma_s"] if "walk_sigma_s" in arrays else None,
+            arrays["walk_sigma_a"] if "walk_sigma_a" in arrays else None,
         )
 
     def with_pass(
@@ -120,16 +136,21 @@ class SimulationUnit:
 
 @dataclass(frozen=True, eq=False)
 class UnitResult:
-    """Output of a unit, ``values (P, K) float32`` (see :class:`SimulationUnit`), and statistics."""
+    """Output of a unit, ``values (P, K) float32`` (see :class:`SimulationUnit`), and statistics;
+    a random-walk unit's ``walk_statistics`` are (walks, events, exits, truncated weight, lost)
+    as :class:`sushi_prt.sss.walk.WalkStatistics` (for the log; a journal does not keep them)."""
 
     values: np.ndarray
     rays_traced: int
+    walk_statistics: np.ndarray | None = None
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        return {"values": self.values, "rays_traced": np.array(self.rays_traced, np.int64)}
+        arrays = {"values": self.values, "rays_traced": np.array(self.rays_traced, np.int64)}
+        if self.walk_statistics is not None:
+            arrays["walk_statistics"] = np.asarray(self.walk_statistics, dtype=np.float64)
+        return arrays
 
     @classmethod
     def from_arrays(cls, arrays) -> UnitResult:
-        return cls(np.asarray(arrays["values"]), int(arrays["rays_traced"]))
-
-
+        stats = arrays["walk_statistics"] if "walk_statistics" in arrays else None
+        return cls(np.asarray(arrays["values"]), int(arrays["rays_traced"]), stats)

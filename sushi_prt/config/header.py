@@ -99,8 +99,11 @@ travels through its medium (:data:`SSS_MODELS`): ``dipole`` (the default, D3DX's
 2001's dipole summed over the receiver's own samples), ``tabulated`` (a Monte Carlo profile of
 the semi-infinite medium with the same boundary, accurate for thick objects), ``walk``
 (volumetric random walks inside the receiver's closed mesh, as Mitsuba's ``volpath`` follows
-light: right for small and thin objects, and the most expensive) and ``auto`` (walks where the
-object is thin against its diffusion length, the tabulated profile where it is thick).
+light: right for small and thin objects, and the most expensive; ``Rays(n)`` is then the walks
+per sample per colour channel, :mod:`sushi_prt.sss.walk`) and ``auto`` (walks where the object
+is thin against its diffusion length, the thick-object profile where it is thick:
+:func:`sushi_prt.sss.walk.choose_model` states the criterion, the bake logs the choice per
+object).
 
 Errors are :class:`~sushi_prt.base.errors.HeaderError` located by file, line and column (both
 from 1, counted in the whole file; a tab is one column), with ``field`` the canonical option
@@ -395,9 +398,10 @@ _NOT_SUPPORTED_YET: tuple[_Unsupported, ...] = (
         lambda m: m.sss and m.sss_model == "tabulated",
     ),
     _Unsupported(
-        "SSSModel",
-        "random-walk subsurface transfer is not implemented yet",
-        lambda m: m.sss and m.sss_model in ("walk", "auto"),
+        "AdaptiveRays",
+        "adaptive sampling covers the visibility direct pass, not random walks (SSSModel(walk) "
+        "or auto) yet",
+        lambda m: m.adaptive_rays and m.sss and m.sss_model in ("walk", "auto"),
     ),
 )
 

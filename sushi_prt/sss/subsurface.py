@@ -75,7 +75,7 @@ def dipole_material(obj: SceneObject, material: PrtMaterial) -> materials.Dipole
     if min(sigma_s) <= 0:
         raise InputError(
             f"object {obj.name!r}: ScatteringCoef{tuple(sigma_s)} must be > 0 in every channel "
-            "(the dipole needs a scattering medium)",
+            "(a medium with σt = σs' + σa > 0 that scatters: every subsurface model needs one)",
             file=material.file,
             line=material.line,
             field="ScatteringCoef",

@@ -71,8 +71,12 @@ from ..base.mesh import closed_mesh_problem
 from ..base.mitsuba_scene import Shape
 
 __all__ = [
+    "AUTO_THIN_CHORDS",
     "MAX_EVENTS",
     "RR_WEIGHT",
+    "THICK_MODEL",
+    "ModelChoice",
+    "choose_model",
     "WalkResult",
     "WalkStatistics",
     "check_medium",
@@ -86,6 +90,16 @@ MAX_EVENTS = 1 << 16  # events (scattering + boundary) after which a walk is cut
 RR_WEIGHT = 0.25  # below this weight, Russian roulette at each scattering event
 LANES = 16  # lanes per (point, channel): one Embree packet
 _TEA_ROUNDS = 8  # rounds of the per-event hash (TEA passes randomness tests from 8 rounds)
+
+# SSSModel(auto): the model of objects that are not thin. One name, so that switching auto's thick
+# objects to another profile (e.g. "tabulated") is this line.
+THICK_MODEL = "dipole"
+# SSSModel(auto) walks an object whose mean chord 4V/A (Cauchy's formula: the mean length of
+# random straight lines through a convex body) is below this many diffusion lengths ℓd = 1/σtr of
+# its slowest channel (the largest ℓd). Light diffusing to depth z falls as e^{-z/ℓd}: at
+# 4 ℓd the far side receives e^{-4} ≈ 2 % of what the semi-infinite dipole assumes stays in,
+# and light does cross thinner objects (the 12 mm skin1 ball: 8 mm = 2.2 ℓd, dipole 58 % off).
+AUTO_THIN_CHORDS = 4.0
 
 
 @dataclass(frozen=True)
@@ -132,6 +146,45 @@ class WalkResult:
 
     transfer: np.ndarray
     statistics: WalkStatistics
+
+
+@dataclass(frozen=True)
+class ModelChoice:
+    """What ``SSSModel(auto)`` chose for one object: ``model`` ("walk" or :data:`THICK_MODEL`),
+    its mean chord 4V/A and slowest diffusion length ℓd (mm), and why (a sentence)."""
+
+    model: str
+    chord_mm: float
+    diffusion_length_mm: float
+    reason: str
+
+
+def choose_model(shape: Shape, material: DipoleMaterial, mm_per_unit: float) -> ModelChoice:
+    """``SSSModel(auto)`` for one object (world-space ``shape``, ``material`` per mm): walks
+    where the mean chord 4V/A < :data:`AUTO_THIN_CHORDS` · ℓd (ℓd = 1/σtr of the slowest
+    channel; a channel without absorption has ℓd = ∞), else :data:`THICK_MODEL`; a mesh that
+    cannot bound a medium (not closed, inside out) gets :data:`THICK_MODEL` (the profile needs
+    no volume)."""
+    from ..base.mesh import signed_volume
+
+    sigma_tr = float(np.min(material.sigma_tr))
+    length = np.inf if sigma_tr <= 0 else 1.0 / sigma_tr
+    problem = closed_mesh_problem(shape.vertices, shape.faces)
+    if problem is not None:
+        return ModelChoice(THICK_MODEL, np.nan, length, f"no walks: the mesh {problem}")
+    tri = shape.vertices[shape.faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    chord = 4.0 * signed_volume(shape.vertices, shape.faces) / float(area.sum()) * mm_per_unit
+    thin = chord < AUTO_THIN_CHORDS * length
+    model = "walk" if thin else THICK_MODEL
+    relation = "<" if thin else ">="
+    return ModelChoice(
+        model,
+        chord,
+        length,
+        f"mean chord 4V/A = {chord:.3g} mm {relation} {AUTO_THIN_CHORDS:g} x diffusion length "
+        f"{length:.3g} mm: {'thin' if thin else 'thick'}, {model}",
+    )
 
 
 def medium_coefficients(
