@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
-from conftest import icosphere
+from conftest import grid_plane, icosphere
 from tolerances import WALK as TOL
 
 import sushi_prt
@@ -186,6 +186,34 @@ def test_per_pixel_walks_match_volpath_at_the_same_points_and_views():
     )
 
 
+def test_a_bounce_gathers_exactly_where_the_direct_pass_is_shadowed():
+    # a non-absorbing ball over a floor: with the same walks (seed, stream), an exit ray either
+    # escapes (direct pass: Y·V) or hits the floor's front face; a previous pass equal to the
+    # SH of L ≡ 1 everywhere (constant 1/√(4π) at every vertex) makes the bounce's L·T the
+    # fraction of exits that hit, so direct + bounce = 1 on every walk
+    sphere = ball(radius=6.0)
+    shape = Shape("ball", sphere.vertices + [0.0, 6.5, 0.0], sphere.faces)
+    floor_v, floor_f = grid_plane(80.0, 4, 0.0)
+    floor = Shape("floor", floor_v, floor_f)
+    points, normals = ball_samples(sphere, 96)
+    points = points + [0.0, 6.5, 0.0]
+    n2 = 4
+    vertices = len(shape.vertices) + len(floor.vertices)
+    previous = np.zeros((vertices, n2), np.float32)
+    previous[:, 0] = 1.0 / SQRT_4PI
+    args = dict(sigma_s=np.array([1.0, 2.0, 3.0]), sigma_a=np.zeros(3), eta=1.4, sh_order=2)
+    args.update(walks=32, seed=3, stream=11)
+    direct = walk_transfer([shape, floor], 0, points, normals, **args)
+    bounce = walk_transfer([shape, floor], 0, points, normals, previous=previous, **args)
+    total = (direct.transfer[:, :, 0] + bounce.transfer[:, :, 0]) * SQRT_4PI
+    shadowed = direct.transfer[:, :, 0] * SQRT_4PI < 1.0 - 1e-3
+    assert shadowed.mean() > 0.3, "the floor should shadow the lower half's exits"
+    err = np.abs(total - 1.0)
+    assert err.max() <= TOL["gather"], (
+        f"direct + bounce = {total.ravel()[np.argmax(err)]!r}, expected 1"
+    )
+
+
 # ---- bad input ------------------------------------------------------------------------------
 
 
@@ -211,3 +239,103 @@ def test_a_walk_medium_must_be_closed_outward_and_have_extinction():
         )
     with pytest.raises(ValueError, match="into the medium"):
         walk_transfer([shape], 0, points, normals, directions=normals, **args)
+
+
+# ---- the bake -------------------------------------------------------------------------------
+
+WALK_HEADER = "PrtReceiver0 SHOrder(3) Rays(32) Spectral(1) SSS(1) SSSModel(walk)"
+WHITE = "ScatteringCoef(1.0, 2.0, 3.0) AbsorptionCoef(0, 0, 0) Refraction(1.3)"
+
+
+def test_a_walk_bake_of_a_non_absorbing_ball_passes_the_furnace_test():
+    scene = sushi_prt.Scene(mm_per_unit=1.0)
+    scene.add_object("ball", mesh=icosphere(2, 6.0), shader=f"{WALK_HEADER} {WHITE}")
+    result = sushi_prt.bake(scene)
+    ts = result.sets[("ball", 0)]
+    radiance = ts.transfer[:, :, 0] * SQRT_4PI  # (V, 3), ρ = 1
+    assert radiance.shape == (len(scene.objects["ball"].mesh.vertices), 3)
+    assert np.abs(radiance - 1.0).max() <= TOL["furnace_stored"], radiance
+    stats = ts.meta["stats"]
+    assert stats["sss_model"] == "walk" and stats["analytic_points"] == 0, stats
+
+
+def test_the_model_is_part_of_the_bake_key_and_auto_chooses_per_object(caplog):
+    from sushi_prt.baking.resolve import resolve_simulation
+
+    def scene_of(model: str, radius_mm: float) -> sushi_prt.Scene:
+        scene = sushi_prt.Scene(mm_per_unit=1.0)
+        header = f"PrtReceiver0 SHOrder(3) Rays(32) SSS(1) SSSMaterial(skin1) SSSModel({model})"
+        scene.add_object("ball", mesh=icosphere(2, radius_mm), shader=header)
+        return scene
+
+    keys = {m: resolve_simulation(scene_of(m, 6.0), 0).key for m in ("dipole", "walk", "auto")}
+    assert len(set(keys.values())) == 3, keys
+    with caplog.at_level("INFO", logger="sushi_prt.baking.resolve"):
+        small = resolve_simulation(scene_of("auto", 6.0), 0).members[0]
+        large = resolve_simulation(scene_of("auto", 100.0), 0).members[0]
+    # skin1's slowest channel (red): ℓd = 1/√(3 σa σt') = 3.67 mm; the 12 mm ball's mean chord
+    # 4V/A = 4r/3 = 8 mm is thin, a 200 mm ball's 133 mm thick
+    assert small.sss_model == "walk" and "thin" in small.model_reason, small.model_reason
+    assert large.sss_model == "dipole" and "thick" in large.model_reason, large.model_reason
+    assert "object 'ball': SSSModel(auto)" in caplog.text
+
+
+def test_walk_receivers_with_bad_meshes_or_media_fail_before_any_walk(monkeypatch):
+    from sushi_prt.baking import runner
+
+    def no_simulation(unit):
+        raise AssertionError("a unit ran before the input was checked")
+
+    monkeypatch.setattr(runner, "run_unit", no_simulation)
+    vertices, faces = icosphere(2, 6.0)
+    for name, mesh, message in [
+        ("open", (vertices, faces[2:]), "not closed"),
+        ("flipped", (vertices, faces[:, ::-1]), "inside out"),
+    ]:
+        scene = sushi_prt.Scene(mm_per_unit=1.0)
+        scene.add_object(name, mesh=mesh, shader=f"{WALK_HEADER} {WHITE}")
+        with pytest.raises(InputError, match=f"'{name}'.*{message}") as info:
+            sushi_prt.bake(scene)
+        assert info.value.field == "SSSModel" and info.value.line == 1, info.value
+    scene = sushi_prt.Scene(mm_per_unit=1.0)
+    no_medium = "ScatteringCoef(0, 0, 0) AbsorptionCoef(0, 0, 0)"
+    scene.add_object("empty", mesh=(vertices, faces), shader=f"{WALK_HEADER} {no_medium}")
+    with pytest.raises(InputError, match="'empty'.*σt") as info:
+        sushi_prt.bake(scene)
+    assert info.value.field == "ScatteringCoef"
+
+
+def test_a_mixed_scene_with_bounces_bakes_walk_dipole_and_diffuse_receivers_together():
+    # a walk ball and a dipole ball on a diffuse floor, Bounces(2): every set finite; the
+    # floor's light (bounce 2) brightens the walk ball's underside; the walk ball shadows
+    # the floor under it
+    common = "SHOrder(3) Rays(32) Bounces({b}) Spectral(1)"
+
+    def scene_of(bounces: int) -> sushi_prt.Scene:
+        scene = sushi_prt.Scene(mm_per_unit=1.0)
+        head = f"PrtReceiver0 {common.format(b=bounces)}"
+        scene.add_object(
+            "walk",
+            mesh=icosphere(2, 6.0, (0, 6.5, 0)),
+            shader=f"{head} SSS(1) SSSMaterial(skin1) SSSModel(walk)",
+        )
+        scene.add_object(
+            "dipole",
+            mesh=icosphere(2, 6.0, (14, 6.5, 0)),
+            shader=f"{head} SSS(1) SSSMaterial(skin1)",
+        )
+        scene.add_object("floor", mesh=grid_plane(60.0, 12, 0.0), shader=f"{head} DiffuseCoef(0.8)")
+        return scene
+
+    one, two = sushi_prt.bake(scene_of(1)), sushi_prt.bake(scene_of(2))
+    for name in ("walk", "dipole", "floor"):
+        assert np.all(np.isfinite(two.sets[(name, 0)].transfer)), name
+    ball_v = scene_of(1).objects["walk"].mesh.vertices
+    lower = ball_v[:, 1] < 3.0
+    gained = (two.sets[("walk", 0)].transfer - one.sets[("walk", 0)].transfer)[:, :, 0]
+    assert np.all(gained[lower].mean(axis=0) > 0.02 / SQRT_4PI), gained[lower].mean(axis=0)
+    floor_v = scene_of(1).objects["floor"].mesh.vertices
+    under = np.linalg.norm(floor_v[:, [0, 2]], axis=1) < 2.0
+    far = np.linalg.norm(floor_v[:, [0, 2]] - [-25.0, -25.0], axis=1) < 8.0
+    floor_t = one.sets[("floor", 0)].transfer[:, :, 0]
+    assert floor_t[under].mean() < 0.5 * floor_t[far].mean()

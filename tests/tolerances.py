@@ -726,6 +726,11 @@ WALK = {
     # Russian roulette), so L·T = √(4π) · fl32(Y_00) summed in float64: <= 2u of 1 (u = 6e-8);
     # measured 5.2e-8 (icosphere, skin1-like σs', both start modes)
     "furnace": 4 * U32,
+    # float32: the bake stores the transfer in float32 (+u) after ρ = 1 and the float64 pass sum
+    "furnace_stored": 8 * U32,
+    # float32: direct + bounce on the same walks is 1 up to the rounding of √(4π)·Y_00 (2u) and of
+    # the barycentric interpolation of the constant previous pass (b0 + b1 + b2 = 1 within ~4u)
+    "gather": 16 * U32,
     # stderr, k = 4: a dozen entries (points × channels × coefficients) against a closed form or
     # volpath, in standard errors of the difference computed in the test (the closed form's
     # exact variance; volpath's stderr and the walks' spread over seeded replicates). Measured
