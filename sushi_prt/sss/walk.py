@@ -28,8 +28,13 @@ from inside along −d, divided by η², is estimated by following d backwards t
 So T(x, d) = E[ Π α' · Y(ω_exit) V(ω_exit) ] (the η² of entering and leaving cancel). A closed
 non-absorbing medium under L ≡ 1 gives L·T = 1 on every walk (a zero-variance furnace test).
 Start directions: given ones (the refracted view ray: an exact per-pixel comparison with
-``volpath``), or, for the view-independent bake, cosine-distributed about −n (a rank-1 lattice
-with a per-point shift, as the direct pass's rays).
+``volpath``), or, for the view-independent bake, the refractions of cosine-distributed outside
+views: cosine-distributed inside the cone the boundary lets out (sin²θ_i = sin²θ_o / η², so
+sin θ_i <= 1/η; a rank-1 lattice with a per-point shift, as the direct pass's rays). Directions
+past the critical angle never reach a viewer: starting walks there (a cosine over the whole
+inner hemisphere) begins them along the surface, where they escape before they are absorbed, and
+made the 12 mm skin1 ball 5-20 % brighter than ``volpath`` at normal view (measured, black
+ground, constant sky), where the cone's walks are within 1-3 %.
 
 Termination. Below a weight of :data:`RR_WEIGHT` a walk survives each scattering event with
 probability weight / RR_WEIGHT and then carries RR_WEIGHT (unbiased Russian roulette; weights
@@ -266,7 +271,8 @@ def walk_transfer(
     ``walks``            walks per sample per channel, >= 1
     ``seed``, ``stream`` the random numbers (with ``point_ids``, default 0..P−1)
     ``directions``       ``(P, 3)`` start directions into the medium (d·n < 0), e.g. the
-                         refracted view ray; default: cosine-distributed about −n per walk
+                         refracted view ray; default: the refractions of cosine-distributed
+                         views (module docstring)
     ``previous``         a bounce: the previous pass ``(ΣV, C'·n²)`` at every vertex of every
                          shape in shape order (C' = C or 1); the exit rays gather it
     ``offsets``          ``(P,)`` extra inward lift of the start points (default 0)
@@ -438,6 +444,7 @@ class _WalkKernel:
             max_events=dr.opaque(mi.UInt32, max_events),
             key=dr.opaque(mi.UInt32, key),
             epsilon=dr.opaque(mi.Float, pt.ORIGIN_OFFSET * max(scale, 1e-30)),
+            cone=dr.opaque(mi.Float, min(1.0, 1.0 / (eta * eta))),
             channels=channels,
         )
         acc, events, exits, truncated, lost = self._loop(inputs)
@@ -479,6 +486,7 @@ class _Inputs:
     max_events: object
     key: object
     epsilon: object
+    cone: object  # sin² of the exit cone's half-angle inside: min(1, 1/η²)
     channels: int
 
 
@@ -517,7 +525,9 @@ def _walk_loop(mi, dr, pt, kernel: _WalkKernel, inp: _Inputs):
         u = dr.fma(mi.Float(k) + 0.5, inv_walks, shift_u)
         u = u - dr.floor(u)
         v = mi.Float((k * pt._GOLDEN_U32 + shift_v) >> 8) * (1.0 / 16777216.0)
-        return inward.to_world(pt._cosine_hemisphere(u, v))
+        # the refraction of a cosine-distributed outside view: sin²θ_i = sin²θ_o / η² (module
+        # docstring), i.e. cosine-distributed inside the cone the boundary lets out
+        return inward.to_world(pt._cosine_hemisphere(u * inp.cone, v))
 
     def uniform(seed, counter):
         a, b = mi.sample_tea_32(seed, counter, _TEA_ROUNDS)
