@@ -6,8 +6,9 @@ Run::
         [--dipole-rays 64 256] [--resolution 64 48] [--lights sun sky] [--repeats 1]
 
 The scene is the fit set-up of the README (``tests/test_fit_scene.py``): a skin1 ball of 12 mm
-(an icosphere, subdivision 5: 10 242 vertices, radius 0.6 units at 10 mm per unit) on a ground
-blocker of albedo 0.3, ``SHOrder(3) Spectral(1) Bounces(2)``, seen by the same camera, lit
+(an icosphere, subdivision 5: 10 242 vertices, radius 0.6 units at 10 mm per unit),
+``SHOrder(3) Spectral(1) Bounces(1)``, alone or (``--ground``) on a ground blocker of albedo 0.3
+with ``Bounces(2)``, seen by the fit scene's camera, lit
 either by the fit scene's sun (SH order 3, deringed for both sides as the report does) or by a
 constant sky (a hemisphere light with equal top and bottom). For each lighting:
 
@@ -65,7 +66,7 @@ def ball_scene(
 
     scene = sushi_prt.Scene("ball", mm_per_unit=10.0)
     header = (
-        f"PrtReceiver0 SHOrder(3) Rays({rays}) Spectral(1) Bounces(2) SSS(1) "
+        f"PrtReceiver0 SHOrder(3) Rays({rays}) Spectral(1) Bounces({2 if ground else 1}) SSS(1) "
         f"SSSMaterial(skin1) SSSModel({model})"
     )
     scene.add_object("ball", mesh=icosphere(subdivisions, 0.6, (0.0, 0.6, 0.0)), shader=header)
@@ -193,23 +194,27 @@ def main() -> None:
     parser.add_argument("--resolution", type=int, nargs=2, default=[64, 48])
     parser.add_argument("--lights", nargs="+", default=["sun", "sky"], choices=sorted(LIGHTS))
     parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument(
+        "--ground", action="store_true", help="the fit set-up's ground blocker (ρ 0.3, Bounces(2))"
+    )
     parser.add_argument("--out", default=str(RESULTS / "sss_walk.json"))
     args = parser.parse_args()
 
     rows, references = [], {}
     load = os.getloadavg()
     for light in args.lights:
-        base = ball_scene("walk", 16, light, args.subdivisions, args.resolution)
+        base = ball_scene("walk", 16, light, args.subdivisions, args.resolution, args.ground)
         vertices = len(base.objects["ball"].mesh.vertices)
         print(f"{light}: volpath reference, 2 x {args.spp} spp, {vertices} vertices", flush=True)
         sky, (ref_a, ref_b), hits, mask, seconds = reference(base, args.spp)
         references[light] = {"seconds": seconds, "ball_pixels": int(mask.sum())}
         runs = [("walk", w) for w in args.walks] + [("dipole", r) for r in args.dipole_rays]
         for model, rays in runs:
-            scene = ball_scene(model, rays, light, args.subdivisions, args.resolution)
+            scene = ball_scene(model, rays, light, args.subdivisions, args.resolution, args.ground)
             result, seconds = timed_bake(scene, args.repeats)
             errors = ball_error(baked_image(scene, result, sky, hits), ref_a, ref_b, mask)
-            walks_total = vertices * 3 * rays * 2 if model == "walk" else None  # 2 passes
+            passes = 2 if args.ground else 1
+            walks_total = vertices * 3 * rays * passes if model == "walk" else None
             rows.append(
                 {
                     "light": light,
@@ -244,6 +249,7 @@ def main() -> None:
         "spp": args.spp,
         "resolution": args.resolution,
         "subdivisions": args.subdivisions,
+        "ground": args.ground,
         "references": references,
         "rows": rows,
         "goal": "walk error <= 5 % under sun and sky",

@@ -339,3 +339,49 @@ def test_a_mixed_scene_with_bounces_bakes_walk_dipole_and_diffuse_receivers_toge
     far = np.linalg.norm(floor_v[:, [0, 2]] - [-25.0, -25.0], axis=1) < 8.0
     floor_t = one.sets[("floor", 0)].transfer[:, :, 0]
     assert floor_t[under].mean() < 0.5 * floor_t[far].mean()
+
+
+def test_a_walk_unit_travels_whole_and_runs_as_the_bake_runs_it():
+    # what a farm or a journal round-trips: the walk fields and the statistics survive, and the
+    # unit's values are walk_transfer's with the unit's own seed, stream and ids
+    from sushi_prt.baking.runner import run_unit
+    from sushi_prt.baking.units import SimulationUnit, UnitResult
+
+    shape = ball()
+    points, normals = ball_samples(shape, 40)
+    unit = SimulationUnit(
+        prt_index=0,
+        receiver="ball",
+        shapes=(shape,),
+        positions=points,
+        normals=normals,
+        offsets=np.zeros(len(points)),
+        point_ids=np.arange(40) + 7,
+        sh_order=2,
+        rays=16,
+        seed=9,
+        eta=1.3,
+        walk_medium=0,
+        walk_sigma_s=np.array([0.74, 0.88, 1.01]),
+        walk_sigma_a=np.array([0.032, 0.17, 0.48]),
+    )
+    again = SimulationUnit.from_arrays(unit.to_arrays())
+    assert again.walk_medium == 0 and np.array_equal(again.walk_sigma_a, unit.walk_sigma_a)
+    result = run_unit(again)
+    direct = walk_transfer(
+        [shape],
+        0,
+        points,
+        normals,
+        sigma_s=unit.walk_sigma_s,
+        sigma_a=unit.walk_sigma_a,
+        eta=1.3,
+        sh_order=2,
+        walks=16,
+        seed=9,
+        point_ids=unit.point_ids,
+        stream=unit.stream,
+    )
+    assert np.array_equal(result.values, direct.transfer.reshape(40, -1).astype(np.float32))
+    back = UnitResult.from_arrays(result.to_arrays())
+    assert back.walk_statistics[0] == 40 * 3 * 16 and back.rays_traced == result.rays_traced
