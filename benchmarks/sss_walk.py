@@ -15,7 +15,8 @@ constant sky (a hemisphere light with equal top and bottom). For each lighting:
 - the ``volpath`` reference, twice with independent seeds (:mod:`sushi_prt.validate.volpath`,
   ``--spp`` samples per pixel each), and the noise of their mean;
 - bakes with ``SSSModel(walk)`` at each ``--walks`` (walks per vertex per channel) and with the
-  dipole (``SSSModel(dipole)``) at each ``--dipole-rays``, each timed (median of ``--repeats``);
+  dipole (``SSSModel(dipole)``) at each ``--dipole-rays``, each timed (median of ``--repeats``,
+  after a warm-up bake of a coarse ball per model so that no timing includes kernel compiles);
 - the baked image (per-vertex, interpolated at the pixels' hits, with the outgoing Fresnel
   factor and the boundary's mirror term, as ``sushi-prt report`` makes it), and its relative RMSE
   over the ball's pixels against the reference mean, with the reference's own noise removed in
@@ -202,6 +203,8 @@ def main() -> None:
 
     rows, references = [], {}
     load = os.getloadavg()
+    for model in ("walk", "dipole"):  # compile the kernels once, so no timed bake pays for it
+        sushi_prt.bake(ball_scene(model, 16, args.lights[0], 2, args.resolution, args.ground))
     for light in args.lights:
         base = ball_scene("walk", 16, light, args.subdivisions, args.resolution, args.ground)
         vertices = len(base.objects["ball"].mesh.vertices)
