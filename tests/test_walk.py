@@ -385,3 +385,22 @@ def test_a_walk_unit_travels_whole_and_runs_as_the_bake_runs_it():
     assert np.array_equal(result.values, direct.transfer.reshape(40, -1).astype(np.float32))
     back = UnitResult.from_arrays(result.to_arrays())
     assert back.walk_statistics[0] == 40 * 3 * 16 and back.rays_traced == result.rays_traced
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("light", ["sun", "sky"])
+def test_the_12_mm_skin1_ball_is_within_5_percent_of_volpath(light):
+    # issue 13 §2's goal (benchmarks/sss_walk.py measures it with more settings): the baked walk
+    # image of the ball (10 242 vertices, 256 walks) against volpath (2 x 256 spp), relative RMSE
+    # over the ball's pixels with the reference's own noise removed in quadrature
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import sss_walk
+
+    scene = sss_walk.ball_scene("walk", 256, light, 5, (64, 48))
+    sky, (ref_a, ref_b), hits, mask, _ = sss_walk.reference(scene, 256)
+    image = sss_walk.baked_image(scene, sushi_prt.bake(scene), sky, hits)
+    errors = sss_walk.ball_error(image, ref_a, ref_b, mask)
+    assert errors["error"] <= TOL["ball_goal"], errors

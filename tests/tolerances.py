@@ -742,4 +742,8 @@ WALK = {
     # replicate walks (independent seeds) whose spread estimates the walk's standard error:
     # 8 replicates give a standard deviation to ~27 % (hence k = 4 above, not 3)
     "replicates": 8,
+    # closed form (a claim's threshold): issue 13 §2's goal for the 12 mm skin1 ball, relative
+    # RMSE against volpath with the reference noise removed; measured 4.4 % (sun) and 2.9 % (sky)
+    # at the test's settings (benchmarks/sss_walk.py)
+    "ball_goal": 0.05,
 }
