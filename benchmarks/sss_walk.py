@@ -22,7 +22,10 @@ constant sky (a hemisphere light with equal top and bottom). For each lighting:
   over the ball's pixels against the reference mean, with the reference's own noise removed in
   quadrature: e = √(max(rmse² − noise², 0)) (the report's measure, on the ball's pixels).
 
-Goal (issue 13 §2): e <= 5 % under the sun and under the sky for the walk. Prints a table, writes
+Goal (issue 13 §2): e <= 5 % under the sun and under the sky for the walk. ``--statue WALKS``
+instead measures the default scene's statue at its small-scale coefficients (PRT 4's), alone
+under a constant sky: walk and dipole bakes and a per-point walk against ``volpath`` at 64
+vertices seen along their normals (``sss_walk_statue.json``). Prints a table, writes
 ``benchmarks/results/sss_walk.json`` and ``sss_walk.png`` (bake time against error, per
 lighting; the dipole's points beside the walk's curve). Times are shared-machine wall-clock
 times: compare the ratios of one run (the load average is recorded).
@@ -186,6 +189,88 @@ def plot(rows: list[dict], path: Path) -> None:
     atomic_write(path, lambda tmp: figure.savefig(tmp, dpi=100, format="png"))
 
 
+def statue(walks: int, spp: int, points: int) -> dict:
+    """The default scene's statue alone at its small-scale coefficients (PRT 4's: marble x
+    0.12, i.e. the statue at 12 % of its size) under a constant sky: the walk bake, the dipole
+    bake and a per-point walk along the normal against volpath at ``points`` vertices seen
+    along their normals (vertices volpath cannot see along the normal are left out)."""
+    from sushi_prt.base.materials import fresnel_transmittance
+    from sushi_prt.config.scene import world_shape
+    from sushi_prt.sss.subsurface import media
+    from sushi_prt.sss.walk import walk_transfer
+    from sushi_prt.surface.samples import world_normals
+    from sushi_prt.validate.volpath import volpath_radiance
+
+    hall = sushi_prt.Scene.load(ROOT / "scenes" / "default" / "hall.toml")
+    header = hall.objects["statue"].shader.receiver(4)
+    coefficients = (
+        f"SHOrder(1) Rays({{rays}}) Spectral(1) SSS(1) Refraction({header.refraction}) "
+        f"ScatteringCoef{tuple(header.scattering_coef)} "
+        f"AbsorptionCoef{tuple(header.absorption_coef)} SSSModel({{model}})"
+    )
+    obj = hall.objects["statue"]
+    shape = world_shape(obj)
+    normals = world_normals(obj)
+
+    def scene_of(model: str) -> sushi_prt.Scene:
+        scene = sushi_prt.Scene("statue", mm_per_unit=hall.mm_per_unit)
+        mesh = (shape.vertices, shape.faces)
+        shader = "PrtReceiver0 " + coefficients.format(rays=walks, model=model)
+        scene.add_object("statue", mesh=mesh, shader=shader)
+        return scene
+
+    out: dict = {"walks": walks, "spp": spp, "vertices": len(shape.vertices)}
+    material = media(scene_of("walk"), 0)["statue"]
+    pick = np.random.default_rng(0).choice(len(shape.vertices), points, replace=False)
+    ref = volpath_radiance(
+        scene_of("walk"),
+        0,
+        shape.vertices[pick],
+        normals[pick],
+        subsurface={"statue": material},
+        spp=spp,
+        off_surface="nan",
+        environment=1.0,
+    )
+    seen = np.all(np.isfinite(ref.mean), axis=1)
+    exit_ = float(fresnel_transmittance(1.0, material.eta))
+    mirror = 1.0 - exit_  # the mirror image of the constant sky (or of the statue, ~as bright)
+    per_point = walk_transfer(
+        [shape],
+        0,
+        shape.vertices[pick][seen],
+        normals[pick][seen],
+        material=material,
+        mm_per_unit=hall.mm_per_unit,
+        sh_order=1,
+        walks=1024,
+        directions=-normals[pick][seen],
+        max_events=1 << 20,
+    )
+    radiance = {"walk per point, normal view": per_point.transfer[:, :, 0] * np.sqrt(4 * np.pi)}
+    out["per_point_events_per_walk"] = per_point.statistics.events_per_walk
+    for model in ("walk", "dipole"):
+        started = time.perf_counter()
+        result = sushi_prt.bake(scene_of(model))
+        out[f"{model}_bake_s"] = time.perf_counter() - started
+        transfer = result.sets[("statue", 0)].transfer[pick][seen]
+        radiance[f"{model} bake"] = transfer[:, :, 0] * np.sqrt(4 * np.pi)
+    truth, noise = ref.mean[seen], ref.stderr[seen]
+    scale = float(np.sqrt(np.mean(truth**2)))
+    for name, value in radiance.items():
+        shaded = exit_ * value + mirror
+        rmse = float(np.sqrt(np.mean((shaded - truth) ** 2)))
+        floor = float(np.sqrt(np.mean(noise**2)))
+        out[name] = {
+            "relative_rmse": rmse / scale,
+            "noise_removed": float(np.sqrt(max(rmse**2 - floor**2, 0.0))) / scale,
+            "mean_ratio": float(shaded.mean() / truth.mean()),
+        }
+        print(f"  statue {name}: {out[name]}", flush=True)
+    out["points"] = int(seen.sum())
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--subdivisions", type=int, default=5)
@@ -199,7 +284,21 @@ def main() -> None:
         "--ground", action="store_true", help="the fit set-up's ground blocker (ρ 0.3, Bounces(2))"
     )
     parser.add_argument("--out", default=str(RESULTS / "sss_walk.json"))
+    parser.add_argument(
+        "--statue",
+        type=int,
+        metavar="WALKS",
+        help="instead: the default statue at its small-scale coefficients, WALKS walks",
+    )
     args = parser.parse_args()
+    if args.statue:
+        summary = statue(args.statue, args.spp, 64)
+        summary["load_average"] = os.getloadavg()
+        out = RESULTS / "sss_walk_statue.json"
+        text = json.dumps(summary, indent=2)
+        atomic_write(out, lambda tmp: Path(tmp).write_text(text))
+        print(json.dumps(summary, indent=2))
+        return
 
     rows, references = [], {}
     load = os.getloadavg()
