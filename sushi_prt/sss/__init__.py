@@ -6,5 +6,7 @@ pass, gives the exit transfer (:func:`~.subsurface.scatter`): Jensen et al.'s di
 receiver's own samples, summed by Jensen & Buhler's octree (:mod:`~.hierarchy`, a Dr.Jit
 kernel), with the medium resolved from the header, the scene and the measured table
 (:func:`~.subsurface.dipole_material`). :mod:`~.profiles`: photon beam diffusion, a
-thick-object profile beside the dipole (not used by the bake yet).
+thick-object profile beside the dipole (not used by the bake yet). :mod:`~.walk`: volumetric
+random walks inside a receiver's closed mesh (``SSSModel(walk)``, and ``auto``'s choice for thin
+objects), the transfer that matches ``volpath`` on small and thin objects.
 """
