@@ -191,9 +191,11 @@ def plot(rows: list[dict], path: Path) -> None:
 
 def statue(walks: int, spp: int, points: int) -> dict:
     """The default scene's statue alone at its small-scale coefficients (PRT 4's: marble x
-    0.12, i.e. the statue at 12 % of its size) under a constant sky: the walk bake, the dipole
-    bake and a per-point walk along the normal against volpath at ``points`` vertices seen
-    along their normals (vertices volpath cannot see along the normal are left out)."""
+    0.12, i.e. the statue at 12 % of its size) under a constant sky: the walk bake and the dipole
+    bake (``Bounces(3)``: the statue's light falls back on its concave parts, which volpath
+    includes) and a per-point walk along the normal (direct light only) against volpath at
+    ``points`` vertices seen along their normals (vertices volpath cannot see along the normal
+    are left out)."""
     from sushi_prt.base.materials import fresnel_transmittance
     from sushi_prt.config.scene import world_shape
     from sushi_prt.sss.subsurface import media
@@ -204,7 +206,7 @@ def statue(walks: int, spp: int, points: int) -> dict:
     hall = sushi_prt.Scene.load(ROOT / "scenes" / "default" / "hall.toml")
     header = hall.objects["statue"].shader.receiver(4)
     coefficients = (
-        f"SHOrder(1) Rays({{rays}}) Spectral(1) SSS(1) Refraction({header.refraction}) "
+        f"SHOrder(1) Rays({{rays}}) Spectral(1) Bounces(3) SSS(1) Refraction({header.refraction}) "
         f"ScatteringCoef{tuple(header.scattering_coef)} "
         f"AbsorptionCoef{tuple(header.absorption_coef)} SSSModel({{model}})"
     )
@@ -247,7 +249,12 @@ def statue(walks: int, spp: int, points: int) -> dict:
         directions=-normals[pick][seen],
         max_events=1 << 20,
     )
-    radiance = {"walk per point, normal view": per_point.transfer[:, :, 0] * np.sqrt(4 * np.pi)}
+    # direct light only: the statue's light that falls back on itself (its concave parts) is in
+    # volpath and in the bakes' bounces (Bounces(3)), not here
+    radiance = {
+        "walk per point, normal view, no interreflection": per_point.transfer[:, :, 0]
+        * np.sqrt(4 * np.pi)
+    }
     out["per_point_events_per_walk"] = per_point.statistics.events_per_walk
     for model in ("walk", "dipole"):
         started = time.perf_counter()
