@@ -278,6 +278,12 @@ def test_the_model_is_part_of_the_bake_key_and_auto_chooses_per_object(caplog):
     assert small.sss_model == "walk" and "thin" in small.model_reason, small.model_reason
     assert large.sss_model == "dipole" and "thick" in large.model_reason, large.model_reason
     assert "object 'ball': SSSModel(auto)" in caplog.text
+    # a mesh that cannot hold a medium gets the thick-object profile (it needs no volume)
+    from sushi_prt.sss.walk import THICK_MODEL, choose_model
+
+    vertices, faces = icosphere(2, 6.0)
+    choice = choose_model(Shape("cup", vertices, faces[3:]), SKIN, 1.0)
+    assert choice.model == THICK_MODEL and "not closed" in choice.reason, choice
 
 
 def test_walk_receivers_with_bad_meshes_or_media_fail_before_any_walk(monkeypatch):
