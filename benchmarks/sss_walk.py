@@ -63,7 +63,7 @@ LIGHTS = {
 
 
 def ball_scene(
-    model: str, rays: int, light: str, subdivisions: int, resolution, ground: bool = True
+    model: str, rays: int, light: str, subdivisions: int, resolution, ground: bool = False
 ) -> sushi_prt.Scene:
     """The 12 mm skin1 ball on a ground blocker (module docstring); ``ground`` False: alone."""
     from conftest import grid_plane, icosphere

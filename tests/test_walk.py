@@ -405,7 +405,7 @@ def test_the_12_mm_skin1_ball_is_within_5_percent_of_volpath(light):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     import sss_walk
 
-    scene = sss_walk.ball_scene("walk", 256, light, 5, (64, 48))
+    scene = sss_walk.ball_scene("walk", 256, light, 5, (64, 48), ground=False)
     sky, (ref_a, ref_b), hits, mask, _ = sss_walk.reference(scene, 256)
     image = sss_walk.baked_image(scene, sushi_prt.bake(scene), sky, hits)
     errors = sss_walk.ball_error(image, ref_a, ref_b, mask)
