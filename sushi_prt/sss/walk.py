@@ -34,7 +34,7 @@ sin θ_i <= 1/η; a rank-1 lattice with a per-point shift, as the direct pass's 
 past the critical angle never reach a viewer: starting walks there (a cosine over the whole
 inner hemisphere) begins them along the surface, where they escape before they are absorbed, and
 made the 12 mm skin1 ball 5-20 % brighter than ``volpath`` at normal view (measured, black
-ground, constant sky), where the cone's walks are within 1-3 %.
+ground, constant sky), where the cone's walks are 3-6 % brighter (the normal view is the darkest).
 
 Termination. Below a weight of :data:`RR_WEIGHT` a walk survives each scattering event with
 probability weight / RR_WEIGHT and then carries RR_WEIGHT (unbiased Russian roulette; weights
