@@ -744,4 +744,32 @@ TABULATED = {
     # closed form: a baked slab at 1 mm spacing vs the table's slab radiance (the area
     # kernel's quadrature, as SUBSURFACE["slab"])
     "slab_bake": 0.02,
+# tests/test_walk.py (random-walk subsurface transfer)
+# ---------------------------------------------------------------------------------------------
+
+WALK = {
+    # float32: in a non-absorbing medium every walk leaves with weight exactly 1 (α' = 1.0, no
+    # Russian roulette), so L·T = √(4π) · fl32(Y_00) summed in float64: <= 2u of 1 (u = 6e-8);
+    # measured 5.2e-8 (icosphere, skin1-like σs', both start modes)
+    "furnace": 4 * U32,
+    # float32: the bake stores the transfer in float32 (+u) after ρ = 1 and the float64 pass sum
+    "furnace_stored": 8 * U32,
+    # float32: direct + bounce on the same walks is 1 up to the rounding of √(4π)·Y_00 (2u) and of
+    # the barycentric interpolation of the constant previous pass (b0 + b1 + b2 = 1 within ~4u)
+    "gather": 16 * U32,
+    # stderr, k = 4: a dozen entries (points × channels × coefficients) against a closed form or
+    # volpath, in standard errors of the difference computed in the test (the closed form's
+    # exact variance; volpath's stderr and the walks' spread over seeded replicates). Measured
+    # on the volpath comparison at 4x the test's samples: |z| <= 1.0; at the test's: <= 2.0
+    "sigma": 4.0,
+    # float32: SH of the exit direction and the refracted direction in float32 (~20 operations:
+    # |ΔY| <= 20 u |Y|max = 1e-6 · 0.5), per entry of the Beer–Lambert slab
+    "float32": 1e-6,
+    # replicate walks (independent seeds) whose spread estimates the walk's standard error:
+    # 8 replicates give a standard deviation to ~27 % (hence k = 4 above, not 3)
+    "replicates": 8,
+    # closed form (a claim's threshold): issue 13 §2's goal for the 12 mm skin1 ball, relative
+    # RMSE against volpath with the reference noise removed; measured 4.4 % (sun) and 2.9 % (sky)
+    # at the test's settings (benchmarks/sss_walk.py)
+    "ball_goal": 0.05,
 }

@@ -486,6 +486,10 @@ def _built_sets(
             "rays_traced": rays[obj.name],
             "bounces": material.bounces,
         }
+        if member.subsurface is not None and material.sss_model != "dipole":
+            stats["sss_model"] = member.resolved.sss_model  # auto: what it chose, and why
+            if member.resolved.model_reason is not None:
+                stats["sss_model_reason"] = member.resolved.model_reason
         meta = {
             "schema_version": store.SCHEMA_VERSION,
             "estimator_version": ESTIMATOR_VERSION,
@@ -563,7 +567,7 @@ def _settings(member: MemberPlan, mm_per_unit: float) -> dict:
         }
         if material.sss_model != "dipole":  # dipole bakes' settings are as before the models
             subsurface["model"] = material.sss_model
-        if material.sss_model == "tabulated":
+        if member.resolved.sss_model == "tabulated":  # also auto's choice for thick objects
             subsurface["tables"] = tabulated.table_settings()
     return {
         "sh_order": material.sh_order,

@@ -9,4 +9,7 @@ kernel), with the medium resolved from the header, the scene and the measured ta
 semi-infinite medium, ``SSSModel(tabulated)``'s kernel, summed by the same code
 (:data:`~.dipole.Profile`, :func:`~.subsurface.kernel_profile`). :mod:`~.profiles`: photon
 beam diffusion, an analytic thick-object profile (measured, not used by the bake).
+:mod:`~.walk`: volumetric random walks inside a receiver's closed mesh (``SSSModel(walk)``, and
+``auto``'s choice for thin objects), the transfer that matches ``volpath`` on small and thin
+objects.
 """
