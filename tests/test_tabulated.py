@@ -238,6 +238,27 @@ def test_mixed_bake_tabulated_beside_dipole_and_a_floor():
     assert np.all(np.isfinite(floor_radiance)) and floor_radiance.mean() > 0
 
 
+def test_auto_bakes_a_thick_object_with_the_tabulated_profile():
+    """SSSModel(auto) on a 200 mm skin1 ball (mean chord 133 mm against ℓd = 3.7 mm: thick)
+    resolves to the tabulated profile: the same transfer bytes as SSSModel(tabulated), a
+    different key (auto records its choice), the choice in the set's statistics."""
+    from conftest import icosphere
+
+    def baked(model: str):
+        scene = sushi_prt.Scene(mm_per_unit=100.0)
+        scene.add_object(
+            "ball",
+            mesh=icosphere(2, radius=1.0),
+            shader=f"PrtReceiver0 Rays(16) SSS(1) SSSMaterial(skin1) SSSModel({model})",
+        )
+        return sushi_prt.bake(scene)
+
+    auto, explicit = baked("auto"), baked("tabulated")
+    assert np.array_equal(auto.transfer("ball"), explicit.transfer("ball"))
+    stats = auto.sets[("ball", 0)].meta["stats"]
+    assert stats["sss_model"] == "tabulated" and "thick" in stats["sss_model_reason"], stats
+
+
 def test_bad_input():
     with pytest.raises(ValueError, match="alpha"):
         tabulated.walk_table(1.5, 1.3)

@@ -744,6 +744,10 @@ TABULATED = {
     # closed form: a baked slab at 1 mm spacing vs the table's slab radiance (the area
     # kernel's quadrature, as SUBSURFACE["slab"])
     "slab_bake": 0.02,
+}
+
+
+# ---------------------------------------------------------------------------------------------
 # tests/test_walk.py (random-walk subsurface transfer)
 # ---------------------------------------------------------------------------------------------
 
