@@ -112,7 +112,7 @@ def baked_image(scene, result, sky, hits) -> np.ndarray:
     """The baked image as the report makes it (Fresnel factor and mirror term on the ball)."""
     from sushi_prt.validate.report import _baked_image
 
-    return _baked_image(scene, result, 0, sky.coeffs, scene.camera, hits)
+    return _baked_image(scene, result, 0, sky.coeffs, scene.camera, hits)[0]
 
 
 def ball_error(image, ref_a, ref_b, mask) -> dict:

@@ -232,6 +232,29 @@ REPORT = {
 
 
 # ---------------------------------------------------------------------------------------------
+# tests/test_mirror.py
+# ---------------------------------------------------------------------------------------------
+
+MIRROR = {
+    # float64: F_t from base.materials against the test's own Snell/Fresnel amplitudes, a few
+    # float64 operations on values <= 1 (~10 u = 2e-15); 1e-12 leaves any FMA order a margin
+    "fresnel": 1e-12,
+    # float32: the SH sky L ≡ 1 reconstructed through Y_00 (sh.reconstruct may evaluate the
+    # basis in float32: 2 roundings, 1.2e-7) times (1 − F_t) <= 1; 1e-6: 8× margin
+    "sky": 1e-6,
+    # float32: Embree's hit point off by ~3 u (|origin| + t) <= 3 · 6e-8 · 22 = 4e-6 units for
+    # t <= max_distance (plus the direction's rounding, u · t = 1.2e-6), and within a cell of
+    # 1 unit the plane's per-vertex radiance (<= ρ L = 0.5) changes by <= 0.5 per unit: <= 3e-6
+    # of radiance; 2e-5 leaves 6× (the ball's shadow on the plane is > 10× this, checked)
+    "plane": 2e-5,
+    "max_distance": 20.0,  # the ray length the float32 bound above is derived for
+    # float32: rays whose numpy hit lies within this fraction of the plane's size from its edge
+    # (hit-point error <= 3 u · 30 units = 5e-6, ≪ 1e-4 · 8 = 8e-4) are not classified
+    "edge": 1e-4,
+}
+
+
+# ---------------------------------------------------------------------------------------------
 # tests/test_sh_emitter.py
 # ---------------------------------------------------------------------------------------------
 

@@ -202,8 +202,11 @@ def boundary_view_terms(
     """What an SSS receiver's smooth boundary does to the light seen along ``view (N, 3)`` (unit,
     towards the surface) at unit shading ``normals (N, 3)``: the outgoing Fresnel factor
     F_t(η, n·ω_o) ``(N,)`` that multiplies L·T, and the mirror reflection of the SH sky
-    ``lighting (3, n²)``, F_r(η, n·ω_o) L(reflect(ω_o)) ``(N, 3)``, unshadowed (the dipole does
-    not model it; a volumetric reference contains it)."""
+    ``lighting (3, n²)``, F_r(η, n·ω_o) L(reflect(ω_o)) ``(N, 3)`` (the dipole does not model it;
+    a volumetric reference contains it). Unshadowed: the sky as if nothing were in the mirror
+    ray's way. The occluded version, which traces the mirror rays and takes what they meet (a
+    receiver's baked radiance, 0 for a blocker), is
+    :func:`sushi_prt.validate.baked.boundary_mirror`; this is its sky part."""
     cos_out = np.clip(-np.sum(normals * view, axis=1), 0.0, 1.0)
     fresnel = exit_fresnel(cos_out, eta)
     mirrored = view + 2.0 * cos_out[:, None] * normals

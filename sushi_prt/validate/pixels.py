@@ -12,9 +12,12 @@ the D3DX run-time-albedo model for mono transfer. The result separates the trans
 from interpolation error: render per-vertex or per-texel results through the same camera to see
 the latter.
 
+Rays of any kind (camera rays, the mirror rays of :mod:`sushi_prt.validate.baked`) meet the
+members of one index through one function, :func:`trace_members`.
+
 Public names: :class:`PixelImage`, :class:`PrimaryHits`, :func:`camera_rays`,
-:func:`mitsuba_rays`, :func:`primary_hits`, :func:`pixel_samples`, :func:`render_pixels`,
-:func:`sensor_dict`.
+:func:`mitsuba_rays`, :func:`trace_members`, :func:`primary_hits`, :func:`pixel_samples`,
+:func:`render_pixels`, :func:`sensor_dict`.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ __all__ = [
     "pixel_samples",
     "primary_hits",
     "render_pixels",
+    "trace_members",
 ]
 
 
@@ -52,28 +56,39 @@ class PixelImage:
 
 @dataclass(frozen=True, eq=False)
 class PrimaryHits:
-    """What each pixel centre's ray hits first among a PRT index's members (receivers, then
-    blockers): ``member (H·W,)`` (-1: nothing), ``prim (H·W,)`` the face, ``barycentric
-    (H·W, 3)`` the weights of its three vertices."""
+    """What each of N rays hits first among a PRT index's members (receivers, then blockers):
+    ``member (N,)`` (-1: nothing), ``prim (N,)`` the face, ``barycentric (N, 3)`` the weights
+    of its three vertices. For :func:`primary_hits` the rays are the pixel centres' (N = H·W,
+    row-major)."""
 
     member: np.ndarray
     prim: np.ndarray
     barycentric: np.ndarray
 
 
-def primary_hits(scene: Scene, prt_index: int, camera: Camera) -> PrimaryHits:
-    """First hits of the pixel-centre rays of ``camera`` on the members of ``prt_index``."""
+def trace_members(
+    scene: Scene, prt_index: int, origins: np.ndarray, directions: np.ndarray
+) -> PrimaryHits:
+    """First hits of the rays ``origins, directions (N, 3)`` (world space; directions need not
+    be unit) on the members of ``prt_index`` (receivers, then blockers, flat triangles)."""
     from ..base.backend import mitsuba
 
     mi = mitsuba()
     receivers, blockers = scene.members(prt_index)
     mscene = mitsuba_scene(tuple(world_shape(obj) for obj in receivers + blockers))
-    hit = mscene.ray_intersect_preliminary(mitsuba_rays(mi, *camera_rays(mi, camera)))
+    hit = mscene.ray_intersect_preliminary(mitsuba_rays(mi, origins, directions))
     order = np.array([int(s.id().removeprefix("shape")) for s in mscene.shapes()])
     valid = np.asarray(hit.is_valid(), dtype=bool)
     member = np.where(valid, order[np.where(valid, np.asarray(hit.shape_index), 0)], -1)
     b1, b2 = np.asarray(hit.prim_uv.x), np.asarray(hit.prim_uv.y)
     return PrimaryHits(member, np.asarray(hit.prim_index), np.stack([1.0 - b1 - b2, b1, b2], 1))
+
+
+def primary_hits(scene: Scene, prt_index: int, camera: Camera) -> PrimaryHits:
+    """First hits of the pixel-centre rays of ``camera`` on the members of ``prt_index``."""
+    from ..base.backend import mitsuba
+
+    return trace_members(scene, prt_index, *camera_rays(mitsuba(), camera))
 
 
 def pixel_samples(scene: Scene, prt_index: int, camera: Camera) -> tuple[SurfaceSamples, dict]:

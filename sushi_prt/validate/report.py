@@ -17,8 +17,11 @@ For an index with ``SSS(1)`` receivers the reference is Mitsuba's volumetric pat
 coefficients, all interreflections) and the PRT image is the baked transfer (the dipole sums
 over a receiver's own samples, so there is no per-pixel simulation of it); PRT shades SSS
 pixels with the outgoing Fresnel factor F_t(η, n·ω_o) and adds the boundary's mirror
-reflection of the SH sky, F_r(η, n·ω_o) L(reflect(ω_o)) (unshadowed), which the volumetric
-reference contains. The dipole's own error (thin parts, edges, absorbing channels) shows as
+reflection, F_r(η, n·ω_o) L_in(reflect(ω_o)), which the volumetric reference contains: the
+mirror ray is traced against the index's members (:func:`~sushi_prt.validate.baked.boundary_mirror`)
+and sees the SH sky, a receiver's baked radiance (an SSS receiver's times its mean F_t), or a
+blocker, whose light nothing baked knows (0; the page and the summary's ``mirror_rays`` count
+those pixels). The dipole's own error (thin parts, edges, absorbing channels) shows as
 measured;
 
 Cost (:class:`ReferenceSettings`). The PRT images come first; then each of the two reference
@@ -231,6 +234,7 @@ class _Renders:
     baked: np.ndarray  # baked per-vertex / per-texel result at the same hits
     translucent: dict  # object name -> DipoleMaterial of the index's SSS receivers
     sampling: dict  # how the references were sampled: spp, noise, depth, truncation bound
+    mirror_rays: dict  # what the SSS pixels' mirror rays see: source -> pixels (baked.py)
 
     @property
     def reference(self) -> np.ndarray:
@@ -324,6 +328,7 @@ def make_report(
             "sh_order": order,
             "light_group": groups[index].name,
             "reference_sampling": renders.sampling,
+            "mirror_rays": renders.mirror_rays,
             "metrics": metrics,
             "files": files,
         }
@@ -376,7 +381,7 @@ def _render(
     signal = sky.coeffs
     translucent = media(scene, index)
     hits = primary_hits(scene, index, camera)  # traced once, shared below
-    baked = _baked_image(scene, result, index, signal, camera, hits)
+    baked, mirror_rays = _baked_image(scene, result, index, signal, camera, hits)
     if translucent:
         prt = _baked_as_pixels(scene, index, camera, hits, baked)
     else:
@@ -445,7 +450,7 @@ def _render(
         )  # fmt: skip
         sampling["max_depth"] = bounces + 1
     sampling["renders"] = [rule.record() for rule in rules]
-    return _Renders(ref_a, ref_b, prt, baked, translucent, sampling)
+    return _Renders(ref_a, ref_b, prt, baked, translucent, sampling, mirror_rays)
 
 
 def _truncation(
@@ -561,60 +566,50 @@ def _histogram(out: Path, index: int, renders: _Renders) -> str:
     return name
 
 
-def _baked_image(scene, result, index, signal, camera, hits) -> np.ndarray:
+def _baked_image(scene, result, index, signal, camera, hits) -> tuple[np.ndarray, dict]:
     """The baked per-vertex / per-texel radiance interpolated at each pixel's primary hit
-    (``hits``, :func:`~sushi_prt.validate.pixels.primary_hits` of ``camera``); SSS
-    receivers' pixels get the outgoing Fresnel factor and the boundary's mirror reflection of
-    the (unshadowed) SH sky (module docstring). Sets whose ρ is applied at run time get their
-    RGB albedo at the hit (:mod:`sushi_prt.runtime.albedo`: an albedo map at the hit's UV at its
-    own resolution, vertex colours interpolated) times the interpolated L·T, as a pixel shader
-    would."""
+    (``hits``, :func:`~sushi_prt.validate.pixels.primary_hits` of ``camera``;
+    :func:`~sushi_prt.validate.baked.baked_at_hits`: with the RGB albedo at the hit where ρ is
+    applied at run time, as a pixel shader would), and the counts of what the SSS pixels'
+    mirror rays see (:attr:`~sushi_prt.validate.baked.BoundaryMirror.counts`, summed over the
+    index's SSS receivers). SSS receivers' pixels get the outgoing Fresnel factor and the
+    boundary's mirror reflection of what the mirror ray meets: the SH sky, a baked receiver, or
+    nothing known (a blocker: 0) (:func:`~sushi_prt.validate.baked.boundary_mirror`)."""
     from ..base.backend import mitsuba
+    from ..base.mesh import mean_edge_length
     from ..base.mitsuba_scene import camera_rays
-    from ..runtime.albedo import runtime_albedo
-    from ..runtime.export import texel_samples_of
-    from ..sh.transfer import boundary_view_terms, exit_radiance
-    from ..surface.samples import world_normals
-    from ..surface.texel import samples_to_image
-    from ..surface.textures import Texture, sample_bilinear
+    from ..config.scene import world_shape
+    from ..surface.samples import ORIGIN_EDGE_FRACTION, world_normals
+    from .baked import MIRROR_SOURCES, baked_at_hits, boundary_mirror, interpolate_at_hits
 
     width, height = camera.resolution
     image = np.zeros((height * width, 3))
+    counts = dict.fromkeys(MIRROR_SOURCES, 0)
     directions = None
     receivers = scene.members(index)[0]
     for member, obj in enumerate(receivers):
         ts = result.sets[(obj.name, index)]
-        radiance = exit_radiance(ts.transfer, signal)
-        if ts.layout is None:
-            values, mine = _at_hits(hits, member, obj.mesh.faces, radiance)
-            uv_faces, uv_values = obj.mesh.faces, obj.mesh.uvs
-        else:
-            baked = samples_to_image(radiance, texel_samples_of(ts)).astype(np.float32)
-            layout = ts.layout
-            uv, mine = _at_hits(hits, member, layout["layout_faces"], layout["layout_uvs"])
-            values = np.zeros((len(uv), 3))
-            values[mine] = sample_bilinear(Texture(image=baked, name="baked"), uv[mine])
-            uv_faces, uv_values = layout["layout_faces"], layout["layout_uvs"]
-        albedo = runtime_albedo(scene, ts)  # None: ρ is inside the transfer
-        if albedo is not None:
-            corners = np.asarray(obj.mesh.faces)[hits.prim[mine]]
-            weights = hits.barycentric[mine]
-            uvs = None
-            if albedo.texture is not None:
-                uvs = _at_hits(hits, member, uv_faces, uv_values)[0][mine]
-            values[mine] *= albedo.at(corners, weights, uvs)
+        values, mine = baked_at_hits(scene, ts, member, signal, hits)
         subsurface = ts.meta["settings"].get("subsurface")
-        if subsurface:
+        if subsurface and mine.any():
             if directions is None:
                 directions = camera_rays(mitsuba(), camera)[1]
-            normals, _ = _at_hits(hits, member, obj.mesh.faces, world_normals(obj))
+            faces = obj.mesh.faces
+            normals, _ = interpolate_at_hits(hits, member, faces, world_normals(obj))
             normals = normals[mine] / np.linalg.norm(normals[mine], axis=1, keepdims=True)
-            fresnel, mirror = boundary_view_terms(
-                signal, normals, directions[mine], subsurface["eta"]
-            )
-            values[mine] = fresnel[:, None] * values[mine] + mirror
+            vertices = world_shape(obj).vertices
+            points = interpolate_at_hits(hits, member, faces, vertices)[0][mine]
+            lift = ORIGIN_EDGE_FRACTION * mean_edge_length(vertices, faces)
+            offsets = interpolate_at_hits(hits, member, faces, lift[:, None])[0][mine, 0]
+            mirror = boundary_mirror(
+                scene, index, result.sets, signal, points, normals, directions[mine],
+                subsurface["eta"], offsets,
+            )  # fmt: skip
+            values[mine] = mirror.fresnel[:, None] * values[mine] + mirror.radiance
+            for name, k in mirror.counts.items():
+                counts[name] += k
         image[mine] = values[mine]
-    return image.reshape(height, width, 3)
+    return image.reshape(height, width, 3), counts
 
 
 def _baked_as_pixels(scene, index, camera, hits, baked) -> PixelImage:
@@ -627,17 +622,6 @@ def _baked_as_pixels(scene, index, camera, hits, baked) -> PixelImage:
     object_index = np.full(len(valid), -1)
     object_index[valid] = [names.index(members[m].name) for m in hits.member[valid]]
     return PixelImage(baked, valid.reshape(height, width), object_index.reshape(height, width))
-
-
-def _at_hits(hits, member: int, faces, values) -> tuple[np.ndarray, np.ndarray]:
-    """Per-vertex ``values (V, K)`` interpolated through ``faces`` at every pixel's primary hit
-    on simulation member ``member`` (its index among receivers then blockers): ``(H·W, K)``
-    and the mask of those pixels."""
-    mine = hits.member == member
-    corners = np.asarray(faces)[hits.prim[mine]]
-    out = np.zeros((len(hits.member), values.shape[1]))
-    out[mine] = (values[corners] * hits.barycentric[mine][:, :, None]).sum(axis=1)
-    return out, mine
 
 
 def _section(index: int, entry: dict, limit: float) -> str:
@@ -681,7 +665,7 @@ def _section(index: int, entry: dict, limit: float) -> str:
 <h2>PRT material {index} — light group {html.escape(entry["light_group"])}</h2>
 <p>Receivers: {html.escape(", ".join(entry["receivers"]))}; SH order {entry["sh_order"]},
 {entry["bounces"]} bounce(s). Settings:<br><code>{settings}</code></p>
-<p>{_sampling_text(entry["reference_sampling"])}</p>
+<p>{_sampling_text(entry["reference_sampling"])}{_mirror_text(entry)}</p>
 <p>Reference noise (relative RMSE of the mean of two renders):
 {m["reference_noise_relative_rmse"]:.4f}; relative RMSE with it removed in quadrature:
 per-pixel PRT {_maybe(m["per_pixel_beyond_noise"])}, baked {_maybe(m["baked_beyond_noise"])}.
@@ -692,6 +676,22 @@ Error maps scale: black 0, white ≥ {limit:.4g}.</p>
 <table><tr><th></th><th>relative RMSE</th><th>mean relative error</th><th>max |error|</th>
 <th>ΔE2000 mean</th><th>ΔE2000 max</th></tr>{"".join(rows)}</table>
 """
+
+
+def _mirror_text(entry: dict) -> str:
+    """One HTML sentence for an index with SSS receivers: what their pixels' mirror rays see,
+    and the share whose reflected light PRT does not know (blockers, unbaked receivers: 0)."""
+    counts = entry.get("mirror_rays") or {}
+    total = sum(counts.values())
+    if not entry.get("subsurface") or not total:
+        return ""
+    unknown = counts.get("blockers", 0) + counts.get("unbaked", 0)
+    return (
+        f" Mirror rays of the SSS pixels: {counts['sky']} see the sky, {counts['receivers']} a "
+        f"baked receiver, {counts['blockers']} a blocker, {counts['unbaked']} a receiver with "
+        f"no set; the mirror term of {unknown} ({100.0 * unknown / total:.1f} %) is unknown "
+        "and left out (0)."
+    )
 
 
 def _maybe(value) -> str:
