@@ -119,7 +119,7 @@ def main() -> None:
             print(f"{light}, ground {ground}:", flush=True)
             scene = scene_of(light, ground, args.walks, args.subdivisions, args.resolution)
             started = time.perf_counter()
-            result = sushi_prt.bake(scene)
+            result = sushi_prt.bake(scene, progress=_eta("bake"))
             bake_s = time.perf_counter() - started
             sky, _, _ = traceable_sky(light_group_signals(scene.light_groups[0], 3))
             hits = primary_hits(scene, 0, scene.camera)

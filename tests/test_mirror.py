@@ -4,12 +4,12 @@ numpy ray-plane intersections and the plane's own baked values."""
 from __future__ import annotations
 
 import numpy as np
-from conftest import grid_plane, icosphere
+from conftest import grid_plane, hard_edged_box, icosphere
 from tolerances import MIRROR as TOL
 
 import sushi_prt
 from sushi_prt.config.scene import Camera
-from sushi_prt.sh.transfer import exit_radiance, set_albedo_at_runtime
+from sushi_prt.sh.transfer import diffuse_transmittance, exit_radiance, set_albedo_at_runtime
 from sushi_prt.validate.baked import MIRROR_SOURCES, boundary_mirror
 
 ETA = 1.3
@@ -44,12 +44,12 @@ def _fresnel_reflectance(cos_i: np.ndarray, eta: float) -> np.ndarray:
     return 0.5 * (r_s**2 + r_p**2)
 
 
-def _ball_points():
-    """The ball's vertices seen from ``EYE`` (n·ω_o >= 0.05): points, normals, views, and the
+def _ball_points(centre=CENTRE, eye=EYE):
+    """The ball's vertices seen from ``eye`` (n·ω_o >= 0.05): points, normals, views, and the
     mirror rays' origins (lifted as documented) and directions."""
-    vertices, _ = icosphere(3, 0.6, tuple(CENTRE))
-    normals = (vertices - CENTRE) / np.linalg.norm(vertices - CENTRE, axis=1, keepdims=True)
-    view = vertices - EYE
+    vertices, _ = icosphere(3, 0.6, tuple(centre))
+    normals = (vertices - centre) / np.linalg.norm(vertices - centre, axis=1, keepdims=True)
+    view = vertices - eye
     view /= np.linalg.norm(view, axis=1, keepdims=True)
     cos_out = -np.sum(normals * view, axis=1)
     keep = cos_out >= 0.05
@@ -59,22 +59,23 @@ def _ball_points():
     return points, normals, view, cos_out, origins, mirrored
 
 
-def _plane_hits(origins, directions):
-    """numpy ray-plane (y = 0) intersection within the square: hit point, distance, and the
-    masks of rays that surely hit, surely miss (away from the square's edge by ``edge``)."""
+def _plane_hits(origins, directions, height=0.0, size=PLANE_SIZE):
+    """numpy ray-plane (y = ``height``) intersection within the square of side ``size``: hit
+    point, distance, and the masks of rays that surely hit, surely miss (away from the square's
+    edge by ``edge``)."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(directions[:, 1] < 0, -origins[:, 1] / directions[:, 1], np.inf)
+        t = np.where(directions[:, 1] < 0, (height - origins[:, 1]) / directions[:, 1], np.inf)
     point = origins + np.where(np.isfinite(t), t, 0.0)[:, None] * directions
     reach = np.where(np.isfinite(t), np.abs(point[:, [0, 2]]).max(axis=1), np.inf)
-    edge = TOL["edge"] * PLANE_SIZE
-    return point, t, reach < PLANE_SIZE / 2 - edge, reach > PLANE_SIZE / 2 + edge
+    edge = TOL["edge"] * size
+    return point, t, reach < size / 2 - edge, reach > size / 2 + edge
 
 
-def _grid_interpolate(values: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Per-vertex ``values (V, K)`` of ``grid_plane(PLANE_SIZE, PLANE_CELLS)`` interpolated at
-    ``points (N, 3)`` on it, linearly over its triangles (a, d, c) and (a, c, b) of each cell."""
-    n = PLANE_CELLS
-    s = (points[:, [0, 2]] + PLANE_SIZE / 2) / PLANE_SIZE * n  # cell coordinates
+def _grid_interpolate(values, points, size=PLANE_SIZE, n=PLANE_CELLS) -> np.ndarray:
+    """Per-vertex ``values (V, K)`` of ``grid_plane(size, n)`` (its first (n+1)² vertices)
+    interpolated at ``points (N, 3)`` on it, linearly over the triangles (a, d, c) and (a, c, b)
+    of each cell."""
+    s = (points[:, [0, 2]] + size / 2) / size * n  # cell coordinates
     i, j = (np.clip(np.floor(s[:, k]).astype(int), 0, n - 1) for k in range(2))
     u, v = s[:, 0] - i, s[:, 1] - j
 
@@ -119,6 +120,35 @@ def test_mirror_rays_see_the_sky_or_the_plane_baked_radiance():
     assert np.abs(expected - reflect[near, None]).max() > 10 * TOL["plane"]
     counts = term.counts
     assert sum(counts.values()) == len(points) and counts["blockers"] == counts["unbaked"] == 0
+
+
+def test_mirror_rays_on_an_sss_receiver_see_its_exit_times_the_mean_fresnel():
+    # the ball above an SSS cube (hard-edged, 40 mm skin1): its top face is grid_plane(4, 4)
+    # at y = 4, its first 25 vertices; mirror rays that hit it see L·T × mean F_t there
+    size, cells = 4.0, 4
+    centre, eye = np.array([0.0, size + 0.8, 0.0]), np.array([0.0, size + 1.5, 4.0])
+    scene = sushi_prt.Scene("mirror", mm_per_unit=10.0)
+    header = "PrtReceiver0 SHOrder(3) Rays(64) Spectral(1) SSS(1) SSSMaterial(skin1)"
+    scene.add_object("ball", mesh=icosphere(3, 0.6, tuple(centre)), shader=header)
+    scene.add_object("cube", mesh=hard_edged_box(size, cells), shader=header)
+    scene.add_light_group("sky", [0], [_constant_sky()])
+    result = sushi_prt.bake(scene)
+    points, normals, view, cos_out, origins, mirrored = _ball_points(centre, eye)
+    term = boundary_mirror(scene, 0, result.sets, SKY, points, normals, view, ETA)
+    hit_point, distance, on_top, _ = _plane_hits(origins, mirrored, size, size)
+    near = on_top & (distance <= TOL["max_distance"])
+    assert near.sum() > 20, near.sum()
+    assert np.all(term.source[on_top] == MIRROR_SOURCES.index("receivers"))
+    cube_set = result.sets[("cube", 0)]
+    assert not set_albedo_at_runtime(cube_set.meta["settings"])  # SSS: ρ inside the transfer
+    baked = exit_radiance(cube_set.transfer, SKY)[: (cells + 1) ** 2]  # the top face's vertices
+    reflect = _fresnel_reflectance(cos_out[near], ETA)[:, None]
+    mean_ft = diffuse_transmittance(ETA)
+    expected = reflect * mean_ft * _grid_interpolate(baked, hit_point[near], size, cells)
+    worst = np.abs(term.radiance[near] - expected).max()
+    assert worst <= TOL["plane"], (worst, term.radiance[near][:3], expected[:3])
+    # without the mean F_t factor (≈ 0.9 at η = 1.3) it would be off by far more
+    assert np.abs((1.0 - mean_ft) * expected).max() > 10 * TOL["plane"]
 
 
 def test_mirror_rays_on_a_blocker_give_zero_and_are_counted():
