@@ -9,7 +9,7 @@ from tolerances import PIXELS as TOL
 
 import sushi_prt
 from sushi_prt.config.scene import Camera
-from sushi_prt.validate.pixels import render_pixels
+from sushi_prt.validate.pixels import render_pixels, trace_members
 from sushi_prt.validate.reference import path_traced_image
 
 CAMERA = Camera(origin=(2.5, 2.0, 3.0), target=(0.0, 0.3, 0.0), fov=50.0, resolution=(48, 36))
@@ -44,3 +44,28 @@ def test_per_pixel_prt_matches_the_path_traced_image(bounces):
         f"{TOL['bias']:.4f})"
     )
     assert np.all(np.isfinite(prt.radiance))
+
+
+def test_trace_members_weights_follow_the_mesh_faces_under_a_mirroring_transform():
+    # a receiver drawn mirrored (det < 0: world_shape reverses the winding for the tracer); the
+    # barycentric weights must still refer to mesh.faces' vertex order, so rebuilding the hit
+    # point from them gives the numpy ray-plane hit (straight down onto y = 0)
+    from sushi_prt.config.scene import world_shape
+
+    vertices, faces = grid_plane(2.0, 3)
+    scene = sushi_prt.Scene("mirrored")
+    scene.add_object(
+        "plane",
+        mesh=(vertices + [0.3, 0.0, 0.1], faces),  # off-centre: the mirror image differs
+        shader="PrtReceiver0 SHOrder(3) Rays(16)",
+        transform=np.diag([-1.0, 1.0, 1.0, 1.0]),
+    )
+    xz = np.random.default_rng(1).uniform(-0.6, 0.6, (64, 2))
+    origins = np.stack([xz[:, 0], np.ones(64), xz[:, 1]], axis=1)
+    hits = trace_members(scene, 0, origins, np.tile([0.0, -1.0, 0.0], (64, 1)))
+    assert np.all(hits.member == 0)
+    obj = scene.objects["plane"]
+    corners = world_shape(obj).vertices[obj.mesh.faces[hits.prim]]  # (N, 3, 3)
+    rebuilt = np.einsum("nk,nkc->nc", hits.barycentric, corners)
+    error = np.abs(rebuilt[:, [0, 2]] - xz).max()
+    assert error <= TOL["hit_point"], error

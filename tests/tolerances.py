@@ -216,6 +216,10 @@ PIXELS = {
     # sqrt(rmse² − noise²) per seed (PRT noise included) 0-3.5e-3, 0-2.9e-3, 3.5e-3-4.6e-3 for
     # Bounces 1-3 (seeds 0-7), 1.5 × 4.6e-3: hypot(4 × 1.43e-3, 1.5 × 4.6e-3) = 9.0e-3
     "bias": math.hypot(4 * 1.43e-3, 1.5 * 4.6e-3),
+    # float32: a hit point rebuilt from trace_members' barycentrics against the numpy one, for
+    # coordinates <= 1.5 and rays of length 1: ~4 u (|o| + t) = 6e-7; 1e-5 leaves 16× (a wrong
+    # vertex order is off by up to a cell, 0.67 here)
+    "hit_point": 1e-5,
 }
 
 

@@ -58,8 +58,9 @@ class PixelImage:
 class PrimaryHits:
     """What each of N rays hits first among a PRT index's members (receivers, then blockers):
     ``member (N,)`` (-1: nothing), ``prim (N,)`` the face, ``barycentric (N, 3)`` the weights
-    of its three vertices. For :func:`primary_hits` the rays are the pixel centres' (N = H·W,
-    row-major)."""
+    of its three vertices in the order the object's mesh lists them (``mesh.faces[prim]``, also
+    where a mirroring transform reverses the traced winding). For :func:`primary_hits` the rays
+    are the pixel centres' (N = H·W, row-major)."""
 
     member: np.ndarray
     prim: np.ndarray
@@ -75,13 +76,20 @@ def trace_members(
 
     mi = mitsuba()
     receivers, blockers = scene.members(prt_index)
-    mscene = mitsuba_scene(tuple(world_shape(obj) for obj in receivers + blockers))
+    members = receivers + blockers
+    shapes = tuple(world_shape(obj) for obj in members)
+    mscene = mitsuba_scene(shapes)
     hit = mscene.ray_intersect_preliminary(mitsuba_rays(mi, origins, directions))
     order = np.array([int(s.id().removeprefix("shape")) for s in mscene.shapes()])
     valid = np.asarray(hit.is_valid(), dtype=bool)
     member = np.where(valid, order[np.where(valid, np.asarray(hit.shape_index), 0)], -1)
     b1, b2 = np.asarray(hit.prim_uv.x), np.asarray(hit.prim_uv.y)
-    return PrimaryHits(member, np.asarray(hit.prim_index), np.stack([1.0 - b1 - b2, b1, b2], 1))
+    barycentric = np.stack([1.0 - b1 - b2, b1, b2], 1)
+    for k, (obj, shape) in enumerate(zip(members, shapes, strict=True)):
+        if not np.array_equal(shape.faces, obj.mesh.faces):  # world_shape reversed the winding
+            flipped = member == k
+            barycentric[flipped] = barycentric[flipped, ::-1]
+    return PrimaryHits(member, np.asarray(hit.prim_index), barycentric)
 
 
 def primary_hits(scene: Scene, prt_index: int, camera: Camera) -> PrimaryHits:
