@@ -89,7 +89,7 @@ import numpy as np
 
 from ..base.materials import DipoleMaterial, fresnel_transmittance
 from ..base.mesh import signed_volume
-from ..base.mitsuba_scene import camera_rays, mitsuba_mesh
+from ..base.mitsuba_scene import mitsuba_mesh
 from ..config.scene import Camera, Scene, SceneObject, world_shape
 from ..sh.transfer import diffuse_transmittance
 from ..surface.samples import albedo_of, albedo_texture
