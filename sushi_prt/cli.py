@@ -19,15 +19,19 @@ Subcommands and their options::
         --bake it bakes first; --spp: reference samples per pixel, default 512; --rays: rays
         per pixel of the per-pixel PRT image, default the largest receiver's Rays)
     sushi-prt [-v] fit SCENE.toml --object NAME --out DIR [--index N]
-              [--target IMAGE | --target-model sushi-prt|volpath]
+              [--target IMAGE | --target-model sushi-prt|volpath] [--model dipole|walk]
               [--truth MATERIAL | --truth-scattering R,G,B --truth-absorption R,G,B]
               [--start MATERIAL | --start-scattering R,G,B --start-absorption R,G,B]
-              [--iterations N] [--resolution W H] [--spp N] [--seed N] [--no-progress]
+              [--iterations N] [--walks N] [--resolution W H] [--spp N] [--seed N]
+              [--no-progress]
         fit an SSS(1) receiver's σs' and σa to a target image (an EXR/PNG at the camera's
-        resolution, or rendered by sushi-prt's dipole, the default, or by volpath at --spp,
-        default 256); the truth defaults to the object's own material, the start to 2σs' and
-        σa/2 of the truth; --iterations: Adam steps before Levenberg–Marquardt (default 100);
-        writes fit.json, loss.png and target/start/fitted images (sushi_prt.fit)
+        resolution, or rendered by sushi-prt's own model, the default, or by volpath at --spp,
+        default 256); --model: what is fitted, the dipole (default; Adam then
+        Levenberg–Marquardt, --iterations Adam steps, default 100) or per-pixel random walks
+        (--walks per pixel and channel, default 64; Nelder–Mead per channel, with the dipole
+        fitted beside it and both printed side by side); the truth defaults to the object's
+        own material, the start to 2σs' and σa/2 of the truth; writes fit.json, loss.png (the
+        dipole) and target/start/fitted images (sushi_prt.fit)
     sushi-prt [-v] demo [--out DIR] [--seed N]
         bake, export and relight the default scene (default DIR: build/hall)
     sushi-prt [-v] view BAKE_OR_EXPORT_DIR [--port N] [--scene SCENE.toml]
@@ -241,16 +245,23 @@ def _fit(args) -> None:
             index=args.index,
             target=args.target,
             target_model=args.target_model,
+            model=args.model,
             truth=_material_arg(args.truth, args.truth_scattering, args.truth_absorption, "truth"),
             start=_material_arg(args.start, args.start_scattering, args.start_absorption, "start"),
             camera=camera,
             seed=args.seed,
             spp=args.spp,
             iterations=args.iterations,
+            walks=args.walks,
             progress=update,
         )
     finally:
         close()
+    if "models" in summary:
+        _print_comparison(summary)
+        print(f"header: {summary['header']}")
+        print(f"fit -> {args.out}")
+        return
     print(
         f"fitted ({args.iterations} Adam steps + LM): loss {summary['loss_start']:.3g} -> "
         f"{summary['loss_final']:.3g}"
@@ -264,6 +275,42 @@ def _fit(args) -> None:
         print(line)
     print(f"header: {summary['header']}")
     print(f"fit -> {args.out}")
+
+
+def _print_comparison(summary: dict) -> None:
+    """The models of a comparison fit side by side: coefficients per channel (with their errors
+    against a known truth), loss, image error and evaluations."""
+    models = summary["models"]
+    names = list(models)
+    print(f"fitted by {summary['optimiser']}, models side by side on one target:")
+    print(f"  {'':18s}" + "".join(f"{n:>34s}" for n in names))
+    for key, label in (("sigma_s_prime", "σs' (mm⁻¹)"), ("sigma_a", "σa (mm⁻¹)")):
+        for c, channel in enumerate("RGB"):
+            row = f"  {label + ' ' + channel:18s}"
+            for n in names:
+                value = models[n]["fitted"][key][c]
+                cell = f"{value:.4g}"
+                if "relative_error" in models[n]:
+                    cell += f" ({models[n]['relative_error'][key][c]:+.1%})"
+                row += f"{cell:>34s}"
+            print(row)
+    rows = (
+        ("loss", lambda m: f"{m['loss_start']:.3g} -> {m['loss_final']:.3g}"),
+        ("image rel. RMSE", lambda m: f"{m['image_relative_rmse']:.4f}"),
+        (
+            "  noise removed",
+            lambda m: (
+                "n/a"
+                if m["image_relative_rmse_noise_removed"] is None
+                else f"{m['image_relative_rmse_noise_removed']:.4f}"
+            ),
+        ),
+        ("evaluations", lambda m: f"{sum(m['evaluations'])} in {m['seconds']:.1f} s"),
+    )
+    for label, cell in rows:
+        print(f"  {label:18s}" + "".join(f"{cell(models[n]):>34s}" for n in names))
+    if summary.get("target_noise_relative_rmse") is not None:
+        print(f"  target noise (relative RMSE): {summary['target_noise_relative_rmse']:.4f}")
 
 
 def _material_arg(name, scattering, absorption, which: str):
@@ -375,9 +422,7 @@ def _view(args) -> None:
     state["time"] = args.time or 0.0  # relight's default: the tracks at 0 s
     if camera is not None:
         state["camera"] = camera_state(camera)
-    shot = snapshot(
-        args.folder, args.snapshot, args.width or width, args.height or height, state
-    )
+    shot = snapshot(args.folder, args.snapshot, args.width or width, args.height or height, state)
     print(
         f"snapshot {shot['width']} × {shot['height']} ({shot['covered_pixels']} covered "
         f"pixels) -> {shot['png']} and {shot['exr']}"
@@ -472,6 +517,12 @@ def main(argv: list[str] | None = None) -> int:
         default="sushi-prt",
         help="without --target: render it with sushi-prt's dipole or Mitsuba's volpath",
     )
+    p_fit.add_argument(
+        "--model",
+        choices=("dipole", "walk"),
+        default="dipole",
+        help="the model fitted: the dipole, or per-pixel random walks (reported beside the dipole)",
+    )
     p_fit.add_argument("--truth", default=None, help="material of a rendered target (a name)")
     p_fit.add_argument("--truth-scattering", type=_rgb, default=None, help="σs' r,g,b (mm⁻¹)")
     p_fit.add_argument("--truth-absorption", type=_rgb, default=None, help="σa r,g,b (mm⁻¹)")
@@ -479,6 +530,7 @@ def main(argv: list[str] | None = None) -> int:
     p_fit.add_argument("--start-scattering", type=_rgb, default=None)
     p_fit.add_argument("--start-absorption", type=_rgb, default=None)
     p_fit.add_argument("--iterations", type=int, default=100, help="Adam steps before LM")
+    p_fit.add_argument("--walks", type=int, default=64, help="walks per pixel and channel")
     p_fit.add_argument("--resolution", type=int, nargs=2, default=None, metavar=("W", "H"))
     p_fit.add_argument("--spp", type=int, default=256, help="volpath target samples per pixel")
     p_fit.add_argument("--seed", type=int, default=0)

@@ -56,14 +56,17 @@ from ..sss import dipole
 from ..sss.subsurface import dipole_material, media, sample_areas
 from ..surface.samples import world_normals
 from ..validate.pixels import primary_hits
-from . import model
+from . import model as dipole_fit
+from . import search
 
 __all__ = [
     "CUTOFF_MARGIN",
+    "FIT_MODELS",
     "TARGET_MODELS",
     "fit",
     "fit_problem",
     "read_target",
+    "run_comparison",
     "run_fit",
     "sss_receiver",
     "with_target",
@@ -73,6 +76,7 @@ log = logging.getLogger(__name__)
 
 CUTOFF_MARGIN = 2.0  # pairs out to this many times the largest energy cut-off of the start
 TARGET_MODELS = ("sushi-prt", "volpath")  # what renders a target when no image is given
+FIT_MODELS = ("dipole", "walk")  # the model fitted (fit()'s model, sushi-prt fit --model)
 
 # A material argument of fit(): a DipoleMaterial, a measured material's name, or a pair
 # (σs' r,g,b; σa r,g,b) in mm⁻¹ with the η of the object's own material.
@@ -87,6 +91,7 @@ def fit(
     index: int = 0,
     target: np.ndarray | str | Path | None = None,
     target_model: str = "sushi-prt",
+    model: str = "dipole",
     truth: MaterialSpec | None = None,
     start: MaterialSpec | None = None,
     camera: Camera | None = None,
@@ -94,6 +99,7 @@ def fit(
     spp: int = 256,
     iterations: int = 100,
     refine_iterations: int = 30,
+    walks: int = 64,
     progress: Callable[[str, int, int], None] | None = None,
 ) -> dict:
     """Fit the scattering coefficients of SSS receiver ``name`` to a target image and write the
@@ -111,9 +117,18 @@ def fit(
                                            real object (its boundary's mirror reflection of
                                            the sky is subtracted); None: render one with
                                            ``target_model``
-    ``target_model``       ``sushi-prt``   without ``target``: ``"sushi-prt"`` (the dipole
-                                           of the problem itself) or ``"volpath"``
-                                           (Mitsuba's volumetric path tracer, ``spp``)
+    ``target_model``       ``sushi-prt``   without ``target``: ``"sushi-prt"`` (the fit's
+                                           own model at the truth: the dipole of the
+                                           problem; for ``walk``, walks with seed + 1) or
+                                           ``"volpath"`` (Mitsuba's volumetric path tracer,
+                                           ``spp``)
+    ``model``              ``dipole``      the model fitted (:data:`FIT_MODELS`):
+                                           ``"dipole"`` (Adam + Levenberg–Marquardt through
+                                           the Dr.Jit dipole) or ``"walk"`` (per-pixel
+                                           random walks, :mod:`sushi_prt.fitting.walk`, by
+                                           Nelder–Mead, :mod:`sushi_prt.fitting.search`;
+                                           the dipole is fitted beside it by the same
+                                           search and both are reported side by side)
     ``truth``              None            the material of a rendered target (default: the
                                            object's own, from its header or the scene);
                                            given with a ``target`` image, the known answer:
@@ -122,15 +137,19 @@ def fit(
                                            of ``truth``)
     ``camera``             None            the view (default: the scene's camera, else
                                            :class:`~sushi_prt.config.scene.Camera`)
-    ``seed``               0               seed of the direct pass and of ``volpath``
+    ``seed``               0               seed of the direct pass, of ``volpath`` and of
+                                           the walks
     ``spp``                256             samples per pixel of a ``volpath`` target
-    ``iterations``         100             Adam steps (:func:`sushi_prt.fitting.model.fit`)
+    ``iterations``         100             Adam steps (:func:`sushi_prt.fitting.model.fit`;
+                                           ``dipole`` only)
     ``refine_iterations``  30              at most this many Levenberg–Marquardt steps
+                                           (``dipole`` only)
+    ``walks``              64              walks per pixel and channel (``walk`` only)
     ``progress``           None            ``progress(stage, done, total)`` as
                                            :data:`sushi_prt.validate.report.StageProgress`:
                                            the problem's direct pass, a ``volpath`` target
                                            (in samples per pixel, after each batch) and the
-                                           fit (one step: the optimiser has no hook yet);
+                                           fit (steps, or model evaluations of the search);
                                            it changes no result
     =====================  ==============  =================================================
 
@@ -138,8 +157,14 @@ def fit(
     a measured material's name (``"skin1"``) or a pair ``(σs' (r, g, b), σa (r, g, b))`` in
     mm⁻¹ with the η of the object's own material. Raises :class:`InputError` for an object that
     is not an SSS(1) receiver, an unknown material or a target of the wrong size, and
-    ``ValueError`` for an unknown ``target_model``.
+    ``ValueError`` for an unknown ``model`` or ``target_model`` (before any work).
     """
+    if model not in FIT_MODELS:
+        raise ValueError(f"fit: model must be one of {FIT_MODELS}, got {model!r}")
+    if model == "walk" and (
+        isinstance(walks, bool) or not isinstance(walks, (int, np.integer)) or walks < 1
+    ):
+        raise InputError(f"walks per pixel must be an integer >= 1, got {walks!r}", field="walks")
     if target is None and target_model not in TARGET_MODELS:
         raise ValueError(f"fit: target_model must be one of {TARGET_MODELS}, got {target_model!r}")
     camera = camera or scene.camera or Camera()
@@ -161,17 +186,29 @@ def fit(
 
     stage("fit problem (direct pass)", 0, 1)
     problem, mirror = fit_problem(scene, name, index, camera, start, seed)
+    view = None
+    if model == "walk":
+        from .walk import walk_view
+
+        view = walk_view(scene, name, index, camera, start.eta, walks=walks, seed=seed)
     stage("fit problem (direct pass)", 1, 1)
+    image, noise = None, None  # the target as given or rendered, with the mirror term
     if target is not None:
         image = target if isinstance(target, np.ndarray) else read_target(target)
         problem = with_target(problem, image, mirror)
-    elif target_model == "sushi-prt":  # sushi-prt's own image: no mirror term
-        problem = with_target(problem, model.render(problem, reference))
+    elif target_model == "sushi-prt" and view is None:  # the dipole's own image: no mirror
+        problem = with_target(problem, dipole_fit.render(problem, reference))
+    elif target_model == "sushi-prt":  # independent walks at the truth, plus the mirror term
+        other = view.with_seed(seed + 1)
+        walked = np.stack(
+            [other(c, reference.sigma_s_prime[c], reference.sigma_a[c]) for c in range(3)], -1
+        )
+        image = walked + view.mirror
     else:
         from ..validate.reference import traceable_sky
         from ..validate.volpath import volpath_image
 
-        image, _ = volpath_image(
+        image, noise = volpath_image(
             scene,
             index,
             camera,
@@ -183,19 +220,40 @@ def fit(
             progress=None if progress is None else lambda d, t: stage("target (volpath)", d, t),
         )
         problem = with_target(problem, image, mirror)
-    optimise = f"fit ({iterations} Adam + up to {refine_iterations} LM steps)"
-    stage(optimise, 0, iterations + refine_iterations)
-    summary = run_fit(
-        problem,
-        start,
-        out,
-        material.header_text(),
-        truth=reference if target is None else known,
-        iterations=iterations,
-        refine_iterations=refine_iterations,
-        progress=None if progress is None else lambda k, n, loss: stage(optimise, k, n),
+    answer = reference if target is None else known
+    if view is None:
+        optimise = f"fit ({iterations} Adam + up to {refine_iterations} LM steps)"
+        stage(optimise, 0, iterations + refine_iterations)
+        return run_fit(
+            problem,
+            start,
+            out,
+            material.header_text(),
+            truth=answer,
+            iterations=iterations,
+            refine_iterations=refine_iterations,
+            progress=None if progress is None else lambda k, n, loss: stage(optimise, k, n),
+        )
+    if image is None:
+        image = problem.target + mirror
+    fits = {}
+    for tag, channels, own_mirror in (
+        ("walk", view, view.mirror),
+        ("dipole", search.dipole_channels(problem, start.eta), mirror),
+    ):
+        searching = f"fit {tag} (Nelder-Mead, model evaluations)"
+        fits[tag] = (
+            search.fit_search(
+                with_target(problem, image, own_mirror),
+                channels,
+                start,
+                progress=None if progress is None else lambda d, t, s=searching: stage(s, d, t),
+            ),
+            own_mirror,
+        )
+    return run_comparison(
+        fits, image, problem.mask, noise, start, out, material.header_text(), answer, view
     )
-    return summary
 
 
 def sss_receiver(scene: Scene, name: str, index: int) -> SceneObject:
@@ -227,8 +285,8 @@ def fit_problem(
     camera: Camera,
     start: materials.DipoleMaterial,
     seed: int = 0,
-) -> tuple[model.FitProblem, np.ndarray]:
-    """The :class:`~sushi_prt.fitting.model.FitProblem` of object ``name`` (module docstring),
+) -> tuple[dipole_fit.FitProblem, np.ndarray]:
+    """The :class:`~sushi_prt.fitting.dipole_fit.FitProblem` of object ``name`` (module docstring),
     with a zero target (set one with :func:`with_target`), and the mirror term ``(H, W, 3)``."""
     obj = sss_receiver(scene, name, index)
     material = obj.shader.receiver(index)
@@ -263,7 +321,9 @@ def fit_problem(
     cutoff = CUTOFF_MARGIN * max(dipole.cutoff_radius(start), dipole.cutoff_radius(medium))
     positions = samples.positions * mm
     areas = sample_areas(obj, samples) * mm * mm
-    pair_exit, pair_sample, pair_r, rho = model.build_pairs(positions, areas, positions, cutoff)
+    pair_exit, pair_sample, pair_r, rho = dipole_fit.build_pairs(
+        positions, areas, positions, cutoff
+    )
     log.info(
         "%s: %d samples, %d pairs within %.3g mm (%.0f per sample), order %d",
         name,
@@ -281,7 +341,7 @@ def fit_problem(
     mask[pixels] = True
     mirror = np.zeros((width * height, 3))
     mirror[pixels] = mirrored
-    problem = model.FitProblem(
+    problem = dipole_fit.FitProblem(
         pair_exit=pair_exit,
         pair_sample=pair_sample,
         pair_r=pair_r,
@@ -298,8 +358,8 @@ def fit_problem(
 
 
 def with_target(
-    problem: model.FitProblem, target: np.ndarray, mirror: np.ndarray | None = None
-) -> model.FitProblem:
+    problem: dipole_fit.FitProblem, target: np.ndarray, mirror: np.ndarray | None = None
+) -> dipole_fit.FitProblem:
     """``problem`` fitting ``target (H, W, 3)`` (linear radiance at the camera's resolution),
     less the ``mirror`` term when the target contains it (images of the real boundary)."""
     target = np.asarray(target, dtype=np.float64)
@@ -347,7 +407,7 @@ def read_target(path: str | Path) -> np.ndarray:
 
 
 def run_fit(
-    problem: model.FitProblem,
+    problem: dipole_fit.FitProblem,
     start: materials.DipoleMaterial,
     out: str | Path,
     header: str,
@@ -361,22 +421,14 @@ def run_fit(
     line replaces; ``truth`` (known coefficients of a synthetic target) adds the errors."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    result = model.fit(
+    result = dipole_fit.fit(
         problem,
         start,
         iterations=iterations,
         refine_iterations=refine_iterations,
         progress=progress,
     )
-    kept = [
-        word
-        for word in header.split()
-        if not word.startswith(
-            ("ScatteringCoef", "AbsorptionCoef", "AbsorbtionCoef", "SSSMaterial", "Refraction")
-        )
-    ]
-    eta = f"Refraction({result.material.eta:.4g})"
-    line = " ".join([*kept, result.header_options(), eta])
+    line = _header_line(header, result.material)
     summary = {
         "fitted": _coefficients(result.material),
         "start": _coefficients(start),
@@ -389,10 +441,7 @@ def run_fit(
     }
     if truth is not None:
         summary["truth"] = _coefficients(truth)
-        summary["relative_error"] = {
-            "sigma_s_prime": (result.material.sigma_s_prime / truth.sigma_s_prime - 1).tolist(),
-            "sigma_a": (result.material.sigma_a / truth.sigma_a - 1).tolist(),
-        }
+        summary["relative_error"] = _relative_errors(result.material, truth)
     mask = problem.mask
     exposure = 1.0 / max(float(np.percentile(problem.target[mask], 99)), 1e-6)
     for tag, image in (
@@ -408,7 +457,122 @@ def run_fit(
     return summary
 
 
-def _plot_loss(result: model.FitResult, path: Path) -> None:
+def run_comparison(
+    fits: dict[str, tuple[search.SearchResult, np.ndarray]],
+    target: np.ndarray,
+    mask: np.ndarray,
+    noise: np.ndarray | None,
+    start: materials.DipoleMaterial,
+    out: str | Path,
+    header: str,
+    truth: materials.DipoleMaterial | None = None,
+    view=None,
+) -> dict:
+    """Write the fits of several models to one target side by side: ``fit.json`` (the first
+    model's fit at the top level, as :func:`run_fit` writes it, and every model's under
+    ``models``) and the images ``target``, ``start`` and ``fitted`` (the first model's) and
+    ``fitted_<model>`` (each), EXR and PNG; returns the summary.
+
+    ``fits`` maps a model's name to its :class:`~sushi_prt.fitting.search.SearchResult` and
+    its mirror term ``(H, W, 3)`` (added to its images: they compare with the target as it
+    is); ``target (H, W, 3)`` the target with its mirror reflection, ``mask (H, W)`` the
+    object's pixels, ``noise (H, W, 3)`` the target's standard error (a ``volpath`` target) or
+    None; ``view`` the :class:`~sushi_prt.fitting.walk.WalkView` whose walk statistics go into
+    the summary. Image errors are the report's relative RMSE
+    (:func:`sushi_prt.validate.report.image_metrics`: RMS difference over the RMS of the
+    target, over ``mask``), and, with ``noise``, that error with the target's own noise removed
+    in quadrature: √(max(e² − n², 0)), n = RMS standard error / RMS target."""
+    from ..validate.report import image_metrics
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    scale = float(np.sqrt(np.mean(target[mask] ** 2))) or 1.0
+    noise_rmse = None if noise is None else float(np.sqrt(np.mean(noise[mask] ** 2)) / scale)
+    models = {}
+    for tag, (result, mirror) in fits.items():
+        error = image_metrics(result.image + mirror, target, mask)["relative_rmse"]
+        entry = {
+            "fitted": _coefficients(result.material),
+            "loss_start": result.start_loss,
+            "loss_final": result.loss,
+            "image_relative_rmse": error,
+            "image_relative_rmse_noise_removed": None
+            if noise_rmse is None
+            else float(np.sqrt(max(error * error - noise_rmse * noise_rmse, 0.0))),
+            "evaluations": result.evaluations.tolist(),
+            "seconds": result.seconds,
+            "seconds_per_evaluation": result.seconds / max(int(result.evaluations.sum()), 1),
+            "simplex_start": {"u": result.begun[:, 0].tolist(), "v": result.begun[:, 1].tolist()},
+            "header": _header_line(header, result.material, tag),
+        }
+        if truth is not None:
+            entry["relative_error"] = _relative_errors(result.material, truth)
+        models[tag] = entry
+    first, (best, first_mirror) = next(iter(fits.items()))
+    summary = {
+        "model": first,
+        "optimiser": "nelder-mead (scipy, per channel, brightness-matched start)",
+        "fitted": models[first]["fitted"],
+        "start": _coefficients(start),
+        "loss_start": best.start_loss,
+        "loss_final": best.loss,
+        "header": models[first]["header"],
+    }
+    if truth is not None:
+        summary["truth"] = _coefficients(truth)
+        summary["relative_error"] = models[first]["relative_error"]
+    summary["target_noise_relative_rmse"] = noise_rmse
+    if view is not None:
+        statistics = view.statistics
+        walked = sum(s.walks for s in statistics)
+        summary["walks_per_pixel"] = view.walks
+        summary["pixels"] = int(len(view.pixels))
+        summary["events_per_walk"] = sum(s.events for s in statistics) / max(walked, 1)
+    summary["models"] = models
+    exposure = 1.0 / max(float(np.percentile(target[mask], 99)), 1e-6)
+    images = {"target": target, "start": best.start_image + first_mirror}
+    images["fitted"] = best.image + first_mirror
+    for tag, (result, mirror) in fits.items():
+        images[f"fitted_{tag}"] = result.image + mirror
+    for tag, image in images.items():
+        write_exr(out / f"{tag}.exr", image.astype(np.float32))
+        write_png(out / f"{tag}.png", np.clip(image * exposure, 0, 1))
+    text = json.dumps(summary, indent=2)
+    atomic_write(out / "fit.json", lambda tmp: Path(tmp).write_text(text))
+    return summary
+
+
+def _header_line(header: str, material: materials.DipoleMaterial, model: str = "dipole") -> str:
+    """The receiver's ``header`` line with the fitted coefficients and η in place of its own
+    (and ``SSSModel(model)`` for a model other than the dipole)."""
+    kept = [
+        word
+        for word in header.split()
+        if not word.startswith(
+            ("ScatteringCoef", "AbsorptionCoef", "AbsorbtionCoef", "SSSMaterial", "Refraction")
+            + (("SSSModel",) if model != "dipole" else ())
+        )
+    ]
+
+    def values(array: np.ndarray) -> str:
+        return ", ".join(f"{x:.4g}" for x in array)
+
+    options = (
+        f"ScatteringCoef({values(material.sigma_s_prime)}) "
+        f"AbsorptionCoef({values(material.sigma_a)})"
+    )
+    extra = [f"SSSModel({model})"] if model != "dipole" else []
+    return " ".join([*kept, options, f"Refraction({material.eta:.4g})", *extra])
+
+
+def _relative_errors(fitted: materials.DipoleMaterial, truth: materials.DipoleMaterial) -> dict:
+    return {
+        "sigma_s_prime": (fitted.sigma_s_prime / truth.sigma_s_prime - 1).tolist(),
+        "sigma_a": (fitted.sigma_a / truth.sigma_a - 1).tolist(),
+    }
+
+
+def _plot_loss(result: dipole_fit.FitResult, path: Path) -> None:
     """The loss curve as a PNG, through matplotlib's object API (no pyplot: no global figure
     state, and the caller's matplotlib back end is left alone)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
