@@ -431,6 +431,15 @@ FIT = {
     "fit_image": 1e-6,  # closed form: fitted image vs target (relative to the largest pixel)
 }
 
+FIT_SEARCH = {
+    # closed form: the simplex stops when its vertices are within X_TOLERANCE = 1e-4 of each
+    # other in (u, v); σa and σs' move by |δv| + |δu|/2 (from_params), ≤ 1.5e-4 relative: 2e-3
+    # is 13× that, well inside the issue's 5 % and FIT's 5e-3
+    "recovery": 2e-3,
+    # closed form: brentq's xtol (1e-3 in u) on a root that is exact (the target is the model)
+    "brightness_u": 1e-3,
+}
+
 FIT_SCENE = {
     # closed form: every coefficient within 2 % (the issue's bar); the target is sushi-prt's
     # own image of the same bake, so the fit recovers it to < 1e-6 (README) whatever the rays
