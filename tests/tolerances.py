@@ -440,6 +440,22 @@ FIT_SEARCH = {
     "brightness_u": 1e-3,
 }
 
+FIT_WALK = {
+    # the per-pixel walk model vs volpath (stderr, k = 4: 3 channel sums; the walks' error from
+    # the spread of 8 seeded replicates, known to ~27 %, hence 4 and not 3)
+    "sigma": 4.0,
+    "replicates": 8,
+    "spp": 64,  # volpath samples per pixel of that comparison
+    "walks": 16,  # walks per pixel and channel of each replicate
+    # closed form: the issue's bar (5 % per coefficient) for a fit of independent walks at
+    # 32 walks per pixel (its seed-to-seed spread at 32×24 pixels is ~1-2 %)
+    "cli_recovery": 0.05,
+    # bias: with common random numbers the objective is piecewise smooth (a free flight that
+    # crosses the boundary jumps): at 8 walks × ~60 pixels its kinks stop the simplex within
+    # a few 1e-3 of the exact minimum (measured 3.4e-3 in blue, 5e-4 in red and green); 1 %
+    "crn_recovery": 1e-2,
+}
+
 FIT_SCENE = {
     # closed form: every coefficient within 2 % (the issue's bar); the target is sushi-prt's
     # own image of the same bake, so the fit recovers it to < 1e-6 (README) whatever the rays

@@ -77,6 +77,9 @@ log = logging.getLogger(__name__)
 CUTOFF_MARGIN = 2.0  # pairs out to this many times the largest energy cut-off of the start
 TARGET_MODELS = ("sushi-prt", "volpath")  # what renders a target when no image is given
 FIT_MODELS = ("dipole", "walk")  # the model fitted (fit()'s model, sushi-prt fit --model)
+# simplex size (u, v) where a walk fit's search stops: ≲ 1.5e-3 relative in σs', σa, far below
+# the issue's 5 % and the walks' own noise; each halving costs ~4 evaluations per channel
+SEARCH_X_TOLERANCE = 1e-3
 
 # A material argument of fit(): a DipoleMaterial, a measured material's name, or a pair
 # (σs' r,g,b; σa r,g,b) in mm⁻¹ with the η of the object's own material.
@@ -90,6 +93,7 @@ def fit(
     *,
     index: int = 0,
     target: np.ndarray | str | Path | None = None,
+    target_noise: np.ndarray | None = None,
     target_model: str = "sushi-prt",
     model: str = "dipole",
     truth: MaterialSpec | None = None,
@@ -117,6 +121,9 @@ def fit(
                                            real object (its boundary's mirror reflection of
                                            the sky is subtracted); None: render one with
                                            ``target_model``
+    ``target_noise``       None            the standard error ``(H, W, 3)`` of a ``target``
+                                           image (a path tracer's), for the noise-removed
+                                           image errors of a ``walk`` fit
     ``target_model``       ``sushi-prt``   without ``target``: ``"sushi-prt"`` (the fit's
                                            own model at the truth: the dipole of the
                                            problem; for ``walk``, walks with seed + 1) or
@@ -196,6 +203,13 @@ def fit(
     if target is not None:
         image = target if isinstance(target, np.ndarray) else read_target(target)
         problem = with_target(problem, image, mirror)
+        if target_noise is not None:
+            noise = np.asarray(target_noise, dtype=np.float64)
+            if noise.shape != problem.target.shape or not np.all(np.isfinite(noise)):
+                raise InputError(
+                    f"target_noise must be finite with the target's shape "
+                    f"{problem.target.shape}, got {noise.shape}"
+                )
     elif target_model == "sushi-prt" and view is None:  # the dipole's own image: no mirror
         problem = with_target(problem, dipole_fit.render(problem, reference))
     elif target_model == "sushi-prt":  # independent walks at the truth, plus the mirror term
@@ -247,6 +261,7 @@ def fit(
                 with_target(problem, image, own_mirror),
                 channels,
                 start,
+                x_tolerance=SEARCH_X_TOLERANCE,
                 progress=None if progress is None else lambda d, t, s=searching: stage(s, d, t),
             ),
             own_mirror,

@@ -168,6 +168,7 @@ def fit_search(
     starts: Sequence[DipoleMaterial] = (),
     x_tolerance: float = X_TOLERANCE,
     max_evaluations: int = MAX_EVALUATIONS,
+    noise: np.ndarray | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> SearchResult:
     """Fit σs' and σa per channel of ``channel_model`` to ``problem``'s target by Nelder–Mead
@@ -215,6 +216,9 @@ def fit_search(
             progress(min(spent[0], budget), budget)
 
     residual = model._Residual(problem)
+    weight = residual.weight
+    if noise is not None:
+        weight = _noise_weights(problem, noise)
     bounds = [model.U_RANGE, model.V_RANGE]
     fitted = np.empty((2, 3))
     begun = np.empty((3, 2))
@@ -238,7 +242,7 @@ def fit_search(
             return out
 
         def channel_loss_of(out: np.ndarray, c: int = c) -> float:
-            res = (out[problem.mask] - residual.target[:, c]) * residual.weight[:, c]
+            res = (out[problem.mask] - residual.target[:, c]) * weight[:, c]
             return float(np.sum(res * res))
 
         first = channel_image(points[0][:, c])
@@ -307,3 +311,14 @@ def fit_search(
         begun=begun,
         seconds=time.perf_counter() - began_at,
     )
+
+
+def _noise_weights(problem: model.FitProblem, noise: np.ndarray) -> np.ndarray:
+    """Residual weights ``(n, 3)`` over the masked pixels from the target's standard error
+    ``noise (H, W, 3)``: 1 / (σ √(3n)), σ floored at 1e-3 of the channel's median (a pixel
+    whose samples happened to agree does not get an unbounded weight)."""
+    sigma = np.asarray(noise, dtype=np.float64)[problem.mask]
+    if sigma.shape != (int(problem.mask.sum()), 3) or not np.all(np.isfinite(sigma)):
+        raise ValueError(f"fit_search: noise must be finite (H, W, 3), got {noise.shape}")
+    floor = 1e-3 * np.maximum(np.median(sigma, axis=0), 1e-300)
+    return 1.0 / (np.maximum(sigma, floor[None, :]) * np.sqrt(sigma.size))

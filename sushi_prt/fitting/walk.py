@@ -100,6 +100,7 @@ class WalkView:
             sh_order=self.sh_order,
             walks=self.walks,
             seed=self.seed,
+            stream=c,  # each channel its own random numbers, the same at every evaluation
             directions=self.directions,
             check=not self.statistics,  # the medium and mesh are checked at the first call
         )
