@@ -1,4 +1,4 @@
-"""Fitting σs', σa of a small skin1 ball to a ``volpath`` target: the random walk against the dipole.
+"""Fitting σs', σa of a small skin1 ball to a ``volpath`` target: random walks against the dipole.
 
 Run::
 
@@ -164,7 +164,7 @@ def main(argv=None) -> int:
                 environment=traceable_sky(index_lighting(scene, 0, order))[0],
                 spp=args.spp,
                 seed=args.seed + 1000,  # not the walks' seed
-                progress=lambda d, t: progress(f"{size:g} mm: target (volpath)", d, t),
+                progress=lambda d, t, s=size: progress(f"{s:g} mm: target (volpath)", d, t),
             )
             target_seconds = time.perf_counter() - began
             for start_name in args.starts:
