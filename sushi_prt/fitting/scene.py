@@ -133,9 +133,10 @@ def fit(
                                            ``"dipole"`` (Adam + Levenberg–Marquardt through
                                            the Dr.Jit dipole) or ``"walk"`` (per-pixel
                                            random walks, :mod:`sushi_prt.fitting.walk`, by
-                                           Nelder–Mead, :mod:`sushi_prt.fitting.search`;
-                                           the dipole is fitted beside it by the same
-                                           search and both are reported side by side)
+                                           Nelder–Mead, :mod:`sushi_prt.fitting.search`,
+                                           absolute squared error, two independent walk
+                                           estimates; the dipole is fitted beside it by the
+                                           same search and both are reported side by side)
     ``truth``              None            the material of a rendered target (default: the
                                            object's own, from its header or the scene);
                                            given with a ``target`` image, the known answer:
@@ -151,7 +152,8 @@ def fit(
                                            ``dipole`` only)
     ``refine_iterations``  30              at most this many Levenberg–Marquardt steps
                                            (``dipole`` only)
-    ``walks``              64              walks per pixel and channel (``walk`` only)
+    ``walks``              64              walks per pixel and channel of each of the two
+                                           estimates (``walk`` only)
     ``progress``           None            ``progress(stage, done, total)`` as
                                            :data:`sushi_prt.validate.report.StageProgress`:
                                            the problem's direct pass, a ``volpath`` target
@@ -251,9 +253,9 @@ def fit(
     if image is None:
         image = problem.target + mirror
     fits = {}
-    for tag, channels, own_mirror in (
-        ("walk", view, view.mirror),
-        ("dipole", search.dipole_channels(problem, start.eta), mirror),
+    for tag, channels, second, own_mirror in (
+        ("walk", view, view.with_seed(seed + 2), view.mirror),  # seed + 1: a sushi-prt target
+        ("dipole", search.dipole_channels(problem, start.eta), None, mirror),
     ):
         searching = f"fit {tag} (Nelder-Mead, model evaluations)"
         fits[tag] = (
@@ -261,6 +263,8 @@ def fit(
                 with_target(problem, image, own_mirror),
                 channels,
                 start,
+                second=second,
+                weighting="absolute",
                 x_tolerance=SEARCH_X_TOLERANCE,
                 progress=None if progress is None else lambda d, t, s=searching: stage(s, d, t),
             ),

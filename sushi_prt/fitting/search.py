@@ -30,6 +30,16 @@ with α' at fixed ℓd (R_d,total is a function of α' alone), so this is a one-
 valley the simplex then follows. ``starts`` adds further starting points (multi-start): the
 best end point wins.
 
+Noise. A squared loss against a *noisy model* is biased: with model m = μ + ε (the walks' own
+error, fixed by the common random numbers but of variance v per pixel), E[(m − t)²] = (μ − t)² + v,
+and since a walk estimate's variance grows with its mean (most walks carry little, a few carry
+much), the minimum moves to dimmer images: at 32 walks per pixel skin1's blue came out 40 % low
+in σs'. With ``second``, an independent estimate m₂ (another seed), the loss is
+Σ w² (m₁ − t)(m₂ − t), whose expectation is (μ − t)² plus the target's variance, a constant:
+unbiased. The weights must not depend on each pixel's noisy target either (pixels that came out
+dark also have a small estimated error, and weights 1/t² or 1/σ² favour them, pulling the fit
+dimmer by 10 % here): ``weighting="absolute"`` weighs every pixel of a channel alike.
+
 Public names: :func:`fit_search` → :class:`SearchResult`, :func:`brightness_start`,
 :func:`dipole_channels` (the dipole of a :class:`~sushi_prt.fitting.model.FitProblem` as a
 channel model), :data:`ChannelModel`.
@@ -63,8 +73,11 @@ ChannelModel = Callable[[int, float, float], np.ndarray]
 
 SIMPLEX_STEP = (0.3, 0.3)  # the first simplex's edges in (u, v): ±30 % in 1 − α' and in ℓd
 X_TOLERANCE = 1e-4  # simplex size at which a channel stops (≈ 1e-4 relative in σs', σa)
-F_TOLERANCE = 1e-10  # ... and loss spread, relative to the loss at the simplex's start
-MAX_EVALUATIONS = 300  # per channel and start, brightness match included
+# ... and loss spread, relative to the loss at the simplex's start: the common-random-number
+# objective of a Monte Carlo model is smooth only down to kinks of ~1/(walks · pixels)
+F_TOLERANCE = 1e-6
+MAX_EVALUATIONS = 200  # per channel and start, brightness match included
+WEIGHTINGS = ("relative", "absolute")  # fit_search's loss weights (its docstring)
 _BRIGHTNESS_U = (-12.0, -0.05)  # bracket of the brightness match: 1 − α' from 6e-6 to 0.95
 _BRIGHTNESS_XTOL = 1e-3  # in u
 
@@ -169,6 +182,8 @@ def fit_search(
     x_tolerance: float = X_TOLERANCE,
     max_evaluations: int = MAX_EVALUATIONS,
     noise: np.ndarray | None = None,
+    second: ChannelModel | None = None,
+    weighting: str = "relative",
     progress: Callable[[int, int], None] | None = None,
 ) -> SearchResult:
     """Fit σs' and σa per channel of ``channel_model`` to ``problem``'s target by Nelder–Mead
@@ -187,7 +202,17 @@ def fit_search(
                                        (:func:`brightness_start`) before the simplex
     ``starts``            ()           further starting materials (multi-start)
     ``x_tolerance``       1e-4         simplex size in (u, v) at which a channel stops
-    ``max_evaluations``   300          per channel and start
+    ``max_evaluations``   200          per channel and start
+    ``noise``             None         the target's standard error ``(H, W, 3)``: weights
+                                       1/σ (χ²) instead of ``weighting``'s
+    ``second``            None         an independent estimate of the same model (another
+                                       seed): the loss becomes Σ w² (m₁ − t)(m₂ − t),
+                                       unbiased by the model's own noise (module docstring)
+    ``weighting``         relative     ``"relative"``: the loss of
+                                       :mod:`sushi_prt.fitting.model` (floored relative
+                                       error); ``"absolute"``: squared error over the
+                                       channel's RMS target (weights that do not depend on
+                                       each pixel's noisy value)
     ``progress``          None         ``progress(done, total)`` in model evaluations, total
                                        the budget (3 × starts × ``max_evaluations``); the
                                        last call has ``done = total``
@@ -215,10 +240,17 @@ def fit_search(
         if progress is not None:
             progress(min(spent[0], budget), budget)
 
+    if weighting not in WEIGHTINGS:
+        raise ValueError(f"fit_search: weighting must be one of {WEIGHTINGS}, got {weighting!r}")
     residual = model._Residual(problem)
     weight = residual.weight
     if noise is not None:
         weight = _noise_weights(problem, noise)
+    elif weighting == "absolute":  # 1 / (RMS target · √(3n)) per channel: scale-free
+        rms = np.sqrt(np.mean(residual.target**2, axis=0))
+        weight = np.broadcast_to(
+            1.0 / (np.maximum(rms, 1e-300) * np.sqrt(residual.target.size)), weight.shape
+        )
     bounds = [model.U_RANGE, model.V_RANGE]
     fitted = np.empty((2, 3))
     begun = np.empty((3, 2))
@@ -231,27 +263,32 @@ def fit_search(
         before = spent[0]
 
         def channel_image(x: np.ndarray, c: int = c) -> np.ndarray:
+            """The model's image (H, W), or the pair of independent estimates (2, H, W)."""
             material = model.from_params(np.full(3, x[0]), np.full(3, x[1]), eta)
-            out = channel_model(c, material.sigma_s_prime[0], material.sigma_a[0])
+            models = (channel_model,) if second is None else (channel_model, second)
+            out = np.stack([f(c, material.sigma_s_prime[0], material.sigma_a[0]) for f in models])
             count()
-            if out.shape != problem.shape or not np.all(np.isfinite(out)):
+            if out.shape[1:] != problem.shape or not np.all(np.isfinite(out)):
                 raise ValueError(
                     f"fit_search: the model's channel {c} image must be finite with shape "
-                    f"{problem.shape}, got {out.shape} (finite: {np.all(np.isfinite(out))})"
+                    f"{problem.shape}, got {out.shape[1:]} (finite: {np.all(np.isfinite(out))})"
                 )
             return out
 
         def channel_loss_of(out: np.ndarray, c: int = c) -> float:
-            res = (out[problem.mask] - residual.target[:, c]) * weight[:, c]
-            return float(np.sum(res * res))
+            """Σ (w (m − t))², or with two estimates Σ w² (m₁ − t)(m₂ − t): its expectation
+            is that of the exact model's loss plus a constant, free of the estimates' own
+            variance (which would otherwise pull a squared loss towards dimmer images)."""
+            res = (out[:, problem.mask] - residual.target[:, c]) * weight[:, c]
+            return float(np.sum(res[0] * res[-1]))
 
         first = channel_image(points[0][:, c])
-        start_image[..., c] = first
+        start_image[..., c] = first.mean(axis=0)
         start_loss += channel_loss_of(first)
         if not np.any(residual.target[:, c] > 0):
             fitted[:, c] = points[0][:, c]
             begun[c] = points[0][:, c]
-            image[..., c] = first
+            image[..., c] = first.mean(axis=0)
             channel_loss[c] = channel_loss_of(first)
             evaluations[c] = spent[0] - before
             continue
@@ -260,7 +297,7 @@ def fit_search(
             x0 = np.clip(point[:, c], [b[0] for b in bounds], [b[1] for b in bounds])
             if match_brightness:
                 x0[0] = brightness_start(problem, channel_model, c, x0[1], eta, count)
-            scale = max(channel_loss_of(channel_image(x0)), 1e-300)
+            scale = max(abs(channel_loss_of(channel_image(x0))), 1e-300)
 
             def objective(x: np.ndarray, scale: float = scale) -> float:
                 return channel_loss_of(channel_image(x)) / scale
@@ -294,8 +331,9 @@ def fit_search(
         value, x, x0 = best
         fitted[:, c] = x
         begun[c] = x0
-        image[..., c] = channel_image(x)  # the winner's image (the model is deterministic)
-        channel_loss[c] = channel_loss_of(image[..., c])
+        final = channel_image(x)  # the winner's image (the model is deterministic)
+        image[..., c] = final.mean(axis=0)
+        channel_loss[c] = channel_loss_of(final)
         evaluations[c] = spent[0] - before
     if progress is not None:
         progress(budget, budget)
