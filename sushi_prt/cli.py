@@ -283,7 +283,7 @@ def _print_comparison(summary: dict) -> None:
     models = summary["models"]
     names = list(models)
     print(f"fitted by {summary['optimiser']}, models side by side on one target:")
-    print(f"  {'':18s}" + "".join(f"{n:>34s}" for n in names))
+    print(f"  {'':18s}" + "".join(f"{n:>26s}" for n in names))
     for key, label in (("sigma_s_prime", "σs' (mm⁻¹)"), ("sigma_a", "σa (mm⁻¹)")):
         for c, channel in enumerate("RGB"):
             row = f"  {label + ' ' + channel:18s}"
@@ -292,7 +292,7 @@ def _print_comparison(summary: dict) -> None:
                 cell = f"{value:.4g}"
                 if "relative_error" in models[n]:
                     cell += f" ({models[n]['relative_error'][key][c]:+.1%})"
-                row += f"{cell:>34s}"
+                row += f"{cell:>26s}"
             print(row)
     rows = (
         ("loss", lambda m: f"{m['loss_start']:.3g} -> {m['loss_final']:.3g}"),
@@ -308,7 +308,7 @@ def _print_comparison(summary: dict) -> None:
         ("evaluations", lambda m: f"{sum(m['evaluations'])} in {m['seconds']:.1f} s"),
     )
     for label, cell in rows:
-        print(f"  {label:18s}" + "".join(f"{cell(models[n]):>34s}" for n in names))
+        print(f"  {label:18s}" + "".join(f"{cell(models[n]):>26s}" for n in names))
     if summary.get("target_noise_relative_rmse") is not None:
         print(f"  target noise (relative RMSE): {summary['target_noise_relative_rmse']:.4f}")
 

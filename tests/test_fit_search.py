@@ -170,3 +170,33 @@ def test_unknown_model_is_refused_before_any_work(tmp_path, monkeypatch):
     assert "argument --model: invalid choice: 'dipol'" in done.stderr
     assert all(f"'{name}'" in done.stderr for name in fit_scene.FIT_MODELS)
     assert not (tmp_path / "out").exists()
+
+
+def test_two_independent_estimates_remove_the_models_noise_bias(skin1_problem):
+    """A model with its own multiplicative noise (fixed per seed, as common random numbers fix
+    a walk's): against it a squared loss is minimised by an image dimmer by 1/(1 + var) (here
+    var = 0.5: a third too dark), while the loss of two independent estimates is unbiased."""
+    exact = search.dipole_channels(skin1_problem, SKIN1.eta)
+
+    def noisy(seed: int):
+        factor = 1.0 + np.sqrt(0.5) * (np.random.default_rng(seed).exponential(size=(1, 1200)) - 1)
+
+        def channel(c, sigma_s_prime, sigma_a):
+            return exact(c, sigma_s_prime, sigma_a) * factor
+
+        return channel
+
+    start = mixed_start(SKIN1)
+    wanted = skin1_problem.target[skin1_problem.mask].sum(axis=0)
+    ratios = {}
+    for label, second in (("one", None), ("two", noisy(2))):
+        found = search.fit_search(
+            skin1_problem, noisy(1), start, second=second, weighting="absolute", x_tolerance=1e-3
+        )
+        exact_image = model.render_dr(skin1_problem, found.material)
+        ratios[label] = exact_image[skin1_problem.mask].sum(axis=0) / wanted
+        print(f"{label} estimate(s): exact model's brightness / target {ratios[label]}")
+    # one: 1/(1 + 0.5) = 0.67 expected; two: 1 within the noise of 1200 exits (var 0.5:
+    # ~2 % per channel), 10 % is 5 standard errors
+    assert np.all(ratios["one"] < 0.85), ratios
+    assert np.all(np.abs(ratios["two"] - 1) < 0.10), ratios
