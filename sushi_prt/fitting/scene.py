@@ -134,8 +134,8 @@ def fit(
                                            the Dr.Jit dipole) or ``"walk"`` (per-pixel
                                            random walks, :mod:`sushi_prt.fitting.walk`, by
                                            Nelder–Mead, :mod:`sushi_prt.fitting.search`,
-                                           absolute squared error, two independent walk
-                                           estimates; the dipole is fitted beside it by the
+                                           relative error against the smoothed target, two
+                                           independent walk estimates; the dipole is fitted beside it by the
                                            same search and both are reported side by side)
     ``truth``              None            the material of a rendered target (default: the
                                            object's own, from its header or the scene);
@@ -264,7 +264,7 @@ def fit(
                 channels,
                 start,
                 second=second,
-                weighting="absolute",
+                weighting="smoothed",
                 x_tolerance=SEARCH_X_TOLERANCE,
                 progress=None if progress is None else lambda d, t, s=searching: stage(s, d, t),
             ),

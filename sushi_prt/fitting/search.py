@@ -38,7 +38,11 @@ in σs'. With ``second``, an independent estimate m₂ (another seed), the loss 
 Σ w² (m₁ − t)(m₂ − t), whose expectation is (μ − t)² plus the target's variance, a constant:
 unbiased. The weights must not depend on each pixel's noisy target either (pixels that came out
 dark also have a small estimated error, and weights 1/t² or 1/σ² favour them, pulling the fit
-dimmer by 10 % here): ``weighting="absolute"`` weighs every pixel of a channel alike.
+dimmer by 10 % here). ``weighting="absolute"`` weighs every pixel of a channel alike, which
+loses the dim side, where the blur shows (skin1's blue ℓd is 0.7 mm in a 12 mm ball): there a
+point 15 % off in σs' had a lower loss than the truth. ``weighting="smoothed"`` weighs relative
+errors against the target box-filtered over 5×5 pixels: the dim side counts, and a pixel's weight
+hardly depends on its own noise.
 
 Public names: :func:`fit_search` → :class:`SearchResult`, :func:`brightness_start`,
 :func:`dipole_channels` (the dipole of a :class:`~sushi_prt.fitting.model.FitProblem` as a
@@ -77,7 +81,8 @@ X_TOLERANCE = 1e-4  # simplex size at which a channel stops (≈ 1e-4 relative i
 # objective of a Monte Carlo model is smooth only down to kinks of ~1/(walks · pixels)
 F_TOLERANCE = 1e-6
 MAX_EVALUATIONS = 200  # per channel and start, brightness match included
-WEIGHTINGS = ("relative", "absolute")  # fit_search's loss weights (its docstring)
+WEIGHTINGS = ("relative", "absolute", "smoothed")  # fit_search's loss weights (its docstring)
+SMOOTHING = 5  # "smoothed" weights: the box filter's width over the masked target, in pixels
 _BRIGHTNESS_U = (-12.0, -0.05)  # bracket of the brightness match: 1 − α' from 6e-6 to 0.95
 _BRIGHTNESS_XTOL = 1e-3  # in u
 
@@ -211,8 +216,10 @@ def fit_search(
     ``weighting``         relative     ``"relative"``: the loss of
                                        :mod:`sushi_prt.fitting.model` (floored relative
                                        error); ``"absolute"``: squared error over the
-                                       channel's RMS target (weights that do not depend on
-                                       each pixel's noisy value)
+                                       channel's RMS target; ``"smoothed"``: relative to
+                                       the target box-filtered over 5×5 pixels of the
+                                       object (weights that hardly depend on each pixel's
+                                       own noise, but keep the dim side's information)
     ``progress``          None         ``progress(done, total)`` in model evaluations, total
                                        the budget (3 × starts × ``max_evaluations``); the
                                        last call has ``done = total``
@@ -251,6 +258,8 @@ def fit_search(
         weight = np.broadcast_to(
             1.0 / (np.maximum(rms, 1e-300) * np.sqrt(residual.target.size)), weight.shape
         )
+    elif weighting == "smoothed":
+        weight = _smoothed_weights(problem)
     bounds = [model.U_RANGE, model.V_RANGE]
     fitted = np.empty((2, 3))
     begun = np.empty((3, 2))
@@ -360,3 +369,20 @@ def _noise_weights(problem: model.FitProblem, noise: np.ndarray) -> np.ndarray:
         raise ValueError(f"fit_search: noise must be finite (H, W, 3), got {noise.shape}")
     floor = 1e-3 * np.maximum(np.median(sigma, axis=0), 1e-300)
     return 1.0 / (np.maximum(sigma, floor[None, :]) * np.sqrt(sigma.size))
+
+
+def _smoothed_weights(problem: model.FitProblem) -> np.ndarray:
+    """Residual weights ``(n, 3)``: 1 / (max(t̃, floor) √(3n)) with t̃ the masked target
+    box-filtered over :data:`SMOOTHING` pixels (normalised by the mask's own filter, so the
+    object's edge is not darkened) and the floor 1 % of the channel's largest t̃."""
+    import scipy.ndimage
+
+    mask = problem.mask.astype(np.float64)
+    cover = scipy.ndimage.uniform_filter(mask, SMOOTHING, mode="constant")
+    out = np.empty((int(problem.mask.sum()), 3))
+    for c in range(3):
+        blurred = scipy.ndimage.uniform_filter(problem.target[..., c] * mask, SMOOTHING)
+        smooth = (blurred / np.maximum(cover, 1e-12))[problem.mask]
+        floor = max(model.DEFAULT_RELATIVE_FLOOR * float(smooth.max()), 1e-300)
+        out[:, c] = 1.0 / np.maximum(smooth, floor)
+    return out / np.sqrt(out.size)
