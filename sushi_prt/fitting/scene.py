@@ -135,8 +135,9 @@ def fit(
                                            random walks, :mod:`sushi_prt.fitting.walk`, by
                                            Nelder–Mead, :mod:`sushi_prt.fitting.search`,
                                            relative error against the smoothed target, two
-                                           independent walk estimates; the dipole is fitted beside it by the
-                                           same search and both are reported side by side)
+                                           independent walk estimates; the dipole is
+                                           fitted beside it by the same search and both
+                                           are reported side by side)
     ``truth``              None            the material of a rendered target (default: the
                                            object's own, from its header or the scene);
                                            given with a ``target`` image, the known answer:
