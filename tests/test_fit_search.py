@@ -5,6 +5,7 @@ the ``--model`` option's bad input."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -97,6 +98,41 @@ def test_search_refuses_bad_arguments(skin1_problem):
         search.fit_search(skin1_problem, lambda c, s, a: np.full((1, 3), np.nan), SKIN1)
     with pytest.raises(ValueError, match="FitProblem"):
         search.fit_search(None, channels, SKIN1)
+    with pytest.raises(ValueError, match="weighting must be one of"):
+        search.fit_search(skin1_problem, channels, SKIN1, weighting="squared")
+
+
+def test_smoothed_weights_follow_the_smooth_target():
+    """The box filter keeps a linear target where the window lies inside the object, and the
+    mask-normalised filter keeps a constant one up to the object's edge (not darkened): the
+    weights are 1 / (t √(3n)) there."""
+    height, width = 12, 16
+    mask = np.zeros((height, width), dtype=bool)
+    mask[2:10, 3:13] = True
+    blank = model.FitProblem.per_exit([0], [0], [0.0], [0.1], np.ones((1, 3)), np.ones((1, 3)))
+
+    def weights(target):
+        problem = dataclasses.replace(
+            blank,
+            pixel_index=np.array([0]),
+            pixel_exit=np.array([0]),
+            pixel_weight=np.array([1.0]),
+            exit_factor=np.ones(height * width),
+            target=target,
+            mask=mask,
+        )
+        return search._smoothed_weights(problem)
+
+    n = 3 * int(mask.sum())
+    constant = np.ones((height, width, 3)) * np.array([0.5, 1.0, 2.0])
+    np.testing.assert_allclose(weights(constant), 1.0 / (constant[mask] * np.sqrt(n)), rtol=1e-12)
+    ramp = np.linspace(1.0, 2.0, width)[None, :, None] * np.ones((height, 1, 3))
+    inner = np.zeros_like(mask)
+    half = search.SMOOTHING // 2
+    inner[2 + half : 10 - half, 3 + half : 13 - half] = True
+    got = np.zeros((height, width, 3))
+    got[mask] = weights(ramp)
+    np.testing.assert_allclose(got[inner], 1.0 / (ramp[inner] * np.sqrt(n)), rtol=1e-12)
 
 
 def test_comparison_output(skin1_problem, tmp_path):
