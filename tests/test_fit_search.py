@@ -69,23 +69,25 @@ def test_search_recovers_the_dipole_truth(skin1_problem, which):
 
 
 @pytest.mark.parametrize("name", ["skin1", "marble"])
-def test_brightness_rises_with_albedo_and_the_match_is_exact(name):
-    """At fixed ℓd the summed image falls as u = log(1 − α') rises (the premise of the
-    brightness start), and at the truth's ℓd the match returns the truth's u."""
+def test_brightness_falls_with_absorption_and_the_match_is_exact(name):
+    """At fixed σt' the summed image falls as u = log(1 − α') rises (the premise of the
+    brightness start), and at the truth's σt' the match returns the truth's (u, v)."""
     truth = MATERIALS[name]
     radius = {"skin1": 5.0, "marble": 10.0}[name]
     problem = sphere_problem(truth, 600, radius, 2.0 * radius)
     channels = search.dipole_channels(problem, truth.eta)
     u, v = model.to_params(truth)
     for c in range(3):
-        sums = []
-        for uc in np.linspace(u[c] - 3.0, min(u[c] + 1.0, -0.1), 5):
-            m = model.from_params(np.full(3, uc), np.full(3, v[c]), truth.eta)
-            sums.append(channels(c, m.sigma_s_prime[0], m.sigma_a[0])[problem.mask].sum())
+        sigma_t = truth.sigma_t_prime[c]
+        sums = [
+            channels(c, -np.expm1(uc) * sigma_t, np.exp(uc) * sigma_t)[problem.mask].sum()
+            for uc in np.linspace(u[c] - 3.0, min(u[c] + 1.0, -0.1), 5)
+        ]
         assert np.all(np.diff(sums) < 0), f"{name} channel {c}: {sums}"
-        found = search.brightness_start(problem, channels, c, v[c], truth.eta)
-        print(f"{name} channel {c}: u {u[c]:.6f}, matched {found:.6f}")
-        assert abs(found - u[c]) <= TOL["brightness_u"], (found, u[c])
+        found = search.brightness_start(problem, channels, c, sigma_t, truth.eta)
+        print(f"{name} channel {c}: (u, v) {u[c]:.6f} {v[c]:.6f}, matched {found}")
+        assert abs(found[0] - u[c]) <= TOL["brightness_u"], (found, u[c])
+        assert abs(found[1] - v[c]) <= TOL["brightness_u"], (found, v[c])
 
 
 def test_search_refuses_bad_arguments(skin1_problem):

@@ -436,7 +436,8 @@ FIT_SEARCH = {
     # other in (u, v); σa and σs' move by |δv| + |δu|/2 (from_params), ≤ 1.5e-4 relative: 2e-3
     # is 13× that, well inside the issue's 5 % and FIT's 5e-3
     "recovery": 2e-3,
-    # closed form: brentq's xtol (1e-3 in u) on a root that is exact (the target is the model)
+    # closed form: brentq's xtol (1e-3 in u) on a root that is exact (the target is the model);
+    # v = −log(σt' √(3 e^u)) moves by half of that
     "brightness_u": 1e-3,
 }
 

@@ -23,11 +23,11 @@ smoothly with them, instead of by a fresh draw of noise each time.
 Far starts. The loss of a far start (marble's α' = 0.999 for skin1's 0.96, a factor 25 in
 1 − α') is flat in the wrong places and a local method can stop in a local minimum
 (README: the dipole fit from marble stops with errors up to 27 %). Before the simplex, each
-channel's u is set so that the model's total masked brightness equals the target's, at the
-start's ℓd (:func:`brightness_start`): the brightness of a lit object rises monotonically
-with α' at fixed ℓd (R_d,total is a function of α' alone), so this is a one-dimensional root
-(scipy's ``brentq`` on the log ratio, a few evaluations), and it moves a far start next to the
-valley the simplex then follows. ``starts`` adds further starting points (multi-start): the
+channel's α' is set so that the model's total masked brightness equals the target's, at the
+start's σt' (:func:`brightness_start`): at fixed σt' the brightness of a lit object falls
+monotonically with 1 − α', whatever its shape, so this is a one-dimensional root (scipy's
+``brentq`` on the log ratio, a few evaluations), and it moves a far start next to the valley
+the simplex then follows. ``starts`` adds further starting points (multi-start): the
 best end point wins.
 
 Noise. A squared loss against a *noisy model* is biased: with model m = μ + ε (the walks' own
@@ -149,22 +149,28 @@ def brightness_start(
     problem: model.FitProblem,
     channel_model: ChannelModel,
     c: int,
-    v: float,
+    sigma_t: float,
     eta: float,
     counter: Callable[[], None] | None = None,
-) -> float:
-    """The u = log(1 − α') of channel ``c`` at which the model's summed masked image equals the
-    target's, at ℓd = e^v (module docstring): a root of log(Σ model / Σ target) in u by
-    ``brentq`` in [−12, −0.05]; the nearer end where the target lies outside what the model
-    reaches there. ``counter()`` is called per evaluation."""
+) -> tuple[float, float]:
+    """The (u, v) of channel ``c`` on the line of constant σt' = ``sigma_t`` (mm⁻¹) at which the
+    model's summed masked image equals the target's (module docstring): a root of
+    log(Σ model / Σ target) in u = log(1 − α') by ``brentq`` in [−12, −0.05], with
+    σs' = (1 − e^u) σt', σa = e^u σt' (so v = −log(σt' √(3 e^u))); the nearer end where the
+    target lies outside what the model reaches there. ``counter()`` is called per evaluation.
+
+    Why constant σt': the free flights, hence the paths, do not change along that line, and
+    each scattering event multiplies a path's weight by α', so the brightness falls
+    monotonically as u rises, for any shape (at constant ℓd instead, a small object becomes
+    transparent as σt' falls, and brighter again: marble's ℓd in a 12 mm ball)."""
     mask = problem.mask
     wanted = float(np.sum(problem.target[mask][:, c]))
     if not wanted > 0:
         raise ValueError(f"brightness_start: channel {c} of the target is black where masked")
+    sigma_t = float(sigma_t)
 
     def excess(u: float) -> float:
-        material = model.from_params(np.full(3, u), np.full(3, v), eta)
-        image = channel_model(c, material.sigma_s_prime[0], material.sigma_a[0])
+        image = channel_model(c, -np.expm1(u) * sigma_t, np.exp(u) * sigma_t)
         if counter is not None:
             counter()
         got = float(np.sum(image[mask]))
@@ -173,8 +179,10 @@ def brightness_start(
     lo, hi = _BRIGHTNESS_U
     at_lo, at_hi = excess(lo), excess(hi)
     if at_lo * at_hi > 0:  # no sign change: the end whose brightness is nearer
-        return lo if abs(at_lo) < abs(at_hi) else hi
-    return float(scipy.optimize.brentq(excess, lo, hi, xtol=_BRIGHTNESS_XTOL))
+        u = lo if abs(at_lo) < abs(at_hi) else hi
+    else:
+        u = float(scipy.optimize.brentq(excess, lo, hi, xtol=_BRIGHTNESS_XTOL))
+    return u, float(-np.log(sigma_t * np.sqrt(3.0 * np.exp(u))))
 
 
 def fit_search(
@@ -305,7 +313,10 @@ def fit_search(
         for point in points:
             x0 = np.clip(point[:, c], [b[0] for b in bounds], [b[1] for b in bounds])
             if match_brightness:
-                x0[0] = brightness_start(problem, channel_model, c, x0[1], eta, count)
+                at = model.from_params(np.full(3, x0[0]), np.full(3, x0[1]), eta)
+                x0 = np.array(
+                    brightness_start(problem, channel_model, c, at.sigma_t_prime[0], eta, count)
+                )
             scale = max(abs(channel_loss_of(channel_image(x0))), 1e-300)
 
             def objective(x: np.ndarray, scale: float = scale) -> float:
