@@ -27,7 +27,9 @@ channel's α' is set so that the model's total masked brightness equals the targ
 start's σt' (:func:`brightness_start`): at fixed σt' the brightness of a lit object falls
 monotonically with 1 − α', whatever its shape, so this is a one-dimensional root (scipy's
 ``brentq`` on the log ratio, a few evaluations), and it moves a far start next to the valley
-the simplex then follows. ``starts`` adds further starting points (multi-start): the
+the simplex then follows. The same match at the start's ℓd (:func:`brightness_at_length`,
+monotone for thick objects) is a second starting point: a simplex runs from each (multi-start)
+and the lower end point wins. ``starts`` adds further starting points (multi-start): the
 best end point wins.
 
 Noise. A squared loss against a *noisy model* is biased: with model m = μ + ε (the walks' own
@@ -45,6 +47,7 @@ errors against the target box-filtered over 5×5 pixels: the dim side counts, an
 hardly depends on its own noise.
 
 Public names: :func:`fit_search` → :class:`SearchResult`, :func:`brightness_start`,
+:func:`brightness_at_length`,
 :func:`dipole_channels` (the dipole of a :class:`~sushi_prt.fitting.model.FitProblem` as a
 channel model), :data:`ChannelModel`.
 """
@@ -65,6 +68,7 @@ from . import model
 __all__ = [
     "ChannelModel",
     "SearchResult",
+    "brightness_at_length",
     "brightness_start",
     "dipole_channels",
     "fit_search",
@@ -185,6 +189,36 @@ def brightness_start(
     return u, float(-np.log(sigma_t * np.sqrt(3.0 * np.exp(u))))
 
 
+def brightness_at_length(
+    problem: model.FitProblem,
+    channel_model: ChannelModel,
+    c: int,
+    v: float,
+    eta: float,
+    counter: Callable[[], None] | None = None,
+) -> float:
+    """As :func:`brightness_start`, along the line of constant ℓd = e^v instead: the u whose
+    summed image matches the target's (monotone for thick objects, where R_d,total depends on
+    α' only; a small object can turn transparent at long ℓd: then the nearer end)."""
+    mask = problem.mask
+    wanted = float(np.sum(problem.target[mask][:, c]))
+    if not wanted > 0:
+        raise ValueError(f"brightness_at_length: channel {c} of the target is black where masked")
+
+    def excess(u: float) -> float:
+        material = model.from_params(np.full(3, u), np.full(3, v), eta)
+        image = channel_model(c, material.sigma_s_prime[0], material.sigma_a[0])
+        if counter is not None:
+            counter()
+        return np.log(max(float(np.sum(image[mask])), 1e-300) / wanted)
+
+    lo, hi = _BRIGHTNESS_U
+    at_lo, at_hi = excess(lo), excess(hi)
+    if at_lo * at_hi > 0:
+        return lo if abs(at_lo) < abs(at_hi) else hi
+    return float(scipy.optimize.brentq(excess, lo, hi, xtol=_BRIGHTNESS_XTOL))
+
+
 def fit_search(
     problem: model.FitProblem,
     channel_model: ChannelModel,
@@ -229,7 +263,7 @@ def fit_search(
                                        object (weights that hardly depend on each pixel's
                                        own noise, but keep the dim side's information)
     ``progress``          None         ``progress(done, total)`` in model evaluations, total
-                                       the budget (3 × starts × ``max_evaluations``); the
+                                       the budget (3 × simplexes × ``max_evaluations``); the
                                        last call has ``done = total``
     ====================  ===========  ====================================================
 
@@ -247,7 +281,7 @@ def fit_search(
     began_at = time.perf_counter()
     points = [np.stack(model.to_params(start))]  # (2, 3) each: rows u, v
     points += [np.stack(model.to_params(m)) for m in starts]
-    budget = 3 * len(points) * max_evaluations
+    budget = 3 * len(points) * (2 if match_brightness else 1) * max_evaluations
     spent = [0]
 
     def count() -> None:
@@ -310,13 +344,22 @@ def fit_search(
             evaluations[c] = spent[0] - before
             continue
         best = None
+        begins = []
         for point in points:
             x0 = np.clip(point[:, c], [b[0] for b in bounds], [b[1] for b in bounds])
-            if match_brightness:
-                at = model.from_params(np.full(3, x0[0]), np.full(3, x0[1]), eta)
-                x0 = np.array(
+            if not match_brightness:
+                begins.append(x0)
+                continue
+            # the brightness match at the start's σt' and at its ℓd: the simplex runs from each
+            at = model.from_params(np.full(3, x0[0]), np.full(3, x0[1]), eta)
+            begins.append(
+                np.array(
                     brightness_start(problem, channel_model, c, at.sigma_t_prime[0], eta, count)
                 )
+            )
+            u_at = brightness_at_length(problem, channel_model, c, x0[1], eta, count)
+            begins.append(np.array([u_at, x0[1]]))
+        for x0 in begins:
             scale = max(abs(channel_loss_of(channel_image(x0))), 1e-300)
 
             def objective(x: np.ndarray, scale: float = scale) -> float:
