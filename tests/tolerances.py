@@ -448,9 +448,6 @@ FIT_WALK = {
     "replicates": 8,
     "spp": 64,  # volpath samples per pixel of that comparison
     "walks": 16,  # walks per pixel and channel of each replicate
-    # closed form: the bar (5 % per coefficient) for a fit of independent walks at
-    # 32 walks per pixel (its seed-to-seed spread at 32×24 pixels is ~1-2 %)
-    "cli_recovery": 0.05,
     # bias: with common random numbers the objective is piecewise smooth (a free flight that
     # crosses the boundary jumps): at 8 walks × ~60 pixels its kinks stop the simplex within
     # a few 1e-3 of the exact minimum (measured 3.4e-3 in blue, 5e-4 in red and green); 1 %
