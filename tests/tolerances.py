@@ -459,6 +459,29 @@ FIT = {
     "fit_image": 1e-6,  # closed form: fitted image vs target (relative to the largest pixel)
 }
 
+FIT_SEARCH = {
+    # closed form: the simplex stops when its vertices are within X_TOLERANCE = 1e-4 of each
+    # other in (u, v); σa and σs' move by |δv| + |δu|/2 (from_params), ≤ 1.5e-4 relative: 2e-3
+    # is 13× that, well inside the issue's 5 % and FIT's 5e-3
+    "recovery": 2e-3,
+    # closed form: brentq's xtol (1e-3 in u) on a root that is exact (the target is the model);
+    # v = −log(σt' √(3 e^u)) moves by half of that
+    "brightness_u": 1e-3,
+}
+
+FIT_WALK = {
+    # the per-pixel walk model vs volpath (stderr, k = 4: 3 channel sums; the walks' error from
+    # the spread of 8 seeded replicates, known to ~27 %, hence 4 and not 3)
+    "sigma": 4.0,
+    "replicates": 8,
+    "spp": 64,  # volpath samples per pixel of that comparison
+    "walks": 16,  # walks per pixel and channel of each replicate
+    # bias: with common random numbers the objective is piecewise smooth (a free flight that
+    # crosses the boundary jumps): at 8 walks × ~60 pixels its kinks stop the simplex within
+    # a few 1e-3 of the exact minimum (measured 3.4e-3 in blue, 5e-4 in red and green); 1 %
+    "crn_recovery": 1e-2,
+}
+
 FIT_SCENE = {
     # closed form: every coefficient within 2 % (the issue's bar); the target is sushi-prt's
     # own image of the same bake, so the fit recovers it to < 1e-6 (README) whatever the rays
