@@ -108,20 +108,11 @@ def test_walk_image_matches_volpath(tmp_path):
     assert np.all(view.mirror[~mask] == 0) and np.all(view.mirror[mask] >= 0)
 
 
-@pytest.mark.parametrize(
-    "which",
-    [
-        "2x",
-        pytest.param(
-            "marble",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="known: from marble the red channel (ℓd 3.7 mm in a 12 mm ball) stops "
-                "in a local minimum, σs' +250 %, σa +70 % (README)",
-            ),
-        ),
-    ],
-)
+# From a far start (marble) the search through walks is not asserted here: on this 16 × 12 image
+# red (ℓd 3.7 mm in a 12 mm ball) stops in a local minimum (σs' +250 %, σa +70 %); at 96 × 72
+# the benchmark's two-simplex start recovers red from marble, not green and blue (README, "Fits
+# to path-traced targets"; benchmarks/fit_volpath.py measures it).
+@pytest.mark.parametrize("which", ["2x"])
 def test_search_through_walks_recovers_their_own_truth(tmp_path, which):
     """Common random numbers: a target made by the walk model itself at skin1 (the same seed)
     is matched exactly at skin1, so the search recovers it from a 2× start and from marble (to
