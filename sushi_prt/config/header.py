@@ -573,34 +573,35 @@ def _strings(args: list[_Arg], ctx: _Context) -> tuple[str, ...]:
     return tuple(_name(arg, expected) for arg in args)
 
 
+def _one_of(names: Sequence[str], expected: str, what: str, noun: str) -> Callable:
+    """A parser of one name out of ``names`` (quoted or bare, case-insensitive), with the
+    nearest name suggested for a misspelt one."""
+
+    def parse(args: list[_Arg], ctx: _Context) -> str:
+        arg = _single(args, ctx, expected)
+        if arg.kind not in ("string", "word"):
+            raise _ArgError(f"{_describe(arg)} is not a {noun}", arg.pos, expected)
+        name = arg.text.strip().lower()
+        if name not in names:
+            near = difflib.get_close_matches(name, list(names), n=1)
+            raise _ArgError(
+                f"unknown {what} {arg.text!r}", arg.pos, expected, near[0] if near else None
+            )
+        return name
+
+    return parse
+
+
 def _sss_material(args: list[_Arg], ctx: _Context) -> str:
     from ..base.materials import MATERIALS
 
     expected = "a measured material: " + ", ".join(sorted(MATERIALS))
-    arg = _single(args, ctx, expected)
-    if arg.kind not in ("string", "word"):
-        raise _ArgError(f"{_describe(arg)} is not a material name", arg.pos, expected)
-    name = arg.text.strip().lower()
-    if name not in MATERIALS:
-        near = difflib.get_close_matches(name, list(MATERIALS), n=1)
-        raise _ArgError(
-            f"unknown material {arg.text!r}", arg.pos, expected, near[0] if near else None
-        )
-    return name
+    return _one_of(MATERIALS, expected, "material", "material name")(args, ctx)
 
 
-def _sss_model(args: list[_Arg], ctx: _Context) -> str:
-    expected = "a subsurface model: " + ", ".join(SSS_MODELS)
-    arg = _single(args, ctx, expected)
-    if arg.kind not in ("string", "word"):
-        raise _ArgError(f"{_describe(arg)} is not a model name", arg.pos, expected)
-    name = arg.text.strip().lower()
-    if name not in SSS_MODELS:
-        near = difflib.get_close_matches(name, list(SSS_MODELS), n=1)
-        raise _ArgError(
-            f"unknown subsurface model {arg.text!r}", arg.pos, expected, near[0] if near else None
-        )
-    return name
+_sss_model = _one_of(
+    SSS_MODELS, "a subsurface model: " + ", ".join(SSS_MODELS), "subsurface model", "model name"
+)
 
 
 def _bind_frame(args: list[_Arg], ctx: _Context) -> int | str:
