@@ -15,6 +15,16 @@ def cli(*args) -> subprocess.CompletedProcess:
     return subprocess.run(command, capture_output=True, text=True, check=False)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _own_table_cache(tmp_path_factory):
+    """The suite builds the tabulated profile's walk tables into its own cache (never reads a
+    user's ``~/.cache/sushi-prt``), so a run on a fresh machine and here do the same work."""
+    patch = pytest.MonkeyPatch()
+    patch.setenv("SUSHI_PRT_CACHE", str(tmp_path_factory.mktemp("cache")))
+    yield
+    patch.undo()
+
+
 @pytest.fixture(scope="session")
 def mi():
     """Mitsuba with sushi-prt's variant and plugins."""
