@@ -22,6 +22,7 @@ from sushi_prt import sh
 from sushi_prt.base import materials
 from sushi_prt.config.scene import Camera
 from sushi_prt.sh.transfer import diffuse_transmittance
+from sushi_prt.validate.pixels import primary_hits
 from sushi_prt.validate.reference import SHSky, path_traced_image, path_traced_radiance
 from sushi_prt.validate.volpath import dipole_slab_radiance, volpath_image, volpath_radiance
 
@@ -231,6 +232,33 @@ def test_the_image_lines_up_with_the_diffuse_path_traced_image():
     ours, ours_err = volpath_image(scene, 0, camera, subsurface={}, max_depth=3, spp=256)
     theirs, theirs_err = path_traced_image(scene, 0, camera, max_depth=3, spp=256, seed=1)
     diff = np.abs(ours - theirs)
+    bound = TOL["sigma"] * np.hypot(ours_err, theirs_err) + TOL["floor"]
+    assert np.mean(diff <= bound) > 0.99, (
+        f"{np.mean(diff > bound):.3f} of pixel channels differ beyond {TOL['sigma']} σ; "
+        f"worst {diff.max():.4f}"
+    )
+
+
+def test_black_blockers_only_occlude_as_in_a_bake_of_one_bounce():
+    """With ``black_blockers`` a blocker reflects nothing: a pixel on it is exactly 0, and the
+    receiver's image at an unbounded depth equals the path tracer's at one bounce
+    (max_depth 2: sky and shadow, nothing reflected by the blocker), which is what a
+    ``Bounces(1)`` bake computes and what the report compares an SSS index with."""
+    scene = sushi_prt.Scene()
+    scene.add_object("floor", mesh=grid_plane(4.0, 8), shader=f"{HEADER} DiffuseCoef(0.8)")
+    box = box_mesh((1.0, 1.0, 1.0), (0.0, 0.5, 0.0))
+    scene.add_object("box", mesh=box, shader="PrtBlocker0 DiffuseCoef(0.9)")
+    camera = Camera(origin=(2.5, 2.0, 3.0), target=(0.0, 0.3, 0.0), fov=50.0, resolution=(24, 18))
+    ours, ours_err = volpath_image(
+        scene, 0, camera, subsurface={}, max_depth=-1, spp=256, black_blockers=True
+    )
+    theirs, theirs_err = path_traced_image(scene, 0, camera, max_depth=2, spp=256, seed=1)
+    member = primary_hits(scene, 0, camera).member.reshape(18, 24)  # 0: floor, 1: the box
+    on_box, on_floor = member == 1, member == 0
+    assert on_box.sum() > 20 and on_floor.sum() > 100, (on_box.sum(), on_floor.sum())
+    assert np.all(ours[on_box] == 0) and np.all(theirs[on_box] > 0), ours[on_box].max()
+    diff = np.abs(ours - theirs)[on_floor]
+    ours_err, theirs_err = ours_err[on_floor], theirs_err[on_floor]
     bound = TOL["sigma"] * np.hypot(ours_err, theirs_err) + TOL["floor"]
     assert np.mean(diff <= bound) > 0.99, (
         f"{np.mean(diff > bound):.3f} of pixel channels differ beyond {TOL['sigma']} σ; "

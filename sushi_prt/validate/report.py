@@ -409,6 +409,9 @@ def _render(
     if translucent:
         depth = settings.sss_max_depth
         common = {"environment": sky, "spp": spp, "subsurface": translucent, "pixels": pixels}
+        # Bounces(1): blockers only occlude in the bake; volpath's max_depth cannot cut the
+        # surface bounces (it counts medium events), so the blockers are made black instead
+        common["black_blockers"] = bounces == 1
         common.update(mm_per_unit=scene.mm_per_unit, max_depth=depth)
         stage = f"PRT {index} reference (volpath)"
         ref_a, _ = volpath_image(

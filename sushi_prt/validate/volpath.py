@@ -227,6 +227,7 @@ def volpath_image(
     progress: Callable[[int, int], None] | None = None,
     stop: Callable[[np.ndarray, np.ndarray, int, list[int]], bool] | None = None,
     pixels: np.ndarray | None = None,
+    black_blockers: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Volumetric path-traced radiance through the centre of every pixel of ``camera``:
     ``(H, W, 3)`` mean and standard error. The rays are those of
@@ -242,7 +243,9 @@ def volpath_image(
     all three), and ends that pass early when it returns True (``spp`` is then a cap, per
     pass: each channel stops on its own noise). ``pixels`` ``(H, W)`` bool, when given, traces
     only those pixels (the others are 0, mean and error): the report traces only the pixels
-    its metrics look at."""
+    its metrics look at. With ``black_blockers`` the index's blockers reflect nothing, they only
+    occlude: what a bake of ``Bounces(1)`` sees of them (``max_depth`` counts medium events too,
+    so it cannot limit the surface bounces as the path-traced references do)."""
     from ..base.backend import mitsuba
 
     mi = mitsuba()
@@ -259,6 +262,7 @@ def volpath_image(
         max_depth,
         rr_depth,
         split_channels,
+        black_blockers=black_blockers,
     )
     width, height = camera.resolution
     origins, directions, chosen = pixel_rays(mi, camera, pixels)
@@ -406,9 +410,11 @@ def _volpath_scenes(
     rr_depth,
     split_channels: bool,
     furnace: bool = False,
+    black_blockers: bool = False,
 ) -> _Build:
     """Check the options and build the Mitsuba scenes to trace; with ``furnace`` every albedo
-    is 1 and the environment must be the constant 1 (:func:`truncation_deficit`)."""
+    is 1 and the environment must be the constant 1 (:func:`truncation_deficit`); with
+    ``black_blockers`` the index's blockers reflect nothing (they only occlude)."""
     receivers, blockers = scene.members(prt_index)
     members = receivers + blockers
     if not members:
@@ -460,6 +466,9 @@ def _volpath_scenes(
             elif furnace:
                 white = mi.load_dict({"type": "diffuse", "reflectance": 1.0})
                 mesh = mitsuba_mesh(mi, obj.name, vertices, shape.faces, bsdf=white)
+            elif black_blockers and k >= len(receivers):
+                black = mi.load_dict({"type": "diffuse", "reflectance": 0.0})
+                mesh = mitsuba_mesh(mi, obj.name, vertices, shape.faces, bsdf=black)
             else:
                 mesh = _diffuse_mesh(mi, obj, vertices, shape.faces, prt_index)
             scene_dict[f"shape{k}"] = mesh
