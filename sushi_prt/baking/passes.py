@@ -40,6 +40,7 @@ from ..sh.transfer import (
     to_channels,
 )
 from ..sss import subsurface as sss
+from ..sss.walk import EMPTY_STATISTICS, WalkStatistics
 from .journal import UnitJournal
 from .plan import MemberPlan, SamplePlan, SimulationPlan
 from .runner import run_unit
@@ -168,7 +169,7 @@ def stream_passes(
                 units.append(unit if bounce == 1 else unit.with_pass(bounce, *previous))
                 places.append((w, j))
 
-        walked: dict[str, np.ndarray] = {}  # random-walk statistics per member (the log)
+        walked: dict[str, WalkStatistics] = {}  # random-walk statistics per member (the log)
 
         def record(k: int, result: UnitResult) -> None:
             w, j = places[k]
@@ -176,7 +177,8 @@ def stream_passes(
             owner = units[k].receiver if member is None else member.obj.name
             rays[owner] = rays.get(owner, 0) + result.rays_traced
             if result.walk_statistics is not None:
-                walked[owner] = walked.get(owner, 0.0) + _walk_sums(result.walk_statistics)
+                stats = WalkStatistics.from_array(result.walk_statistics)
+                walked[owner] = walked.get(owner, EMPTY_STATISTICS) + stats
             feeds[w].put(j, result.values)
             if progress is not None:
                 progress(len(units[k].point_ids))
@@ -193,19 +195,18 @@ def stream_passes(
             if journal is not None:
                 journal.save(units[k], result)
             record(k, result)
-        for owner, sums in walked.items():
-            walks, events, exits, truncated, lost = sums
+        for owner, stats in walked.items():
             log.info(
                 "%s / PRT %d pass %d: %d random walks, %.1f events per walk, %.1f %% left "
                 "through the boundary, truncated weight %.2g (max_events), %d rays re-traced",
                 owner,
                 plan.prt_index,
                 bounce,
-                int(walks),
-                events / max(walks, 1),
-                100.0 * exits / max(walks, 1),
-                truncated / max(walks, 1),
-                int(lost),
+                stats.walks,
+                stats.events_per_walk,
+                100.0 * stats.exits / max(stats.walks, 1),
+                stats.truncated_weight,
+                stats.lost,
             )
 
     def finish(member: MemberPlan | None, sample_plan: SamplePlan, arriving, rho, rows):
@@ -373,12 +374,6 @@ def _shadowed(
     (``occluded`` holds those rows), ``(rows, order**2)``."""
     eta = None if member is None or member.subsurface is None else member.subsurface.eta
     return shadowed_transfer(sample_plan.samples.normals[rows], occluded, order, eta)
-
-
-def _walk_sums(statistics: np.ndarray) -> np.ndarray:
-    """A unit's walk statistics as sums: (walks, events, exits, truncated weight, lost)."""
-    walks, events, exits, truncated, lost = (float(x) for x in statistics)
-    return np.array([walks, events, exits, truncated * walks, lost])
 
 
 def _leaving(member: MemberPlan, transfer: np.ndarray) -> np.ndarray:

@@ -405,12 +405,14 @@ def _sss_model(
     from ..sss import walk
 
     model, reason = material.sss_model, None
+    if model not in ("auto", "walk"):
+        return model, reason
+    shape = world_shape(obj)
     if model == "auto":
-        choice = walk.choose_model(world_shape(obj), medium, mm_per_unit)
+        choice = walk.choose_model(shape, medium, mm_per_unit)
         model, reason = choice.model, choice.reason
         log.info("object %r: SSSModel(auto): %s", obj.name, reason)
     if model == "walk":
-        shape = world_shape(obj)
         try:
             walk.check_medium(obj.name, shape, *walk.medium_coefficients(medium, mm_per_unit))
         except InputError as exc:

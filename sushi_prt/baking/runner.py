@@ -84,10 +84,7 @@ def _run_walk(unit: SimulationUnit) -> UnitResult:
     )
     stats = result.statistics
     values = result.transfer.reshape(len(unit.positions), -1).astype(np.float32)
-    summary = np.array(
-        [stats.walks, stats.events, stats.exits, stats.truncated_weight, stats.lost], np.float64
-    )
-    return UnitResult(values, stats.events + stats.exits, summary)
+    return UnitResult(values, stats.events + stats.exits, stats.to_array())
 
 
 _SURFACE_CACHE: list = []  # [(scene, previous, previous_albedo, surface)]: the last pass's

@@ -128,6 +128,17 @@ class WalkStatistics:
     def events_per_walk(self) -> float:
         return self.events / max(self.walks, 1)
 
+    def to_array(self) -> np.ndarray:
+        """``(walks, events, exits, truncated_weight, lost)`` float64, as a unit's result ships
+        them (:class:`sushi_prt.baking.units.UnitResult`)."""
+        fields = (self.walks, self.events, self.exits, self.truncated_weight, self.lost)
+        return np.array(fields, np.float64)
+
+    @classmethod
+    def from_array(cls, values) -> WalkStatistics:
+        walks, events, exits, truncated, lost = (float(v) for v in values)
+        return cls(int(walks), int(events), int(exits), truncated, int(lost))
+
     def __add__(self, other: WalkStatistics) -> WalkStatistics:
         total = self.walks + other.walks
         truncated = (
