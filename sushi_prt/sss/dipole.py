@@ -116,12 +116,7 @@ def cutoff_radius(material: Profile, tolerance: float = 1e-3, criterion: str = "
         raise ValueError(f"cutoff_radius: criterion must be 'value' or 'energy', got {criterion!r}")
     if isinstance(material, TabulatedProfile):
         return material.cutoff_radius(tolerance, criterion)
-    if criterion == "value":
-        profile = _rd_channel
-    elif criterion == "energy":
-        profile = _tail_channel
-    else:
-        raise ValueError(f"cutoff_radius: criterion must be 'value' or 'energy', got {criterion!r}")
+    profile = _rd_channel if criterion == "value" else _tail_channel
     radius = 0.0
     for c in range(3):
         level = np.log(tolerance * profile(material, c, 0.0))

@@ -187,13 +187,14 @@ def hierarchical_scatter_sum(
     targets = targets[order]
     sorted_out = np.empty_like(out)
     device = _DeviceItems.upload(items)
+    weigh = _kernel(material)  # a tabulated profile's tables go to the device once
     chunks = [(lo, hi, *_value_table(items, lo, hi)) for lo, hi in _coefficient_chunks(k)]
     del items
     for start in range(0, m, _BLOCK_TARGETS):
         block = slice(start, min(m, start + _BLOCK_TARGETS))
         xyz = [Float64(np.ascontiguousarray(targets[block, axis])) for axis in range(3)]
         for lo, hi, table, quads in chunks:
-            sums = _traverse(material, device, table, quads, xyz, epsilon, skip, hi - lo)
+            sums = _traverse(weigh, device, table, quads, xyz, epsilon, skip, hi - lo)
             sorted_out[block, :, lo:hi] = np.moveaxis(sums, 2, 0)  # sums (3, hi − lo, m)
         if progress is not None:
             progress(block.stop, m)
@@ -424,7 +425,7 @@ def _coefficient_chunks(k: int) -> list[tuple[int, int]]:
 
 @dr.syntax
 def _traverse(
-    material: Profile,
+    weigh: Callable[..., list[Float32]],
     items: _DeviceItems,
     values: Float64,
     quads: int,
@@ -437,12 +438,12 @@ def _traverse(
     ``width`` coefficients per channel, ``values`` as :func:`_value_table` lays them out:
     ``(3, width, m)`` float64. One lane per exit point walks the items (:class:`_Items`) from
     the root: a node wholly beyond ``skip`` (mm) is skipped, a node with size < ε · distance is
-    used whole, otherwise the walk descends; samples are summed with the area kernel."""
+    used whole, otherwise the walk descends; samples are summed with the area kernel, the
+    weights from ``weigh`` (:func:`_kernel`)."""
     eps2 = dr.opaque(Float64, epsilon * epsilon)
     reach_skip = dr.opaque(Float64, skip)
     count = dr.opaque(UInt32, items.count)
     tx, ty, tz = target
-    weigh = _kernel(material)
 
     # ---- loop state ------------------------------------------------------------------------
     i = dr.zeros(UInt32, dr.width(tx))  # the item this lane visits (0: the root)

@@ -72,7 +72,7 @@ import numpy as np
 
 from ..base.errors import InputError
 from ..base.materials import DipoleMaterial
-from ..base.mesh import closed_mesh_problem
+from ..base.mesh import closed_mesh_problem, face_normals, signed_volume
 from ..base.mitsuba_scene import Shape
 
 __all__ = [
@@ -182,15 +182,12 @@ def choose_model(shape: Shape, material: DipoleMaterial, mm_per_unit: float) -> 
     channel; a channel without absorption has ℓd = ∞), else :data:`THICK_MODEL`; a mesh that
     cannot bound a medium (not closed, inside out) gets :data:`THICK_MODEL` (the profile needs
     no volume)."""
-    from ..base.mesh import signed_volume
-
     sigma_tr = float(np.min(material.sigma_tr))
     length = np.inf if sigma_tr <= 0 else 1.0 / sigma_tr
     problem = closed_mesh_problem(shape.vertices, shape.faces)
     if problem is not None:
         return ModelChoice(THICK_MODEL, np.nan, length, f"no walks: the mesh {problem}")
-    tri = shape.vertices[shape.faces]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area = 0.5 * np.linalg.norm(face_normals(shape.vertices, shape.faces), axis=1)
     chord = 4.0 * signed_volume(shape.vertices, shape.faces) / float(area.sum()) * mm_per_unit
     thin = chord < AUTO_THIN_CHORDS * length
     model = "walk" if thin else THICK_MODEL
@@ -361,7 +358,7 @@ def walk_transfer(
     offsets = np.zeros(count) if offsets is None else np.asarray(offsets, dtype=np.float64)
 
     out = np.zeros((count, channels, n2))
-    stats = WalkStatistics(0, 0, 0, 0.0, 0)
+    stats = EMPTY_STATISTICS
     if count == 0:
         return WalkResult(out, stats)
     kernel = _WalkKernel(shapes, medium, sh_order, previous)
