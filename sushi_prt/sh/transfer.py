@@ -52,7 +52,7 @@ Public names: :data:`LUMINANCE_WEIGHTS`, :func:`unoccluded_transfer`,
 :func:`shadowed_transfer`, :func:`albedo_at_runtime`, :func:`set_albedo_at_runtime`,
 :func:`albedo_channels`, :func:`apply_albedo`, :func:`to_channels`,
 :func:`exit_radiance`, :func:`exit_factor`, :func:`exit_fresnel`,
-:func:`boundary_view_terms`, :func:`diffuse_transmittance`.
+:func:`boundary_view_terms`, :func:`mirror_direction`, :func:`diffuse_transmittance`.
 """
 
 from __future__ import annotations
@@ -72,6 +72,7 @@ __all__ = [
     "albedo_channels",
     "apply_albedo",
     "boundary_view_terms",
+    "mirror_direction",
     "diffuse_transmittance",
     "exit_factor",
     "exit_fresnel",
@@ -207,10 +208,17 @@ def boundary_view_terms(
     ray's way. The occluded version, which traces the mirror rays and takes what they meet (a
     receiver's baked radiance, 0 for a blocker), is
     :func:`sushi_prt.validate.baked.boundary_mirror`; this is its sky part."""
-    cos_out = np.clip(-np.sum(normals * view, axis=1), 0.0, 1.0)
+    cos_out, mirrored = mirror_direction(normals, view)
     fresnel = exit_fresnel(cos_out, eta)
-    mirrored = view + 2.0 * cos_out[:, None] * normals
     return fresnel, (1.0 - fresnel)[:, None] * sh.reconstruct(lighting, mirrored)
+
+
+def mirror_direction(normals: np.ndarray, view: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For unit ``view (N, 3)`` (towards the surface) at unit ``normals (N, 3)``: the cosine
+    with the outgoing direction, clipped to [0, 1], ``(N,)``, and the mirrored direction
+    ``(N, 3)`` (what the boundary reflects into the view)."""
+    cos_out = np.clip(-np.sum(normals * view, axis=1), 0.0, 1.0)
+    return cos_out, view + 2.0 * cos_out[:, None] * normals
 
 
 def diffuse_transmittance(eta: float) -> float:

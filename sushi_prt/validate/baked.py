@@ -39,7 +39,7 @@ import numpy as np
 
 from ..baking.store import TransferSet
 from ..config.scene import Scene
-from ..sh.transfer import boundary_view_terms, exit_factor, exit_radiance
+from ..sh.transfer import boundary_view_terms, exit_factor, exit_radiance, mirror_direction
 from .pixels import PrimaryHits, trace_members
 
 __all__ = [
@@ -146,8 +146,7 @@ def boundary_mirror(
     source = np.zeros(len(points), dtype=np.int8)
     if len(points) == 0:
         return BoundaryMirror(fresnel, radiance, source)
-    cos_out = np.clip(-np.sum(normals * view, axis=1), 0.0, 1.0)
-    mirrored = view + 2.0 * cos_out[:, None] * normals
+    mirrored = mirror_direction(normals, view)[1]
     lift = np.zeros(len(points)) if offsets is None else np.asarray(offsets, dtype=np.float64)
     lift = lift + ORIGIN_OFFSET * np.abs(points).max(axis=1)
     hits = trace_members(scene, prt_index, points + normals * lift[:, None], mirrored)
@@ -156,6 +155,8 @@ def boundary_mirror(
     source[hit] = MIRROR_SOURCES.index("blockers")
     seen = np.zeros((len(points), 3))
     for member, obj in enumerate(receivers):
+        if not np.any(hits.member == member):  # no mirror ray sees it: nothing to interpolate
+            continue
         ts = sets.get((obj.name, prt_index))
         if ts is None:
             source[hits.member == member] = MIRROR_SOURCES.index("unbaked")

@@ -299,17 +299,10 @@ def image_stop(stop, shape: tuple[int, int], channels: list[int], pixels=None):
     """:func:`trace_radiance`'s ``stop(mean (N, 3), stderr, done)`` from an image rule
     ``stop(mean (H, W, 3), stderr, done, channels)`` (``shape`` = (H, W)); with ``pixels``
     (flat indices of the N traced pixels) the others are 0 in the images it is given."""
-    height, width = shape
-
-    def image(values):
-        if pixels is None:
-            return values.reshape(height, width, 3)
-        full = np.zeros((height * width, 3))
-        full[pixels] = values
-        return full.reshape(height, width, 3)
 
     def asked(mean, stderr, done):
-        return stop(image(mean), image(stderr), done, channels)
+        images = pixels_image(mean, pixels, shape), pixels_image(stderr, pixels, shape)
+        return stop(*images, done, channels)
 
     return asked
 
