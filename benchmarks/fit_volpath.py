@@ -44,6 +44,7 @@ import numpy as np
 import trimesh
 
 import sushi_prt
+from sushi_prt.base.atomic import atomic_write
 from sushi_prt.base.materials import MATERIALS, DipoleMaterial
 
 RESULTS = Path(__file__).parent / "results" / "fit_volpath.json"
@@ -211,10 +212,8 @@ def main(argv=None) -> int:
         "rows": rows,
     }
     if not args.quick or args.out != RESULTS:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps(result, indent=2))
-        tmp.replace(args.out)
+        text = json.dumps(result, indent=2)
+        atomic_write(args.out, lambda tmp: Path(tmp).write_text(text))
     print(f"\nload average before {load_before}, after {os.getloadavg()}")
     _print_rows(rows)
     return 0

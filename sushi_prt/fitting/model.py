@@ -30,6 +30,7 @@ Public names:
   :func:`residuals_and_jacobian`: the residuals and their Jacobian (forward mode, for
   Levenberg–Marquardt).
 - :func:`fit` → :class:`FitResult`: Adam, then Levenberg–Marquardt.
+- :func:`header_options`: a material's coefficients as header options (``fit.json``'s line).
 
 Parameterisation. Per channel the fit works on ::
 
@@ -106,6 +107,7 @@ __all__ = [
     "area_kernel_dr",
     "build_pairs",
     "fit",
+    "header_options",
     "from_params",
     "from_params_dr",
     "loss",
@@ -608,14 +610,21 @@ class FitResult:
         return out
 
     def header_options(self) -> str:
-        """The fitted coefficients as header options with 4 significant digits, e.g.
-        ``ScatteringCoef(0.74, 0.88, 1.01) AbsorptionCoef(0.032, 0.17, 0.48)``."""
+        """The fitted coefficients as header options (:func:`header_options`)."""
+        return header_options(self.material)
 
-        def values(array: np.ndarray) -> str:
-            return ", ".join(f"{x:.4g}" for x in array)
 
-        m = self.material
-        return f"ScatteringCoef({values(m.sigma_s_prime)}) AbsorptionCoef({values(m.sigma_a)})"
+def header_options(material: DipoleMaterial) -> str:
+    """``material``'s coefficients as header options with 4 significant digits, e.g.
+    ``ScatteringCoef(0.74, 0.88, 1.01) AbsorptionCoef(0.032, 0.17, 0.48)``."""
+
+    def values(array: np.ndarray) -> str:
+        return ", ".join(f"{x:.4g}" for x in array)
+
+    return (
+        f"ScatteringCoef({values(material.sigma_s_prime)}) "
+        f"AbsorptionCoef({values(material.sigma_a)})"
+    )
 
 
 def fit(

@@ -573,15 +573,8 @@ def _header_line(header: str, material: materials.DipoleMaterial, model: str = "
             + (("SSSModel",) if model != "dipole" else ())
         )
     ]
-
-    def values(array: np.ndarray) -> str:
-        return ", ".join(f"{x:.4g}" for x in array)
-
-    options = (
-        f"ScatteringCoef({values(material.sigma_s_prime)}) "
-        f"AbsorptionCoef({values(material.sigma_a)})"
-    )
     extra = [f"SSSModel({model})"] if model != "dipole" else []
+    options = dipole_fit.header_options(material)
     return " ".join([*kept, options, f"Refraction({material.eta:.4g})", *extra])
 
 
